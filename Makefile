@@ -1,0 +1,33 @@
+# Two commands: `make demo` (the main job) and `make test` (ruff + the test suite).
+# Each creates .venv and installs the package on first use; later runs reuse it.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.cogrun-installed
+
+export MUJOCO_GL ?= egl
+
+.PHONY: demo test lint bench install clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/python examples/replay_demo.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check cogrun tests examples benchmarks
+
+test: lint
+	$(BIN)/python -m pytest -q tests
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_sampler.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

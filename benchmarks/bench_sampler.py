@@ -1,0 +1,177 @@
+"""CognitiveSampler against TorchRL's samplers and the roofline read, as a printed table.
+
+Instances of 76 floats (o 36, a 3, o' 36, r 1), batch 256, N in {1e4, 1e5, 1e6}. In one run,
+for each N:
+
+* ``roofline``: one plain reduction over the stored instance features (the time to read them);
+* ``cognitive``: the exact top-K draw, measured *cold*: one new transition is written before
+  every draw (as in runtime learning), so the query, the recency terms and the family
+  activations all change; ``warm`` repeats the draw with nothing written in between;
+* ``random`` / ``prioritized``: TorchRL's RandomSampler and PrioritizedSampler draws;
+* ``extend``: writing the buffer in chunks of 1000 with CognitiveSampler vs RandomSampler;
+  the cognitive sampler featurises new items lazily at the next draw, so ``extend+feat``
+  adds that deferred work;
+* the sampler's own state in bytes per stored item;
+* the options against the exact top-K: stochastic retrieval (softmax(rank/τ)) and a bounded
+  candidate pool, with their overlap with the exact top-K and mean rank.
+
+Targets (issue 2): cognitive/roofline <= 2 at N = 1e6; cognitive/prioritized <= 3 at N = 1e4;
+extend ratio <= 2; state <= 16 bytes per item. Figures are ratios measured in the same run,
+since this machine is noisy.
+
+    python benchmarks/bench_sampler.py            # all sizes
+    python benchmarks/bench_sampler.py --sizes 10000 --repeats 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import PrioritizedSampler, RandomSampler
+
+from cogrun.replay import CognitiveSampler
+
+parser = argparse.ArgumentParser(description="CognitiveSampler benchmark")
+parser.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000, 1_000_000])
+parser.add_argument("--batch", type=int, default=256)
+parser.add_argument("--repeats", type=int, default=15)
+parser.add_argument("--seed", type=int, default=0)
+
+
+def make_data(n: int, seed: int) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(n, 36, generator=g)
+    return TensorDict(
+        {
+            "observation": obs,
+            "action": torch.rand(n, 3, generator=g) * 2 - 1,
+            "next": {
+                "observation": obs + 0.1 * torch.randn(n, 36, generator=g),
+                "reward": torch.randn(n, 1, generator=g),
+            },
+        },
+        [n],
+    )
+
+
+def median_ms(fn: Callable[[], object], repeats: int, setup: Callable[[], object] | None = None):
+    times = []
+    for _ in range(repeats):
+        if setup is not None:
+            setup()
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
+def fill(rb: TensorDictReplayBuffer, data: TensorDict, chunk: int = 1000) -> float:
+    start = time.perf_counter()
+    for s in range(0, data.shape[0], chunk):
+        rb.extend(data[s:s + chunk])
+    return time.perf_counter() - start
+
+
+def cognitive_rb(n: int, **kwargs) -> tuple[TensorDictReplayBuffer, CognitiveSampler]:
+    sampler = CognitiveSampler(num_families=10, family_criterion=1.0, decay=0.5, **kwargs)
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(n + 1000), sampler=sampler), sampler
+
+
+def overlap_and_rank(batch, exact) -> tuple[float, float]:
+    got, want = set(batch["index"].tolist()), set(exact["index"].tolist())
+    return len(got & want) / len(want), float(batch["rank"].mean())
+
+
+def bench(n: int, args) -> dict[str, float]:
+    k, reps = args.batch, args.repeats
+    data = make_data(n, args.seed)
+    stream = make_data(reps * 4 + 8, args.seed + 1)  # the new transitions of cold draws
+    cursor = iter(range(stream.shape[0]))
+    out: dict[str, float] = {"N": n}
+
+    rb_rand = TensorDictReplayBuffer(storage=LazyTensorStorage(n + 1000), sampler=RandomSampler())
+    out["extend_random_s"] = fill(rb_rand, data)
+    rb_cog, sampler = cognitive_rb(n)
+    out["extend_cog_s"] = fill(rb_cog, data)
+    start = time.perf_counter()
+    rb_cog.sample(k)  # featurises every item written so far
+    out["extend_feat_cog_s"] = out["extend_cog_s"] + time.perf_counter() - start
+    out["state_bytes_per_item"] = sampler.state_bytes() / rb_cog.storage.max_size
+
+    # roofline: read the stored features once (the same storage tensors the sampler reads)
+    view = rb_cog.storage.get(slice(0, len(rb_cog)))
+    parts = [view.get(key).as_subclass(torch.Tensor)
+             for key in ("observation", "action", ("next", "observation"), ("next", "reward"))]
+    out["roofline_ms"] = median_ms(lambda: [p.sum() for p in parts], reps)
+
+    def write_one():
+        i = next(cursor)
+        rb_cog.extend(stream[i:i + 1])
+
+    out["cog_cold_ms"] = median_ms(lambda: rb_cog.sample(k), reps, setup=write_one)
+    out["cog_candidates"] = float(sampler.last_candidates)
+    out["cog_warm_ms"] = median_ms(lambda: rb_cog.sample(k), reps)
+    out["random_ms"] = median_ms(lambda: rb_rand.sample(k), reps)
+    rb_prio = TensorDictReplayBuffer(storage=LazyTensorStorage(n + 1000),
+                                     sampler=PrioritizedSampler(n + 1000, alpha=0.6, beta=0.4))
+    fill(rb_prio, data)
+    out["prioritized_ms"] = median_ms(lambda: rb_prio.sample(k), reps)
+
+    # options against the exact top-K, on the same buffer contents and query
+    exact = rb_cog.sample(k)
+    for tau in (0.01, 0.1):
+        rb_t, _ = cognitive_rb(n, temperature=tau)
+        fill(rb_t, rb_cog.storage.get(slice(0, len(rb_cog))))
+        rb_t.sample(k)
+        out[f"tau{tau}_ms"] = median_ms(lambda rb_t=rb_t: rb_t.sample(k), reps)
+        out[f"tau{tau}_overlap"], out[f"tau{tau}_rank"] = overlap_and_rank(rb_t.sample(k), exact)
+    for pool in (16_384, 131_072):
+        if pool >= n:
+            continue
+        rb_p, _ = cognitive_rb(n, candidate_pool=pool)
+        fill(rb_p, rb_cog.storage.get(slice(0, len(rb_cog))))
+        rb_p.sample(k)
+        out[f"pool{pool}_ms"] = median_ms(lambda rb_p=rb_p: rb_p.sample(k), reps)
+        out[f"pool{pool}_overlap"], out[f"pool{pool}_rank"] = overlap_and_rank(
+            rb_p.sample(k), exact)
+    out["exact_rank"] = float(exact["rank"].mean())
+    return out
+
+
+def main(argv: list[str] | None = None) -> list[dict[str, float]]:
+    args = parser.parse_args(argv)
+    torch.manual_seed(args.seed)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch}, "
+          f"median of {args.repeats}")
+    rows = [bench(n, args) for n in args.sizes]
+    print(f"\n{'N':>9} {'roofline':>9} {'cog cold':>9} {'cog warm':>9} {'random':>8} "
+          f"{'prio':>8} {'cold/roof':>9} {'cold/prio':>9} {'ext':>6} {'ext+feat':>8} "
+          f"{'B/item':>6} {'cand':>6}")
+    for r in rows:
+        print(f"{int(r['N']):>9} {r['roofline_ms']:>7.2f}ms {r['cog_cold_ms']:>7.2f}ms "
+              f"{r['cog_warm_ms']:>7.2f}ms {r['random_ms']:>6.2f}ms {r['prioritized_ms']:>6.2f}ms "
+              f"{r['cog_cold_ms'] / r['roofline_ms']:>9.2f} "
+              f"{r['cog_cold_ms'] / r['prioritized_ms']:>9.2f} "
+              f"{r['extend_cog_s'] / r['extend_random_s']:>6.2f} "
+              f"{r['extend_feat_cog_s'] / r['extend_random_s']:>8.2f} "
+              f"{r['state_bytes_per_item']:>6.1f} {int(r['cog_candidates']):>6}")
+    print("\noptions vs the exact top-K (overlap = share of the exact top-K retrieved; "
+          "mean rank of the batch, exact in brackets)")
+    for r in rows:
+        for name in ("tau0.01", "tau0.1", "pool16384", "pool131072"):
+            if f"{name}_ms" in r:
+                print(f"  N={int(r['N']):>8} {name:>11}: {r[f'{name}_ms']:7.2f} ms "
+                      f"({r[f'{name}_ms'] / r['cog_warm_ms']:.2f}x exact warm), overlap "
+                      f"{r[f'{name}_overlap']:.2f}, mean rank {r[f'{name}_rank']:.4f} "
+                      f"[{r['exact_rank']:.4f}]")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

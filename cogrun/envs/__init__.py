@@ -1,0 +1,1 @@
+"""CogRun envs (filled in by later issues)."""

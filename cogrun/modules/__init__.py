@@ -1,0 +1,1 @@
+"""CogRun modules (filled in by later issues)."""

@@ -1,0 +1,387 @@
+"""``DualReplayBuffer``: the dedicated learning and rational buffers of eq. (bsma)."""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
+from torchrl.data.replay_buffers.storages import Storage
+
+__all__ = ["DualReplayBuffer", "EnergySplit"]
+
+LEARNING, RATIONAL = 0, 1
+_META_FILE = "dual_replay_buffer.pt"
+
+SplitRule = Callable[[int, TensorDictBase | None], int]
+
+
+class EnergySplit:
+    """Real-DRL's energy-proportional teacher share of a batch of ``L`` items.
+
+    ``n_R = clip(⌊L · (ρ₁ · sᵀPs + ρ₂)⌋, 1, L − 1)``, with ``s`` read from the newest transition
+    written (``state_key``, the robot's current operating point) and ``P`` a positive
+    semi-definite matrix (the learning-space or safety envelope). Use it as
+    ``DualReplayBuffer(split=EnergySplit(P))``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> rule = EnergySplit(torch.eye(2), rho1=10.0, rho2=0.1)
+        >>> rule(256, TensorDict({"state": torch.tensor([0.1, 0.0])}, []))
+        51
+    """
+
+    def __init__(
+        self,
+        P: torch.Tensor,
+        rho1: float = 10.0,
+        rho2: float = 0.1,
+        state_key: NestedKey = "state",
+    ) -> None:
+        P = torch.as_tensor(P, dtype=torch.float64)
+        if P.ndim != 2 or P.shape[0] != P.shape[1]:
+            raise ValueError(f"P must be a square matrix, got shape {list(P.shape)}")
+        if not bool(torch.isfinite(P).all()):
+            raise ValueError("P has non-finite entries")
+        self.P = P
+        self.rho1 = float(rho1)
+        self.rho2 = float(rho2)
+        self.state_key = state_key
+
+    def energy(self, state: torch.Tensor) -> float:
+        """``sᵀPs`` of one state."""
+        s = torch.as_tensor(state, dtype=torch.float64).reshape(-1)
+        if s.numel() != self.P.shape[0]:
+            raise ValueError(
+                f"state {self.state_key!r} has {s.numel()} entries, P is {self.P.shape[0]}x"
+                f"{self.P.shape[0]}"
+            )
+        return float(s @ self.P @ s)
+
+    def __call__(self, batch_size: int, latest: TensorDictBase | None) -> int:
+        if batch_size < 2:
+            return 0 if batch_size < 1 else int(latest is not None)
+        if latest is None:
+            return 1
+        state = latest.get(self.state_key, None)
+        if state is None:
+            raise KeyError(f"EnergySplit needs {self.state_key!r} in the newest transition")
+        share = math.floor(batch_size * (self.rho1 * self.energy(state) + self.rho2))
+        return max(1, min(batch_size - 1, share))
+
+
+class DualReplayBuffer:
+    """Two dedicated TorchRL replay buffers, B_L and B_R, feeding one batch (eq. bsma).
+
+    Transitions are routed per item by the boolean ``routing_key`` that ``SafetyCoordinator``
+    writes (``("next", "rational")``: ``True`` → the rational buffer B_R, else the learning
+    buffer B_L). A batch is ``K_L`` items from B_L followed by ``K_R`` items from B_R;
+    ``batch["source"]`` is 0 (learning) or 1 (rational) and ``batch["index"]`` the index in that
+    buffer's own storage.
+
+    Args:
+        capacity: capacity of *each* buffer (the paper's buffer size).
+        k_learning: ``K_L``, the learning sub-batch size.
+        k_rational: ``K_R``, the rational sub-batch size.
+
+    Keyword Args:
+        sampler: a zero-argument factory returning a fresh TorchRL ``Sampler`` for each buffer
+            (``lambda: CognitiveSampler(...)``, ``RandomSampler``, ``lambda:
+            PrioritizedSampler(capacity, 0.6, 0.4)``, ...). Defaults to ``RandomSampler``.
+        storage: ``"memory"`` (``LazyTensorStorage``, default), ``"memmap"``
+            (``LazyMemmapStorage`` under ``scratch_dir``), or a factory ``capacity -> Storage``.
+        scratch_dir: folder of the memory-mapped storages (``learning/`` and ``rational/``).
+        rational_capacity: capacity of B_R, if it differs from ``capacity``.
+        routing_key: the boolean key that routes a transition. Defaults to
+            ``("next", "rational")``.
+        split: a rule ``(batch_size, newest_transition) -> K_R`` replacing the fixed split,
+            e.g. :class:`EnergySplit` (Real-DRL). The newest transition is ``None`` before the
+            first write.
+        device: device of the in-memory storages.
+
+    Batch composition. ``sample()`` draws ``K_L + K_R`` items; ``sample(n)`` with another ``n``
+    keeps the ratio ``K_R / (K_L + K_R)`` (or asks ``split``). When one buffer holds fewer
+    items than its share, the batch takes the rest from the other buffer; when both together
+    hold fewer than ``n``, the batch is everything there is. So a batch never draws more items
+    from a buffer than that buffer holds.
+
+    Query. Both buffers are ranked against the same real-time instance ``I_t`` (eq. insdef): the
+    newest transition written to either buffer, unless :meth:`set_query` gave another. Samplers
+    with a ``set_query`` method (``CognitiveSampler``) get it before each draw.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from cogrun.replay import CognitiveSampler, DualReplayBuffer
+        >>> rb = DualReplayBuffer(capacity=1000, k_learning=6, k_rational=2,
+        ...     sampler=lambda: CognitiveSampler(num_families=10, family_criterion=1.0, decay=0.5))
+        >>> n = 50
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(n, 4), "action": torch.randn(n, 1),
+        ...     "next": {"observation": torch.randn(n, 4), "reward": torch.randn(n, 1),
+        ...              "rational": torch.arange(n).reshape(n, 1) % 5 == 0},
+        ... }, [n])
+        >>> _ = rb.extend(data)
+        >>> len(rb.learning), len(rb.rational)
+        (40, 10)
+        >>> batch = rb.sample()
+        >>> batch["source"].tolist()
+        [0, 0, 0, 0, 0, 0, 1, 1]
+    """
+
+    def __init__(
+        self,
+        capacity: int = 1_000_000,
+        k_learning: int = 192,
+        k_rational: int = 64,
+        *,
+        sampler: Callable[[], Sampler] | None = None,
+        storage: str | Callable[[int], Storage] = "memory",
+        scratch_dir: str | Path | None = None,
+        rational_capacity: int | None = None,
+        routing_key: NestedKey = ("next", "rational"),
+        split: SplitRule | None = None,
+        device: torch.device | str | None = None,
+    ) -> None:
+        if rational_capacity is None:
+            rational_capacity = capacity
+        for name, value, low in (("capacity", capacity, 1), ("k_learning", k_learning, 0),
+                                 ("k_rational", k_rational, 0),
+                                 ("rational_capacity", rational_capacity, 1)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        if k_learning + k_rational < 1:
+            raise ValueError("k_learning + k_rational must be >= 1")
+        if sampler is not None and not callable(sampler):
+            raise TypeError(
+                "sampler must be a factory (e.g. `lambda: CognitiveSampler(...)`): each buffer "
+                f"needs its own sampler instance, got {type(sampler).__name__}"
+            )
+        if split is not None and not callable(split):
+            raise TypeError(f"split must be callable (batch_size, newest) -> K_R, got {split!r}")
+        self.k_learning = k_learning
+        self.k_rational = k_rational
+        self.routing_key = routing_key
+        self.split = split
+        make_sampler = sampler if sampler is not None else RandomSampler
+        make_storage = _storage_factory(storage, scratch_dir, device)
+        buffers = []
+        for name, cap in (("learning", capacity), ("rational", rational_capacity)):
+            smp = make_sampler()
+            if not isinstance(smp, Sampler):
+                raise TypeError(f"the sampler factory returned {type(smp).__name__}, not a Sampler")
+            buffers.append(TensorDictReplayBuffer(storage=make_storage(name, cap), sampler=smp))
+        if buffers[0].sampler is buffers[1].sampler:
+            raise ValueError("the sampler factory returned the same instance twice")
+        self.learning, self.rational = buffers
+        self._latest: TensorDictBase | None = None
+        self._query: TensorDictBase | None = None
+        self._lock = threading.RLock()
+
+    # ------------------------------------------------------------------ writing
+    def extend(self, data: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Routes each transition of ``data`` to B_L or B_R; returns both index tensors.
+
+        Nothing is written when ``data`` fails validation (missing or non-boolean routing key,
+        or — with cognitive samplers — missing instance keys and non-finite values, named by
+        batch index), so no experience is half-stored.
+        """
+        if not isinstance(data, TensorDictBase):
+            raise TypeError(f"DualReplayBuffer.extend expects a TensorDict, got {type(data)}")
+        data = data.reshape(-1)
+        n = data.shape[0]
+        flag = data.get(self.routing_key, None)
+        if flag is None:
+            raise KeyError(
+                f"routing key {self.routing_key!r} is missing: DualReplayBuffer routes each "
+                f"transition by it (SafetyCoordinator writes it); pass routing_key= to change it"
+            )
+        if flag.dtype != torch.bool:
+            raise TypeError(f"routing key {self.routing_key!r} must be bool, got {flag.dtype}")
+        if flag.numel() != n:
+            raise ValueError(
+                f"routing key {self.routing_key!r} must hold one flag per transition, got shape "
+                f"{list(flag.shape)} for {n} transitions"
+            )
+        flag = flag.reshape(n)
+        with self._lock:
+            for rb in (self.learning, self.rational):
+                check = getattr(rb.sampler, "check_instances", None)
+                if check is not None and n:
+                    check(data)
+            if n == 0:
+                empty = torch.empty(0, dtype=torch.long)
+                return empty, empty
+            written = [torch.empty(0, dtype=torch.long)] * 2
+            for i, (rb, part) in enumerate(((self.learning, data[~flag]),
+                                            (self.rational, data[flag]))):
+                if part.shape[0]:
+                    written[i] = rb.extend(part)
+            self._latest = data[-1].clone()
+        return written[0], written[1]
+
+    # ------------------------------------------------------------------ sampling
+    def set_query(self, instance: TensorDictBase | None) -> None:
+        """Ranks both buffers against ``instance``; ``None`` returns to the newest transition."""
+        with self._lock:
+            self._query = None if instance is None else instance.clone()
+
+    @property
+    def latest(self) -> TensorDictBase | None:
+        """The newest transition written to either buffer (the default query ``I_t``)."""
+        return self._latest
+
+    def split_sizes(self, batch_size: int | None = None) -> tuple[int, int]:
+        """``(K_L, K_R)`` for a batch of ``batch_size`` before filling from the other buffer."""
+        default = self.k_learning + self.k_rational
+        size = default if batch_size is None else int(batch_size)
+        if size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if self.split is not None:
+            k_r = self.split(size, self._latest)
+            if isinstance(k_r, bool) or not isinstance(k_r, int) or not 0 <= k_r <= size:
+                raise ValueError(f"split rule returned {k_r!r}, expected an int in [0, {size}]")
+        elif size == default:
+            k_r = self.k_rational
+        else:
+            k_r = round(size * self.k_rational / default)
+        return size - k_r, k_r
+
+    def sample(self, batch_size: int | None = None) -> TensorDictBase:
+        """``K_L`` items of B_L then ``K_R`` of B_R, with ``"source"`` (see the class notes)."""
+        with self._lock:
+            n_l, n_r = len(self.learning), len(self.rational)
+            if n_l + n_r == 0:
+                raise RuntimeError("cannot sample from an empty DualReplayBuffer")
+            k_l, k_r = self.split_sizes(batch_size)
+            size = k_l + k_r
+            take_r = min(k_r, n_r)
+            take_l = min(size - take_r, n_l)
+            take_r = min(size - take_l, n_r)
+            query = self._query if self._query is not None else self._latest
+            parts = []
+            for rb, take, source in ((self.learning, take_l, LEARNING),
+                                     (self.rational, take_r, RATIONAL)):
+                if take == 0:
+                    continue
+                set_query = getattr(rb.sampler, "set_query", None)
+                if set_query is not None:
+                    set_query(query)
+                part = rb.sample(take)
+                part.set("source", torch.full((part.shape[0],), source, dtype=torch.long,
+                                              device=part.device))
+                parts.append(part)
+            if len(parts) == 1:
+                return parts[0]
+            keys = [set(p.keys(include_nested=True, leaves_only=True)) for p in parts]
+            if keys[0] != keys[1]:
+                raise ValueError(
+                    "the two buffers' batches have different keys (different sampler kinds?): "
+                    f"only in learning {sorted(map(str, keys[0] - keys[1]))}, only in rational "
+                    f"{sorted(map(str, keys[1] - keys[0]))}"
+                )
+            return torch.cat(parts, 0)
+
+    def update_tensordict_priority(self, batch: TensorDictBase) -> None:
+        """Routes the priorities of a sampled ``batch`` back to the buffer each item came from."""
+        source = batch.get("source", None)
+        if source is None:
+            raise KeyError("the batch has no 'source' key: was it sampled from this buffer?")
+        with self._lock:
+            for rb, s in ((self.learning, LEARNING), (self.rational, RATIONAL)):
+                mask = source == s
+                if bool(mask.any()):
+                    rb.update_tensordict_priority(batch[mask])
+
+    # ------------------------------------------------------------------ persistence
+    def __len__(self) -> int:
+        return len(self.learning) + len(self.rational)
+
+    def state_dict(self) -> dict[str, Any]:
+        with self._lock:
+            return {
+                "learning": self.learning.state_dict(),
+                "rational": self.rational.state_dict(),
+                **self._meta(),
+            }
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        with self._lock:
+            self._check_meta(state_dict)
+            self.learning.load_state_dict(state_dict["learning"])
+            self.rational.load_state_dict(state_dict["rational"])
+            self._set_meta(state_dict)
+
+    def dumps(self, path: str | Path) -> None:
+        """Saves both buffers (storage, sampler and writer state) under ``path``."""
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        with self._lock:
+            self.learning.dumps(path / "learning")
+            self.rational.dumps(path / "rational")
+            torch.save(self._meta(), path / _META_FILE)
+
+    def loads(self, path: str | Path) -> None:
+        """Restores what :meth:`dumps` saved; the next batch is the one the saved buffer drew."""
+        path = Path(path)
+        meta_file = path / _META_FILE
+        if not meta_file.exists():
+            raise FileNotFoundError(f"no DualReplayBuffer saved at {path} ({meta_file} missing)")
+        meta = torch.load(meta_file, weights_only=False)
+        with self._lock:
+            self._check_meta(meta)
+            self.learning.loads(path / "learning")
+            self.rational.loads(path / "rational")
+            self._set_meta(meta)
+
+    def _meta(self) -> dict[str, Any]:
+        return {
+            "config": {"k_learning": self.k_learning, "k_rational": self.k_rational,
+                       "routing_key": self.routing_key,
+                       "samplers": [type(self.learning.sampler).__name__,
+                                    type(self.rational.sampler).__name__]},
+            "latest": None if self._latest is None else self._latest.cpu(),
+            "query": None if self._query is None else self._query.cpu(),
+        }
+
+    def _check_meta(self, meta: dict[str, Any]) -> None:
+        saved = meta.get("config", {}).get("samplers")
+        mine = self._meta()["config"]["samplers"]
+        if saved != mine:
+            raise ValueError(f"saved buffers use samplers {saved}, this buffer uses {mine}")
+
+    def _set_meta(self, meta: dict[str, Any]) -> None:
+        self._latest = meta["latest"]
+        self._query = meta["query"]
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(learning={len(self.learning)}, rational={len(self.rational)},"
+            f" k_learning={self.k_learning}, k_rational={self.k_rational},"
+            f" sampler={type(self.learning.sampler).__name__})"
+        )
+
+
+def _storage_factory(
+    storage: str | Callable[[int], Storage],
+    scratch_dir: str | Path | None,
+    device: torch.device | str | None,
+) -> Callable[[str, int], Storage]:
+    if callable(storage):
+        return lambda name, cap: storage(cap)
+    if storage == "memory":
+        return lambda name, cap: LazyTensorStorage(cap, device=device or "cpu")
+    if storage == "memmap":
+        def make(name: str, cap: int) -> Storage:
+            folder = None if scratch_dir is None else str(Path(scratch_dir) / name)
+            return LazyMemmapStorage(cap, scratch_dir=folder)
+        return make
+    raise ValueError(f"storage must be 'memory', 'memmap' or a factory, got {storage!r}")

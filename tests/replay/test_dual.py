@@ -1,0 +1,227 @@
+"""DualReplayBuffer: routing, batch composition, every sampler kind, persistence, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torchrl.data.replay_buffers.samplers import PrioritizedSampler, RandomSampler
+
+from cogrun.replay import CognitiveSampler, DualReplayBuffer, EnergySplit
+from tests.replay import reference as ref
+from tests.replay.helpers import flat_instance, transitions
+
+
+def cognitive():
+    return CognitiveSampler(num_families=10, family_criterion=1.0, decay=0.5)
+
+
+def routed(n, every=4, seed=0, **kw):
+    flags = torch.arange(n) % every == 0
+    return transitions(n, seed=seed, rational=flags, **kw), flags
+
+
+def test_routing_by_the_rational_flag():
+    rb = DualReplayBuffer(capacity=100, k_learning=6, k_rational=2)
+    data, flags = routed(40)
+    idx_l, idx_r = rb.extend(data)
+    assert (len(rb.learning), len(rb.rational)) == (30, 10)
+    assert idx_l.numel() == 30 and idx_r.numel() == 10
+    assert torch.equal(rb.rational.storage.get(slice(0, 10))["observation"],
+                       data["observation"][flags])
+    assert torch.equal(rb.learning.storage.get(slice(0, 30))["observation"],
+                       data["observation"][~flags])
+    assert len(rb) == 40
+
+
+def test_custom_routing_key():
+    rb = DualReplayBuffer(capacity=50, k_learning=2, k_rational=2, routing_key="teacher")
+    data = transitions(10, seed=1)
+    data["teacher"] = torch.arange(10) < 3
+    rb.extend(data)
+    assert (len(rb.learning), len(rb.rational)) == (7, 3)
+
+
+@pytest.mark.parametrize("factory", [RandomSampler, cognitive,
+                                     lambda: PrioritizedSampler(200, alpha=0.7, beta=0.5)],
+                         ids=["random", "cognitive", "prioritized"])
+def test_batch_is_k_learning_then_k_rational_with_source(factory):
+    rb = DualReplayBuffer(capacity=200, k_learning=12, k_rational=4, sampler=factory)
+    data, _ = routed(120, seed=2)
+    rb.extend(data)
+    batch = rb.sample()
+    assert batch["source"].tolist() == [0] * 12 + [1] * 4
+    # every item is the stored item at its index in its own buffer
+    for s, buf in ((0, rb.learning), (1, rb.rational)):
+        part = batch[batch["source"] == s]
+        stored = buf.storage.get(part["index"])
+        assert torch.equal(stored["observation"], part["observation"])
+        assert bool(stored["next", "rational"].all()) == bool(s)
+    # another batch size keeps the ratio K_R / (K_L + K_R)
+    assert batch.shape == (16,)
+    assert rb.sample(8)["source"].tolist() == [0] * 6 + [1] * 2
+
+
+def test_short_buffer_is_filled_from_the_other():
+    rb = DualReplayBuffer(capacity=100, k_learning=10, k_rational=6, sampler=cognitive)
+    data, _ = routed(40, every=20, seed=3)  # 2 rational transitions
+    rb.extend(data)
+    batch = rb.sample()
+    assert batch["source"].tolist() == [0] * 14 + [1] * 2
+    # only rational data: the learning share comes from B_R
+    rb2 = DualReplayBuffer(capacity=100, k_learning=10, k_rational=6, sampler=cognitive)
+    data, _ = routed(30, every=1, seed=4)
+    rb2.extend(data)
+    assert rb2.sample()["source"].tolist() == [1] * 16
+    # both short: everything there is
+    rb3 = DualReplayBuffer(capacity=100, k_learning=10, k_rational=6, sampler=cognitive)
+    data, _ = routed(9, every=3, seed=5)
+    rb3.extend(data)
+    assert rb3.sample().shape == (9,)
+
+
+def test_both_buffers_rank_against_the_newest_transition_of_either():
+    rb = DualReplayBuffer(capacity=300, k_learning=5, k_rational=5, sampler=cognitive)
+    data, _ = routed(100, every=3, seed=6)
+    data["next", "rational"][-1] = True  # the newest transition goes to B_R
+    rb.extend(data)
+    query = flat_instance(data[-1])
+    batch = rb.sample()
+    learn = batch[batch["source"] == 0]
+    stored = rb.learning.storage.get(slice(0, len(rb.learning)))
+    sims = [ref.similarity(flat_instance(stored[i]), query) for i in range(len(rb.learning))]
+    for i, s in zip(learn["index"].tolist(), learn["similarity"].tolist(), strict=True):
+        assert s == pytest.approx(sims[i], abs=1e-5)
+    # the newest transition itself is the top rational item, with similarity 1
+    rat = batch[batch["source"] == 1]
+    assert rat["similarity"].max().item() == pytest.approx(1.0)
+    # an explicit query overrides it for both buffers
+    other = transitions(1, seed=7)[0]
+    rb.set_query(other)
+    learn = rb.sample()
+    q2 = flat_instance(other)
+    part = learn[learn["source"] == 0]
+    for i, s in zip(part["index"].tolist(), part["similarity"].tolist(), strict=True):
+        assert s == pytest.approx(ref.similarity(flat_instance(stored[i]), q2), abs=1e-5)
+
+
+def test_prioritized_updates_go_back_to_the_right_buffer():
+    torch.manual_seed(0)
+    rb = DualReplayBuffer(capacity=64, k_learning=48, k_rational=16,
+                          sampler=lambda: PrioritizedSampler(64, alpha=1.0, beta=0.5))
+    data, _ = routed(64, every=2, seed=8)
+    rb.extend(data)
+    batch = rb.sample()
+    # give one learning item and one rational item all the priority
+    target = {0: int(batch["index"][0]), 1: int(batch["index"][-1])}
+    td_error = torch.full((batch.shape[0],), 1e-6)
+    for s, i in target.items():  # a batch drawn with replacement may repeat the target
+        td_error[(batch["source"] == s) & (batch["index"] == i)] = 1e3
+    batch["td_error"] = td_error
+    rb.update_tensordict_priority(batch)
+    after = rb.sample()
+    for s in (0, 1):
+        picked = after[after["source"] == s]["index"]
+        frac = float((picked == target[s]).float().mean())
+        assert frac > 0.9, (s, frac)
+
+
+def test_energy_split_is_real_drl_teacher_share():
+    P = torch.diag(torch.tensor([1.0, 2.0]))
+    rule = EnergySplit(P, rho1=10.0, rho2=0.1)
+    rb = DualReplayBuffer(capacity=100, k_learning=60, k_rational=4, split=rule)
+    data, _ = routed(160, every=4, seed=9)  # 120 learning, 40 rational: neither runs short
+    data["state"] = torch.zeros(160, 2)
+    data["state"][-1] = torch.tensor([0.1, 0.05])
+    rb.extend(data)
+    s = torch.tensor([0.1, 0.05], dtype=torch.float64)
+    expected = max(1, min(63, math.floor(64 * (10 * float(s @ P.double() @ s) + 0.1))))
+    assert rb.split_sizes() == (64 - expected, expected)
+    assert int(rb.sample()["source"].sum()) == expected
+    # a high-energy state clips at L - 1, a zero state at floor(L * rho2)
+    assert rule(64, data[-1].clone().set("state", torch.tensor([5.0, 5.0]))) == 63
+    assert rule(64, data[-1].clone().set("state", torch.zeros(2))) == 6
+
+
+def test_memmap_dumps_loads_next_batch_identical(tmp_path):
+    rb = DualReplayBuffer(capacity=64, k_learning=12, k_rational=4, sampler=cognitive,
+                          storage="memmap", scratch_dir=tmp_path / "scratch")
+    for i in range(4):
+        rb.extend(routed(30, seed=10 + i)[0])  # wraps both rings
+    rb.sample()
+    rb.dumps(tmp_path / "saved")
+    fresh = DualReplayBuffer(capacity=64, k_learning=12, k_rational=4, sampler=cognitive,
+                             storage="memmap", scratch_dir=tmp_path / "scratch2")
+    fresh.loads(tmp_path / "saved")
+    assert (len(fresh.learning), len(fresh.rational)) == (len(rb.learning), len(rb.rational))
+    a, b = rb.sample(), fresh.sample()
+    for key in ("index", "source", "rank", "observation"):
+        assert torch.equal(a[key], b[key]), key
+    # and the lives go on identically
+    more = routed(7, seed=20)[0]
+    rb.extend(more)
+    fresh.extend(more.clone())
+    assert torch.equal(rb.sample()["index"], fresh.sample()["index"])
+
+
+def test_state_dict_round_trip_keeps_every_item():
+    rb = DualReplayBuffer(capacity=50, k_learning=3, k_rational=3, sampler=cognitive)
+    rb.extend(routed(40, seed=21)[0])
+    fresh = DualReplayBuffer(capacity=50, k_learning=3, k_rational=3, sampler=cognitive)
+    fresh.load_state_dict(rb.state_dict())
+    for a, b in ((rb.learning, fresh.learning), (rb.rational, fresh.rational)):
+        assert torch.equal(a.storage.get(slice(0, len(a)))["observation"],
+                           b.storage.get(slice(0, len(b)))["observation"])
+    assert torch.equal(rb.sample()["index"], fresh.sample()["index"])
+
+
+def test_loading_into_other_sampler_kinds_is_refused(tmp_path):
+    rb = DualReplayBuffer(capacity=20, k_learning=2, k_rational=2, sampler=cognitive)
+    rb.extend(routed(10, seed=22)[0])
+    rb.dumps(tmp_path / "a")
+    other = DualReplayBuffer(capacity=20, k_learning=2, k_rational=2)
+    with pytest.raises(ValueError, match="samplers"):
+        other.loads(tmp_path / "a")
+    with pytest.raises(FileNotFoundError, match="no DualReplayBuffer"):
+        other.loads(tmp_path / "nothing")
+
+
+# --------------------------------------------------------------------------- bad input
+def test_missing_or_non_boolean_routing_key():
+    rb = DualReplayBuffer(capacity=20, k_learning=2, k_rational=2)
+    with pytest.raises(KeyError, match="routing key"):
+        rb.extend(transitions(4, seed=23))
+    data = transitions(4, seed=23)
+    data["next", "rational"] = torch.zeros(4, 1)
+    with pytest.raises(TypeError, match="must be bool"):
+        rb.extend(data)
+    assert len(rb) == 0
+
+
+def test_non_finite_data_is_rejected_before_anything_is_written():
+    rb = DualReplayBuffer(capacity=20, k_learning=2, k_rational=2, sampler=cognitive)
+    rb.extend(routed(6, seed=24)[0])
+    data, _ = routed(6, seed=25)
+    data["next", "reward"][4] = float("nan")
+    with pytest.raises(ValueError, match=r"reward'\) at index \[4\]"):
+        rb.extend(data)
+    assert len(rb) == 6  # the earlier experience is intact, the bad batch was not half-written
+
+
+def test_empty_and_bad_configuration():
+    rb = DualReplayBuffer(capacity=20, k_learning=2, k_rational=2)
+    with pytest.raises(RuntimeError, match="empty"):
+        rb.sample()
+    with pytest.raises(TypeError, match="factory"):
+        DualReplayBuffer(capacity=20, sampler=cognitive())
+    with pytest.raises(ValueError, match="k_learning"):
+        DualReplayBuffer(capacity=20, k_learning=-1)
+    with pytest.raises(ValueError, match="capacity"):
+        DualReplayBuffer(capacity=0)
+    with pytest.raises(ValueError, match="storage"):
+        DualReplayBuffer(capacity=10, storage="disk")
+    bad = DualReplayBuffer(capacity=20, k_learning=2, k_rational=2, split=lambda n, t: n + 1)
+    bad.extend(routed(5, seed=26)[0])
+    with pytest.raises(ValueError, match="split rule"):
+        bad.sample()

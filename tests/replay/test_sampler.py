@@ -1,0 +1,291 @@
+"""CognitiveSampler inside a stock TorchRL TensorDictReplayBuffer, against the plain reference."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+
+from cogrun.replay import CognitiveSampler
+from tests.replay.helpers import flat_instance, reference_ranks, ring_write_steps, transitions
+
+F, C, DECAY = 10, 1.0, 0.5
+
+
+def make_rb(capacity=1000, storage=None, **kwargs):
+    sampler = CognitiveSampler(num_families=kwargs.pop("F", F),
+                               family_criterion=kwargs.pop("c", C),
+                               decay=kwargs.pop("decay", DECAY), **kwargs)
+    storage = storage if storage is not None else LazyTensorStorage(capacity)
+    return TensorDictReplayBuffer(storage=storage, sampler=sampler), sampler
+
+
+def assert_is_topk(batch, ranks, k, sims=None, acts=None, tol=2e-5):
+    idx = batch["index"].tolist()
+    assert len(idx) == k
+    assert len(set(idx)) == k, "top-K indices must be distinct"
+    got = batch["rank"].tolist()
+    assert all(a >= b for a, b in itertools.pairwise(got)), "ranks must be decreasing"
+    for i, r in zip(idx, got, strict=True):
+        assert r == pytest.approx(ranks[i], abs=tol)
+    if sims is not None:
+        assert batch["similarity"].tolist() == pytest.approx([sims[i] for i in idx], abs=tol)
+    if acts is not None:
+        assert batch["activation"].tolist() == pytest.approx([acts[i] for i in idx], abs=tol)
+    rest = [r for i, r in ranks.items() if i not in set(idx)]
+    if rest:
+        assert min(ranks[i] for i in idx) >= max(rest) - tol, "a better instance was left out"
+
+
+def check_against_reference(rb, total_writes, capacity, k, query=None, exclude=(), **cfg):
+    stored = rb.storage.get(slice(0, len(rb)))
+    steps = ring_write_steps(total_writes, capacity)
+    now = total_writes - 1
+    if query is None:
+        newest = (total_writes - 1) % capacity
+        query = flat_instance(stored[newest])
+    ranks, sims, acts = reference_ranks(stored, steps, now, query, cfg.get("F", F),
+                                        cfg.get("c", C), cfg.get("decay", DECAY), exclude)
+    batch = rb.sample(k)
+    assert_is_topk(batch, ranks, min(k, len(ranks)), sims, acts)
+    return batch
+
+
+def test_topk_matches_reference_on_a_random_buffer():
+    rb, _ = make_rb(500)
+    rb.extend(transitions(300, seed=0))
+    batch = check_against_reference(rb, 300, 500, 64)
+    # the newest instance is identical to the query: similarity 1, rank first in its family
+    assert batch["similarity"].max().item() == pytest.approx(1.0)
+
+
+def test_ring_overwrite_keeps_write_steps_in_step_with_the_storage():
+    cap = 64
+    rb, _ = make_rb(cap)
+    total = 0
+    for i, n in enumerate([30, 50, 7, 100, 3]):  # wraps the ring several times
+        rb.extend(transitions(n, seed=10 + i, reward_scale=2.0))
+        total += n
+        check_against_reference(rb, total, cap, 16)
+    assert len(rb) == cap
+
+
+def test_overflow_family_and_ties():
+    # identical transitions tie on every term; large rewards push items into family F
+    base = transitions(40, seed=3, reward_scale=4.0)
+    data = torch.cat([base, base[:10].clone(), base[:10].clone()])
+    rb, sampler = make_rb(200)
+    rb.extend(data)
+    check_against_reference(rb, 60, 200, 25)
+    # some instances must sit in the overflow family for this test to mean anything
+    assert int((sampler._family[:60] == F).sum()) > 0
+
+
+def test_near_duplicates_far_from_the_origin_are_ranked_exactly():
+    """‖I‖ ≈ 1e3 while distances are ≈ 1e-2: the fp32 dot-product shortcut alone misorders
+    these; the certified refinement must return the exact top-K."""
+    rb, _ = make_rb(2000)
+    data = transitions(1500, seed=4, offset=1000.0, scale=0.01, obs_dim=8)
+    rb.extend(data)
+    stored = rb.storage.get(slice(0, 1500))
+    query = flat_instance(stored[1499])
+    ranks, sims, _ = reference_ranks(stored, ring_write_steps(1500, 2000), 1499, query, F, C,
+                                     DECAY)
+    batch = rb.sample(32)
+    assert_is_topk(batch, ranks, 32, sims, tol=1e-6)
+
+
+def test_set_query_ranks_against_another_instance():
+    rb, sampler = make_rb(300)
+    rb.extend(transitions(200, seed=5))
+    other = transitions(1, seed=99)[0]
+    sampler.set_query(other)
+    check_against_reference(rb, 200, 300, 10, query=flat_instance(other))
+    sampler.set_query(None)
+    check_against_reference(rb, 200, 300, 10)
+
+
+def test_more_than_stored_returns_everything_sorted():
+    rb, _ = make_rb(100)
+    rb.extend(transitions(12, seed=6))
+    batch = check_against_reference(rb, 12, 100, 50)
+    assert batch.shape == (12,)
+
+
+def test_memmap_storage(tmp_path):
+    rb, _ = make_rb(storage=LazyMemmapStorage(400, scratch_dir=str(tmp_path / "mm")))
+    rb.extend(transitions(250, seed=7))
+    check_against_reference(rb, 250, 400, 20)
+
+
+def test_sampler_state_is_sixteen_bytes_per_slot():
+    rb, sampler = make_rb(1000)
+    rb.extend(transitions(1000, seed=8))
+    rb.sample(4)
+    assert sampler.state_bytes() == 16 * 1000
+
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.integers(1, 80), k=st.integers(1, 100), cap=st.integers(5, 60),
+       seed=st.integers(0, 10_000))
+def test_topk_has_k_distinct_valid_indices(n, k, cap, seed):
+    rb, _ = make_rb(cap)
+    rb.extend(transitions(n, seed=seed))
+    batch = rb.sample(k)
+    idx = batch["index"].tolist()
+    assert len(idx) == min(k, len(rb))
+    assert len(set(idx)) == len(idx)
+    assert all(0 <= i < len(rb) for i in idx)
+
+
+# --------------------------------------------------------------------------- options
+def test_stochastic_retrieval_follows_softmax_of_rank():
+    tau = 0.05
+    rb, _sampler = make_rb(50, temperature=tau)
+    rb.extend(transitions(5, seed=9))
+    stored = rb.storage.get(slice(0, 5))
+    ranks, _, _ = reference_ranks(stored, ring_write_steps(5, 50), 4, flat_instance(stored[4]),
+                                  F, C, DECAY)
+    z = torch.tensor([ranks[i] for i in range(5)]) / tau
+    p = torch.softmax(z, 0)
+    torch.manual_seed(0)
+    draws = 4000
+    counts = torch.zeros(5)
+    for _ in range(draws):
+        counts[rb.sample(1)["index"].item()] += 1
+    freq = counts / draws
+    # 4000 draws: 4 standard errors of a binomial frequency are at most 0.032
+    assert torch.allclose(freq, p.float(), atol=0.032), (freq, p)
+
+
+def test_stochastic_batches_are_distinct_and_reproducible():
+    rb, _ = make_rb(500, temperature=1.0)
+    rb.extend(transitions(300, seed=10))
+    torch.manual_seed(1)
+    a = rb.sample(40)
+    torch.manual_seed(1)
+    b = rb.sample(40)
+    assert torch.equal(a["index"], b["index"])
+    assert len(set(a["index"].tolist())) == 40
+
+
+def test_candidate_pool_covering_the_buffer_is_exact_and_small_pool_is_a_subset():
+    rb, _ = make_rb(500, candidate_pool=10_000)
+    rb.extend(transitions(300, seed=11))
+    check_against_reference(rb, 300, 500, 30)
+    rb_small, _ = make_rb(500, candidate_pool=60)
+    rb_small.extend(transitions(300, seed=11))
+    stored = rb_small.storage.get(slice(0, 300))
+    ranks, _, _ = reference_ranks(stored, ring_write_steps(300, 500), 299,
+                                  flat_instance(stored[299]), F, C, DECAY)
+    batch = rb_small.sample(30)
+    assert batch.shape == (30,)
+    got = batch["rank"].tolist()
+    assert got == sorted(got, reverse=True)
+    for i, r in zip(batch["index"].tolist(), got, strict=True):
+        assert r == pytest.approx(ranks[i], abs=2e-5)
+
+
+# --------------------------------------------------------------------------- persistence
+def test_dumps_loads_gives_the_identical_next_batch(tmp_path):
+    rb, _ = make_rb(128)
+    rb.extend(transitions(200, seed=12))  # wrapped
+    rb.sample(8)
+    rb.extend(transitions(5, seed=13))  # pending, not yet featurised when saved
+    rb.dumps(tmp_path / "rb")
+    rb2, _ = make_rb(128)
+    rb2.loads(tmp_path / "rb")
+    a, b = rb.sample(32), rb2.sample(32)
+    assert torch.equal(a["index"], b["index"])
+    assert torch.equal(a["rank"], b["rank"])
+    # and both go on identically after more writes
+    rb.extend(transitions(9, seed=14))
+    rb2.extend(transitions(9, seed=14))
+    assert torch.equal(rb.sample(16)["index"], rb2.sample(16)["index"])
+
+
+def test_state_dict_round_trip():
+    rb, sampler = make_rb(100)
+    rb.extend(transitions(150, seed=15))
+    sampler.set_query(transitions(1, seed=16)[0])
+    state = rb.state_dict()
+    rb2, sampler2 = make_rb(100)
+    rb2.load_state_dict(state)
+    assert torch.equal(rb.sample(20)["index"], rb2.sample(20)["index"])
+    assert sampler2._query is not None
+
+
+def test_loading_state_of_another_configuration_is_refused():
+    rb, sampler = make_rb(100)
+    rb.extend(transitions(10, seed=17))
+    other = CognitiveSampler(num_families=5, family_criterion=1.0, decay=0.5)
+    with pytest.raises(ValueError, match="another configuration"):
+        other.load_state_dict(sampler.state_dict())
+
+
+# --------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"decay": 0.0}, "decay"),
+        ({"decay": -1.0}, "decay"),
+        ({"family_criterion": 0.0}, "family_criterion"),
+        ({"family_criterion": -2.0}, "family_criterion"),
+        ({"num_families": 0}, "num_families"),
+        ({"num_families": 2.5}, "num_families"),
+        ({"temperature": 0.0}, "temperature"),
+        ({"candidate_pool": 0}, "candidate_pool"),
+    ],
+)
+def test_bad_parameters_are_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        CognitiveSampler(**kwargs)
+
+
+def test_empty_buffer_is_a_clear_error():
+    rb, _ = make_rb(10)
+    with pytest.raises(RuntimeError, match="empty"):
+        rb.sample(4)
+
+
+def test_missing_instance_key_is_named():
+    rb, _ = make_rb(10)
+    data = transitions(5, seed=18)
+    del data["action"]
+    rb.extend(data)
+    with pytest.raises(KeyError, match=r"instance key .*action.* is missing"):
+        rb.sample(2)
+
+
+def test_non_finite_reward_is_reported_by_index_and_excluded():
+    rb, sampler = make_rb(50)
+    data = transitions(20, seed=19)
+    data["next", "reward"][7] = float("nan")
+    data["observation"][11, 0] = float("inf")
+    with pytest.raises(ValueError, match=r"index \[7\]"):
+        sampler.check_instances(data)
+    rb.extend(data)  # a stock TorchRL buffer writes it; the sampler reports it at sampling
+    with pytest.raises(ValueError, match=r"'observation' at index \[11\]"):
+        rb.sample(4)
+    # the bad slots are excluded, nothing else is lost
+    batch = rb.sample(100)
+    assert sorted(batch["index"].tolist()) == [i for i in range(20) if i not in (7, 11)]
+    assert all(math.isfinite(r) for r in batch["rank"].tolist())
+    # overwriting a bad slot with valid data brings it back
+    good = transitions(1, seed=20)
+    rb.storage[7] = good[0]  # a direct write, outside the writer
+    rb.mark_update(torch.tensor([7]))
+    assert 7 in rb.sample(100)["index"].tolist()
+
+
+def test_non_finite_query_is_refused():
+    _, sampler = make_rb(10)
+    q = transitions(1, seed=21)[0]
+    q["next", "reward"][0] = float("inf")
+    with pytest.raises(ValueError, match="query"):
+        sampler.set_query(q)
