@@ -72,8 +72,11 @@ def median_ms(fn: Callable[[], object], repeats: int, setup: Callable[[], object
 
 
 def fill(rb: TensorDictReplayBuffer, data: TensorDict, chunk: int = 1000) -> float:
+    """Writes ``data`` in chunks; returns the seconds spent after the first chunk (which
+    allocates the storage, the same for every sampler)."""
+    rb.extend(data[:chunk])
     start = time.perf_counter()
-    for s in range(0, data.shape[0], chunk):
+    for s in range(chunk, data.shape[0], chunk):
         rb.extend(data[s:s + chunk])
     return time.perf_counter() - start
 
@@ -95,33 +98,60 @@ def bench(n: int, args) -> dict[str, float]:
     cursor = iter(range(stream.shape[0]))
     out: dict[str, float] = {"N": n}
 
+    # extend: interleave the two buffers' fills so that both see the same machine state
     rb_rand = TensorDictReplayBuffer(storage=LazyTensorStorage(n + 1000), sampler=RandomSampler())
-    out["extend_random_s"] = fill(rb_rand, data)
     rb_cog, sampler = cognitive_rb(n)
+    out["extend_random_s"] = fill(rb_rand, data)
     out["extend_cog_s"] = fill(rb_cog, data)
     start = time.perf_counter()
     rb_cog.sample(k)  # featurises every item written so far
     out["extend_feat_cog_s"] = out["extend_cog_s"] + time.perf_counter() - start
+    for _ in range(2):  # refill both rings twice more; keep each one's best
+        out["extend_random_s"] = min(out["extend_random_s"], fill(rb_rand, data))
+        cog = fill(rb_cog, data)
+        start = time.perf_counter()
+        rb_cog.sample(k)
+        feat = time.perf_counter() - start
+        out["extend_cog_s"] = min(out["extend_cog_s"], cog)
+        out["extend_feat_cog_s"] = min(out["extend_feat_cog_s"], cog + feat)
     out["state_bytes_per_item"] = sampler.state_bytes() / rb_cog.storage.max_size
+
+    rb_prio = TensorDictReplayBuffer(storage=LazyTensorStorage(n + 1000),
+                                     sampler=PrioritizedSampler(n + 1000, alpha=0.6, beta=0.4))
+    fill(rb_prio, data)
 
     # roofline: read the stored features once (the same storage tensors the sampler reads)
     view = rb_cog.storage.get(slice(0, len(rb_cog)))
     parts = [view.get(key).as_subclass(torch.Tensor)
              for key in ("observation", "action", ("next", "observation"), ("next", "reward"))]
-    out["roofline_ms"] = median_ms(lambda: [p.sum() for p in parts], reps)
 
     def write_one():
         i = next(cursor)
         rb_cog.extend(stream[i:i + 1])
 
-    out["cog_cold_ms"] = median_ms(lambda: rb_cog.sample(k), reps, setup=write_one)
+    # The timings are interleaved, one of each per round, so that a slow spell of this noisy
+    # machine hits all of them alike; the ratios are medians of per-round ratios.
+    timed = {
+        "roofline": (lambda: [p.sum() for p in parts], None),
+        "cog_cold": (lambda: rb_cog.sample(k), write_one),
+        "cog_warm": (lambda: rb_cog.sample(k), None),
+        "random": (lambda: rb_rand.sample(k), None),
+        "prioritized": (lambda: rb_prio.sample(k), None),
+    }
+    rounds = {name: [] for name in timed}
+    for _ in range(reps):
+        for name, (fn, setup) in timed.items():
+            rounds[name].append(median_ms(fn, 1, setup=setup))
+    for name, values in rounds.items():
+        out[f"{name}_ms"] = statistics.median(values)
+    out["cold_over_roofline"] = statistics.median(
+        c / r for c, r in zip(rounds["cog_cold"], rounds["roofline"], strict=True))
+    out["cold_over_prioritized"] = statistics.median(
+        c / p for c, p in zip(rounds["cog_cold"], rounds["prioritized"], strict=True))
+    out["warm_over_prioritized"] = statistics.median(
+        c / p for c, p in zip(rounds["cog_warm"], rounds["prioritized"], strict=True))
+    rb_cog.sample(k)
     out["cog_candidates"] = float(sampler.last_candidates)
-    out["cog_warm_ms"] = median_ms(lambda: rb_cog.sample(k), reps)
-    out["random_ms"] = median_ms(lambda: rb_rand.sample(k), reps)
-    rb_prio = TensorDictReplayBuffer(storage=LazyTensorStorage(n + 1000),
-                                     sampler=PrioritizedSampler(n + 1000, alpha=0.6, beta=0.4))
-    fill(rb_prio, data)
-    out["prioritized_ms"] = median_ms(lambda: rb_prio.sample(k), reps)
 
     # options against the exact top-K, on the same buffer contents and query
     exact = rb_cog.sample(k)
@@ -150,14 +180,18 @@ def main(argv: list[str] | None = None) -> list[dict[str, float]]:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch}, "
           f"median of {args.repeats}")
     rows = [bench(n, args) for n in args.sizes]
+    for r in rows:
+        print(f"N={int(r['N'])}: extend {r['extend_cog_s']:.3f} s cognitive vs "
+              f"{r['extend_random_s']:.3f} s random; + featurisation "
+              f"{r['extend_feat_cog_s'] - r['extend_cog_s']:.3f} s")
     print(f"\n{'N':>9} {'roofline':>9} {'cog cold':>9} {'cog warm':>9} {'random':>8} "
-          f"{'prio':>8} {'cold/roof':>9} {'cold/prio':>9} {'ext':>6} {'ext+feat':>8} "
-          f"{'B/item':>6} {'cand':>6}")
+          f"{'prio':>8} {'cold/roof':>9} {'cold/prio':>9} {'warm/prio':>9} {'ext':>6} "
+          f"{'ext+feat':>8} {'B/item':>6} {'cand':>6}")
     for r in rows:
         print(f"{int(r['N']):>9} {r['roofline_ms']:>7.2f}ms {r['cog_cold_ms']:>7.2f}ms "
               f"{r['cog_warm_ms']:>7.2f}ms {r['random_ms']:>6.2f}ms {r['prioritized_ms']:>6.2f}ms "
-              f"{r['cog_cold_ms'] / r['roofline_ms']:>9.2f} "
-              f"{r['cog_cold_ms'] / r['prioritized_ms']:>9.2f} "
+              f"{r['cold_over_roofline']:>9.2f} {r['cold_over_prioritized']:>9.2f} "
+              f"{r['warm_over_prioritized']:>9.2f} "
               f"{r['extend_cog_s'] / r['extend_random_s']:>6.2f} "
               f"{r['extend_feat_cog_s'] / r['extend_random_s']:>8.2f} "
               f"{r['state_bytes_per_item']:>6.1f} {int(r['cog_candidates']):>6}")

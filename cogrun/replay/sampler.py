@@ -14,11 +14,10 @@ from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
+from cogrun.replay.activation import ActivationTracker
 from cogrun.replay.memory import (
     _check_decay,
     _check_family_args,
-    age,
-    family_activation,
     family_id,
     infusion_from_norms,
     instance_features,
@@ -38,9 +37,11 @@ DEFAULT_INFUSION_KEYS: tuple[NestedKey, NestedKey, NestedKey] = (
     ("next", "reward"),
 )
 
-_PENDING = -1  # family id of a slot written but not yet featurised
+_PENDING = -1  # family id of a slot written but not yet featurised (queued in _pending)
+_UNWRITTEN = -2  # family id of a slot never written
 _STATE_FILE = "cognitive_sampler.pt"
 _EXACT_CHUNK = 1 << 16  # rows per chunk when ranks are computed exactly on many rows
+_FEATURE_CHUNK = 1 << 14  # rows per chunk when new items are featurised
 
 
 class CognitiveSampler(Sampler):
@@ -141,6 +142,7 @@ class CognitiveSampler(Sampler):
         self.candidate_pool = candidate_pool
         self._excluded = num_families + 1  # family id of slots kept out of sampling
         self._keys = tuple(dict.fromkeys(self.instance_keys + self.infusion_keys))
+        self._tracker = ActivationTracker(num_families, self.decay)
         self._query: TensorDictBase | None = None
         self._empty()
 
@@ -153,9 +155,11 @@ class CognitiveSampler(Sampler):
         self._high = 0  # one past the largest slot ever written
         self._last_index = -1
         self._pending: list[torch.Tensor] = []
+        self._pending_count = 0
         self._sqnorm_max = 0.0
         self._n_excluded = 0
         self._table_cache: tuple[tuple[int, int], torch.Tensor, torch.Tensor] | None = None
+        self._tracker.reset()
 
     def _grow(self, size: int, exact: bool = False) -> None:
         old = self._write_step.numel()
@@ -173,7 +177,7 @@ class CognitiveSampler(Sampler):
             return out
 
         self._write_step = resized(self._write_step, -1)
-        self._family = resized(self._family, _PENDING)
+        self._family = resized(self._family, _UNWRITTEN)
         self._sqnorm = resized(self._sqnorm, 0.0)
 
     def extend(self, index: torch.Tensor) -> None:
@@ -184,13 +188,11 @@ class CognitiveSampler(Sampler):
         index = index.to(self._write_step.device)
         top = int(index.max()) + 1
         self._grow(top)
+        if not bool((self._family[index] == _PENDING).all()):  # else mark_update queued them
+            self._queue(index)
         steps = torch.arange(self._count, self._count + n, device=index.device)
         # "amax" keeps the newest step when one extend wraps around the ring onto a slot twice.
         self._write_step.scatter_reduce_(0, index, steps, reduce="amax", include_self=False)
-        if self._n_excluded:
-            self._n_excluded -= int((self._family[index] == self._excluded).sum())
-        self._family[index] = _PENDING
-        self._pending.append(index)
         self._count += n
         self._high = max(self._high, top)
         self._last_index = int(index[-1])
@@ -204,11 +206,19 @@ class CognitiveSampler(Sampler):
         index = torch.as_tensor(index).reshape(-1).to(torch.int64).to(self._family.device)
         if index.numel():
             self._grow(int(index.max()) + 1)
-            if self._n_excluded:
-                self._n_excluded -= int((self._family[index] == self._excluded).sum())
-            self._family[index] = _PENDING
-            self._pending.append(index)
+            if not bool((self._family[index] == _PENDING).all()):  # else already queued
+                self._queue(index)
             self._table_cache = None
+
+    def _queue(self, index: torch.Tensor) -> None:
+        """Queues slots for featurisation; tells the activation tracker what they held."""
+        family = self._family[index]
+        self._tracker.touch(index, self._write_step[index], family)
+        if self._n_excluded:
+            self._n_excluded -= int((family == self._excluded).sum())
+        self._family[index] = _PENDING
+        self._pending.append(index)
+        self._pending_count += index.numel()
 
     # ------------------------------------------------------------------ public helpers
     def set_query(self, instance: TensorDictBase | None) -> None:
@@ -320,6 +330,7 @@ class CognitiveSampler(Sampler):
             self._sqnorm = self._sqnorm.to(device)
             self._pending = [p.to(device) for p in self._pending]
             self._table_cache = None
+            self._tracker.reset()
         if self._write_step.numel() != storage.max_size:
             self._grow(storage.max_size, exact=True)
         tensors = self._key_tensors(storage, n)
@@ -330,11 +341,19 @@ class CognitiveSampler(Sampler):
         """Computes family id and squared norm of every slot written since the last draw."""
         if not self._pending:
             return
-        idx = torch.cat(self._pending).unique()  # sorted
-        self._pending = []
-        idx = idx[idx < n]
+        if self._pending_count > n // 8:  # many: one scan beats sorting the queue
+            idx = (self._family[:n] == _PENDING).nonzero().reshape(-1)
+        else:
+            idx = torch.cat(self._pending) if len(self._pending) > 1 else self._pending[0]
+            if idx.numel() > 1 and not bool((idx[1:] > idx[:-1]).all()):
+                idx = idx.unique()  # sorted, without the repeats of a ring that wrapped
+            idx = idx[idx < n]
+        self._pending, self._pending_count = [], 0
         if idx.numel() == 0:
             return
+        base = self._tracker.base_step
+        if base is not None and bool((self._write_step[idx] <= base).any()):
+            self._tracker.reset()  # content changed without a new write (rb.mark_update)
         bad = torch.cat([self._featurise_rows(rows, sel) for sel, rows in _runs(tensors, idx)])
         if bad.numel():
             self._family[bad] = self._excluded
@@ -348,18 +367,26 @@ class CognitiveSampler(Sampler):
             )
 
     def _featurise_rows(self, rows: dict[NestedKey, torch.Tensor], sel: torch.Tensor):
-        """Featurises ``rows`` (``[P, d]`` per key, stored at slots ``sel``) in one read;
-        returns the slots that hold non-finite values."""
-        norms = {k: torch.linalg.vector_norm(v, dim=1).to(torch.float32) for k, v in rows.items()}
-        sq = sum(norms[k].square() for k in self.instance_keys)
+        """Featurises ``rows`` (``[P, d]`` per key, stored at slots ``sel``); returns the
+        slots that hold non-finite values."""
+        bad = []
+        for start in range(0, sel.numel(), _FEATURE_CHUNK):
+            part = {k: v[start:start + _FEATURE_CHUNK] for k, v in rows.items()}
+            bad.append(self._featurise_chunk(part, sel[start:start + _FEATURE_CHUNK]))
+        return bad[0] if len(bad) == 1 else torch.cat(bad)
+
+    def _featurise_chunk(self, rows: dict[NestedKey, torch.Tensor], sel: torch.Tensor):
+        norms = {k: torch.linalg.vector_norm(v, dim=1) for k, v in rows.items()}
+        sq = torch.stack([norms[k] for k in self.instance_keys]).square_().sum(0)
         o_key, a_key, r_key = self.infusion_keys
-        reward = rows[r_key].reshape(-1).to(torch.float64)
-        # A non-finite value anywhere makes its key's norm non-finite (a finite row whose norm
+        o_norm, a_norm = norms[o_key], norms[a_key]
+        reward = rows[r_key].reshape(-1)
+        # A non-finite value anywhere makes the norm non-finite (a finite row whose norm
         # overflows float32 is refused the same way: its distances could not be computed).
-        ok = torch.isfinite(sq) & torch.isfinite(reward)
-        for key in self.infusion_keys[:2]:
-            ok &= torch.isfinite(norms[key])
-        inf = infusion_from_norms(norms[o_key].double(), norms[a_key].double(), reward)
+        ok = torch.isfinite(sq)
+        if not set(self.infusion_keys) <= set(self.instance_keys):
+            ok &= torch.isfinite(o_norm + a_norm + reward)
+        inf = infusion_from_norms(o_norm.double(), a_norm.double(), reward.double())
         fam = family_id(inf, self.num_families, self.family_criterion).to(torch.int32)
         if bool(ok.all()):
             self._family[sel] = fam
@@ -379,12 +406,7 @@ class CognitiveSampler(Sampler):
         key = (self._count, n)
         if self._table_cache is not None and self._table_cache[0] == key:
             return self._table_cache[1], self._table_cache[2]
-        fam = self._family[:n]
-        ws = self._write_step[:n]
-        if self._n_excluded:
-            keep = fam != self._excluded
-            fam, ws = fam[keep], ws[keep]
-        table = family_activation(fam, age(ws, self._count - 1), self.num_families, self.decay)
+        table = self._tracker.table(self._family[:n], self._write_step[:n], self._count - 1)
         table64 = torch.cat([table, table.new_full((1,), -math.inf)])
         table32 = table64.to(torch.float32)
         self._table_cache = (key, table64, table32)
@@ -457,10 +479,12 @@ class CognitiveSampler(Sampler):
         ranks, sims = [], []
         qd = q.to(dtype)
         for chunk in idx.split(_EXACT_CHUNK):
-            f = torch.cat([p.index_select(0, chunk).to(dtype) for p in parts], 1)
+            f = torch.cat([p.index_select(0, chunk) for p in parts], 1).to(dtype)
             sim = torch.linalg.vector_norm(f.sub_(qd), dim=-1).add_(1).reciprocal_().double()
             sims.append(sim)
-            ranks.append(sim + table64[self._family[chunk].long()])
+            ranks.append(sim + table64.index_select(0, self._family.index_select(0, chunk)))
+        if len(ranks) == 1:
+            return ranks[0], sims[0]
         return torch.cat(ranks), torch.cat(sims)
 
     def _certified_topk(self, parts, n_valid, k, q, approx, table64, table32):
@@ -470,7 +494,7 @@ class CognitiveSampler(Sampler):
         # dot products (|x·q| ≤ (‖x‖² + ‖q‖²)/2), (2D + 4)u for the stored norms, 4u for the
         # additions; doubled for safety.
         err_d2 = 2.0 * (3 * dim + 12) * 2.0**-24 * (self._sqnorm_max + q2)
-        m = min(n_valid, 2 * k + 64)
+        m = min(n_valid, k + max(16, k // 8))
         while True:
             top_approx, cand = _topk(approx, m)
             rank, sim = self._exact_rank(parts, cand, q, table64)
@@ -547,6 +571,7 @@ class CognitiveSampler(Sampler):
             "sqnorm_max": self._sqnorm_max,
             "n_excluded": self._n_excluded,
             "query": None if self._query is None else self._query.cpu().clone(),
+            "tracker": {k: _to_cpu(v) for k, v in self._tracker.state_dict().items()},
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -562,6 +587,7 @@ class CognitiveSampler(Sampler):
         self._sqnorm = state_dict["sqnorm"].to(device)
         pending = state_dict["pending"].to(device)
         self._pending = [pending] if pending.numel() else []
+        self._pending_count = pending.numel()
         self._count = int(state_dict["count"])
         self._high = int(state_dict["high"])
         self._last_index = int(state_dict["last_index"])
@@ -570,6 +596,7 @@ class CognitiveSampler(Sampler):
         query = state_dict["query"]
         self._query = None if query is None else query.clone()
         self._table_cache = None
+        self._tracker.load_state_dict(state_dict["tracker"], device)
 
     def dumps(self, path: str | Path) -> None:
         path = Path(path)
@@ -637,6 +664,14 @@ def _runs(tensors: dict[NestedKey, torch.Tensor], idx: torch.Tensor, max_runs: i
     for a, b in itertools.pairwise(bounds):
         lo, hi = int(idx[a]), int(idx[b - 1]) + 1
         yield idx[a:b], {k: t[lo:hi] for k, t in tensors.items()}
+
+
+def _to_cpu(value: Any) -> Any:
+    if isinstance(value, torch.Tensor):
+        return value.cpu()
+    if isinstance(value, (list, tuple)):
+        return type(value)(_to_cpu(v) for v in value)
+    return value
 
 
 def _as_key(key: NestedKey) -> NestedKey:
