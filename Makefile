@@ -24,7 +24,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check cogrun tests examples benchmarks
 
 test: lint
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q tests cogrun --doctest-modules
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sampler.py

@@ -156,7 +156,11 @@ class CognitiveSampler(Sampler):
         self._last_index = -1
         self._pending: list[torch.Tensor] = []
         self._pending_count = 0
-        self._sqnorm_max = 0.0
+        self._sqnorm_max = 0.0  # max over slots of ‖I_i − μ‖² (the stored centred norms)
+        self._norm_max = 0.0  # max over slots of ‖I_i‖
+        self._center: torch.Tensor | None = None  # μ, float32 [D]: distances are centred on it
+        self._wide = False  # the last certificate needed many candidates
+        self._centered_at = 0  # write count when μ was set
         self._n_excluded = 0
         self._table_cache: tuple[tuple[int, int], torch.Tensor, torch.Tensor] | None = None
         self._tracker.reset()
@@ -259,11 +263,6 @@ class CognitiveSampler(Sampler):
             index = torch.arange(flat.shape[0])
             raise ValueError(f"non-finite values in the data: {_non_finite_detail(rows, index)}")
 
-    def instance_dim(self, storage: Storage) -> int:
-        """Number of floats per instance in ``storage`` (the ``D`` of ``I_i ∈ R^D``)."""
-        tensors = self._key_tensors(storage, 1)
-        return sum(tensors[k].shape[1] for k in self.instance_keys)
-
     def state_bytes(self) -> int:
         """Bytes of per-slot state this sampler holds (16 per slot)."""
         return sum(t.numel() * t.element_size() for t in
@@ -298,6 +297,7 @@ class CognitiveSampler(Sampler):
             else:
                 idx, rank, sim = self._certified_topk(parts, n_valid, k, q, approx, table64,
                                                       table32)
+                self._maybe_recentre(tensors, n, q)
         activation = table64[fam[idx].long()]
         info = {
             "rank": rank.to(torch.float32),
@@ -328,6 +328,8 @@ class CognitiveSampler(Sampler):
             self._write_step = self._write_step.to(device)
             self._family = self._family.to(device)
             self._sqnorm = self._sqnorm.to(device)
+            if self._center is not None:
+                self._center = self._center.to(device)
             self._pending = [p.to(device) for p in self._pending]
             self._table_cache = None
             self._tracker.reset()
@@ -377,13 +379,22 @@ class CognitiveSampler(Sampler):
 
     def _featurise_chunk(self, rows: dict[NestedKey, torch.Tensor], sel: torch.Tensor):
         norms = {k: torch.linalg.vector_norm(v, dim=1) for k, v in rows.items()}
-        sq = torch.stack([norms[k] for k in self.instance_keys]).square_().sum(0)
+        raw = torch.stack([norms[k] for k in self.instance_keys]).square_().sum(0)
+        if self._center is None:  # the first (finite) instances written fix the centre μ
+            finite = torch.isfinite(raw)
+            if not bool(finite.any()):
+                return sel
+            self._center = torch.cat(
+                [rows[k][finite].double().mean(0) for k in self.instance_keys]
+            ).to(torch.float32)
+            self._centered_at = self._count
+        sq = self._centred_sqnorm(rows)
         o_key, a_key, r_key = self.infusion_keys
         o_norm, a_norm = norms[o_key], norms[a_key]
         reward = rows[r_key].reshape(-1)
         # A non-finite value anywhere makes the norm non-finite (a finite row whose norm
         # overflows float32 is refused the same way: its distances could not be computed).
-        ok = torch.isfinite(sq)
+        ok = torch.isfinite(sq) & torch.isfinite(raw)
         if not set(self.infusion_keys) <= set(self.instance_keys):
             ok &= torch.isfinite(o_norm + a_norm + reward)
         inf = infusion_from_norms(o_norm.double(), a_norm.double(), reward.double())
@@ -391,14 +402,50 @@ class CognitiveSampler(Sampler):
         if bool(ok.all()):
             self._family[sel] = fam
             self._sqnorm[sel] = sq
-            self._sqnorm_max = max(self._sqnorm_max, float(sq.max()))
+            self._note_norms(sq, raw)
             return sel[:0]
         good = sel[ok]
         if good.numel():
             self._family[good] = fam[ok]
             self._sqnorm[good] = sq[ok]
-            self._sqnorm_max = max(self._sqnorm_max, float(sq[ok].max()))
+            self._note_norms(sq[ok], raw[ok])
         return sel[~ok]
+
+    def _centred_sqnorm(self, rows: dict[NestedKey, torch.Tensor]) -> torch.Tensor:
+        """``‖I_i − μ‖²`` per row: the stored norm of the centred distance formula."""
+        sq, start = None, 0
+        for key in self.instance_keys:
+            v = rows[key]
+            mu = self._center[start:start + v.shape[1]].to(v.dtype)
+            start += v.shape[1]
+            term = torch.linalg.vector_norm(v - mu, dim=1).square_().to(torch.float32)
+            sq = term if sq is None else sq.add_(term)
+        return sq
+
+    def _note_norms(self, sq: torch.Tensor, raw: torch.Tensor) -> None:
+        if sq.numel():
+            self._sqnorm_max = max(self._sqnorm_max, float(sq.max()))
+            self._norm_max = max(self._norm_max, math.sqrt(float(raw.max())))
+
+    def _maybe_recentre(self, tensors: dict[NestedKey, torch.Tensor], n: int, q: torch.Tensor):
+        """When the certificate needed many candidates (the round-off grows with ‖q − μ‖, so
+        queries that moved away from μ widen it), centres on the query: one pass over the stored
+        features, at most once every n/16 writes."""
+        if self._wide and self._count - self._centered_at >= max(1, n // 16):
+            self._recentre(tensors, n, q)
+
+    def _recentre(self, tensors: dict[NestedKey, torch.Tensor], n: int, center: torch.Tensor):
+        """Moves μ to ``center`` and recomputes every stored centred norm (one pass)."""
+        self._center = center.to(torch.float32)
+        self._centered_at = self._count
+        self._sqnorm_max = 0.0
+        for start in range(0, n, _FEATURE_CHUNK):
+            stop = min(n, start + _FEATURE_CHUNK)
+            sq = self._centred_sqnorm({k: t[start:stop] for k, t in tensors.items()})
+            self._sqnorm[start:stop] = sq
+            valid = self._family[start:stop] >= 0
+            if bool(valid.any()):
+                self._sqnorm_max = max(self._sqnorm_max, float(sq[valid].max()))
 
     def _tables(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The per-family activation table (float64) and its float32 copy with the
@@ -449,13 +496,16 @@ class CognitiveSampler(Sampler):
         self, parts: list[torch.Tensor], n: int, q: torch.Tensor, table32: torch.Tensor
     ) -> torch.Tensor:
         """Ranks of all stored instances from one matrix-vector pass (fp32 round-off)."""
-        q2 = float(q.pow(2).sum())
-        # d² = ‖x‖² + ‖q‖² − 2 Σ_k x_k·q_k, accumulated in place: one read of each key tensor.
-        d2 = torch.add(self._sqnorm[:n], q2)
+        # Centred on μ, with w = q − μ: ‖x − q‖² = ‖x − μ‖² + ‖w‖² + 2μ·w − 2 Σ_k x_k·w_k,
+        # accumulated in place: one read of each key tensor. Centring keeps the round-off
+        # proportional to ‖w‖ rather than ‖q‖ (data far from the origin).
+        mu = self._center.double()
+        w = q - mu
+        d2 = torch.add(self._sqnorm[:n], float(w @ w + 2 * (mu @ w)))
         start = 0
         for p in parts:
             d = p.shape[1]
-            qk = q[start:start + d].to(p.dtype)
+            qk = w[start:start + d].to(p.dtype)
             start += d
             if p.dtype == d2.dtype:
                 d2.addmv_(p, qk, alpha=-2.0)
@@ -488,12 +538,16 @@ class CognitiveSampler(Sampler):
         return torch.cat(ranks), torch.cat(sims)
 
     def _certified_topk(self, parts, n_valid, k, q, approx, table64, table32):
-        q2 = float(q.pow(2).sum())
         dim = q.numel()
-        # Bound on |fl(d²) − d²| for d² = ‖x‖² − 2x·q + ‖q‖² in float32: Higham's γ_D for the
-        # dot products (|x·q| ≤ (‖x‖² + ‖q‖²)/2), (2D + 4)u for the stored norms, 4u for the
-        # additions; doubled for safety.
-        err_d2 = 2.0 * (3 * dim + 12) * 2.0**-24 * (self._sqnorm_max + q2)
+        w = q - self._center.double()
+        w_norm = float(torch.linalg.vector_norm(w))
+        mu_norm = float(torch.linalg.vector_norm(self._center.double()))
+        # Bound on |fl(d²) − d²| in float32 for the centred formula of _approx_rank: Higham's
+        # γ_D for x·w (≤ ‖x‖‖w‖), the additions of terms up to 2(‖x‖ + ‖μ‖)‖w‖, and
+        # (2D + 12)u for the stored centred norms and ‖w‖²; doubled for safety.
+        u = 2.0**-24
+        err_d2 = 2.0 * (2 * (dim + 4) * u * (self._norm_max + mu_norm) * w_norm
+                        + (2 * dim + 12) * u * (self._sqnorm_max + w_norm**2))
         m = min(n_valid, k + max(16, k // 8))
         while True:
             top_approx, cand = _topk(approx, m)
@@ -506,6 +560,7 @@ class CognitiveSampler(Sampler):
                 break
             m = min(n_valid, 4 * m)
         self.last_candidates = m  # instances ranked exactly in the last draw (diagnostics)
+        self._wide = m > 8 * k + 64
         sel = top.indices
         return cand[sel], top.values, sim[sel]
 
@@ -519,15 +574,16 @@ class CognitiveSampler(Sampler):
         worst = -math.inf
         for f in fr[torch.isfinite(fr)].tolist():
             gap = boundary - f
-            if gap <= 0:  # only S̃ = 0 fits: an infinitely distant instance, no error
-                worst = max(worst, boundary)
+            if gap <= 0:  # only S̃ = 0 fits: an infinitely distant instance
+                worst = max(worst, boundary + 16 * 2.0**-24 * (abs(boundary) + abs(f) + 2.0))
                 continue
             dmin = 1.0 / gap - 1.0 if gap < 1 else 0.0
             dd = sqrt_e if dmin <= 0 else min(sqrt_e, err_d2 / dmin)
             delta = dd / (1.0 + max(dmin - dd, 0.0)) ** 2  # |dS/dd| = (1 + d)⁻²
-            worst = max(worst, min(boundary, f + 1.0) + delta)
-        slack = 16 * 2.0**-24 * (abs(boundary) + 2.0)  # round-off of S̃ and of the sum
-        return worst + slack
+            # round-off of S̃, of the float32 table entry and of their sum
+            slack = 16 * 2.0**-24 * (abs(boundary) + abs(f) + 2.0)
+            worst = max(worst, min(boundary, f + 1.0) + delta + slack)
+        return worst
 
     def _sample_pool(self, parts, n, k, q, table64):
         device = self._family.device
@@ -569,6 +625,9 @@ class CognitiveSampler(Sampler):
             "high": self._high,
             "last_index": self._last_index,
             "sqnorm_max": self._sqnorm_max,
+            "norm_max": self._norm_max,
+            "center": None if self._center is None else self._center.cpu().clone(),
+            "centered_at": self._centered_at,
             "n_excluded": self._n_excluded,
             "query": None if self._query is None else self._query.cpu().clone(),
             "tracker": {k: _to_cpu(v) for k, v in self._tracker.state_dict().items()},
@@ -592,6 +651,10 @@ class CognitiveSampler(Sampler):
         self._high = int(state_dict["high"])
         self._last_index = int(state_dict["last_index"])
         self._sqnorm_max = float(state_dict["sqnorm_max"])
+        self._norm_max = float(state_dict["norm_max"])
+        center = state_dict["center"]
+        self._center = None if center is None else center.to(device)
+        self._centered_at = int(state_dict["centered_at"])
         self._n_excluded = int(state_dict["n_excluded"])
         query = state_dict["query"]
         self._query = None if query is None else query.clone()

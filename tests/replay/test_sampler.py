@@ -289,3 +289,44 @@ def test_non_finite_query_is_refused():
     q["next", "reward"][0] = float("inf")
     with pytest.raises(ValueError, match="query"):
         sampler.set_query(q)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(60, 250), k=st.integers(1, 24),
+       offset=st.sampled_from([0.0, 30.0, 1000.0]), scale=st.sampled_from([1e-3, 0.1, 3.0]),
+       dup=st.integers(0, 40))
+def test_certified_topk_is_exact_on_hard_buffers(seed, n, k, offset, scale, dup):
+    """Far from the origin, tightly clustered, with duplicates: the certified path (not the
+    small-buffer shortcut: k is small against n) still returns the reference top-K."""
+    data = transitions(n, seed=seed, offset=offset, scale=scale, obs_dim=6)
+    if dup:
+        data = torch.cat([data, data[:dup].clone()])
+    total = data.shape[0]
+    rb, sampler = make_rb(total + 10)
+    rb.extend(data)
+    check_against_reference(rb, total, total + 10, k)
+    assert sampler.last_candidates < total or k + 16 >= total
+
+
+def test_centring_keeps_the_certificate_tight_far_from_the_origin():
+    """Positions ≈ 30 with a spread of 0.1 (a robot far from its map origin): uncentred, the
+    round-off bound would force every instance into the exact pass."""
+    rb, sampler = make_rb(20_000)
+    rb.extend(transitions(20_000, seed=40, offset=30.0, scale=0.1, obs_dim=36))
+    rb.sample(64)
+    assert sampler.last_candidates <= 4 * (64 + 16)
+
+
+def test_recentring_follows_a_drifting_robot_and_stays_exact():
+    cap = 3000
+    rb, sampler = make_rb(cap)
+    total = 0
+    first_center = None
+    for leg, offset in enumerate([0.0, 100.0, 100.0, 100.0]):  # the robot drives far away
+        rb.extend(transitions(700, seed=50 + leg, offset=offset, scale=0.1, obs_dim=6))
+        total += 700
+        check_against_reference(rb, total, cap, 8)
+        if first_center is None:
+            first_center = sampler._center.clone()
+    assert not torch.allclose(sampler._center, first_center), "μ should have moved"
+    assert float(sampler._center[0]) > 90  # to where the robot is now
