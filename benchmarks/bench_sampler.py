@@ -26,6 +26,7 @@ since this machine is noisy.
 from __future__ import annotations
 
 import argparse
+import logging
 import statistics
 import time
 from collections.abc import Callable
@@ -42,17 +43,21 @@ parser.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000, 1_
 parser.add_argument("--batch", type=int, default=256)
 parser.add_argument("--repeats", type=int, default=15)
 parser.add_argument("--seed", type=int, default=0)
+parser.add_argument("--offset", type=float, default=0.0,
+                    help="shift the observations away from the origin (e.g. 30 for positions "
+                         "in metres far from the map origin)")
+parser.add_argument("--spread", type=float, default=1.0, help="scale of the observations")
 
 
-def make_data(n: int, seed: int) -> TensorDict:
+def make_data(n: int, seed: int, offset: float = 0.0, spread: float = 1.0) -> TensorDict:
     g = torch.Generator().manual_seed(seed)
-    obs = torch.randn(n, 36, generator=g)
+    obs = offset + spread * torch.randn(n, 36, generator=g)
     return TensorDict(
         {
             "observation": obs,
             "action": torch.rand(n, 3, generator=g) * 2 - 1,
             "next": {
-                "observation": obs + 0.1 * torch.randn(n, 36, generator=g),
+                "observation": obs + 0.1 * spread * torch.randn(n, 36, generator=g),
                 "reward": torch.randn(n, 1, generator=g),
             },
         },
@@ -93,8 +98,9 @@ def overlap_and_rank(batch, exact) -> tuple[float, float]:
 
 def bench(n: int, args) -> dict[str, float]:
     k, reps = args.batch, args.repeats
-    data = make_data(n, args.seed)
-    stream = make_data(reps * 4 + 8, args.seed + 1)  # the new transitions of cold draws
+    data = make_data(n, args.seed, args.offset, args.spread)
+    # the new transitions written before cold draws
+    stream = make_data(reps * 4 + 8, args.seed + 1, args.offset, args.spread)
     cursor = iter(range(stream.shape[0]))
     out: dict[str, float] = {"N": n}
 
@@ -153,32 +159,30 @@ def bench(n: int, args) -> dict[str, float]:
     rb_cog.sample(k)
     out["cog_candidates"] = float(sampler.last_candidates)
 
-    # options against the exact top-K, on the same buffer contents and query
+    # options against the exact top-K: the same storage and a copy of the same sampler state
+    # (so the same query, ages and families); only the retrieval rule differs
     exact = rb_cog.sample(k)
-    for tau in (0.01, 0.1):
-        rb_t, _ = cognitive_rb(n, temperature=tau)
-        fill(rb_t, rb_cog.storage.get(slice(0, len(rb_cog))))
-        rb_t.sample(k)
-        out[f"tau{tau}_ms"] = median_ms(lambda rb_t=rb_t: rb_t.sample(k), reps)
-        out[f"tau{tau}_overlap"], out[f"tau{tau}_rank"] = overlap_and_rank(rb_t.sample(k), exact)
-    for pool in (16_384, 131_072):
-        if pool >= n:
+    options = (("tau0.01", {"temperature": 0.01}), ("tau0.1", {"temperature": 0.1}),
+               ("pool16384", {"candidate_pool": 16_384}),
+               ("pool131072", {"candidate_pool": 131_072}))
+    for name, kwargs in options:
+        if kwargs.get("candidate_pool", 0) >= n:
             continue
-        rb_p, _ = cognitive_rb(n, candidate_pool=pool)
-        fill(rb_p, rb_cog.storage.get(slice(0, len(rb_cog))))
-        rb_p.sample(k)
-        out[f"pool{pool}_ms"] = median_ms(lambda rb_p=rb_p: rb_p.sample(k), reps)
-        out[f"pool{pool}_overlap"], out[f"pool{pool}_rank"] = overlap_and_rank(
-            rb_p.sample(k), exact)
+        option = CognitiveSampler(num_families=10, family_criterion=1.0, decay=0.5, **kwargs)
+        option.load_state_dict(sampler.state_dict())
+        rb_o = TensorDictReplayBuffer(storage=rb_cog.storage, sampler=option)
+        out[f"{name}_ms"] = median_ms(lambda rb_o=rb_o: rb_o.sample(k), reps)
+        out[f"{name}_overlap"], out[f"{name}_rank"] = overlap_and_rank(rb_o.sample(k), exact)
     out["exact_rank"] = float(exact["rank"].mean())
     return out
 
 
 def main(argv: list[str] | None = None) -> list[dict[str, float]]:
     args = parser.parse_args(argv)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
     torch.manual_seed(args.seed)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch}, "
-          f"median of {args.repeats}")
+          f"median of {args.repeats}, observations {args.offset} + {args.spread}·N(0, 1)")
     rows = [bench(n, args) for n in args.sizes]
     for r in rows:
         print(f"N={int(r['N'])}: extend {r['extend_cog_s']:.3f} s cognitive vs "

@@ -15,6 +15,7 @@ Later issues replace the toy rule and PD controller by SafetyCoordinator and LQR
 from __future__ import annotations
 
 import argparse
+import logging
 import time
 
 import torch
@@ -33,6 +34,7 @@ parser.add_argument("--safe-angle", type=float, default=0.03, help="toy safety s
 def main(argv: list[str] | None = None) -> DualReplayBuffer:
     args = parser.parse_args(argv)
     torch.manual_seed(args.seed)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # no storage-allocation chatter
 
     # 1. The environment: MuJoCo's inverted pendulum through TorchRL (observations as float32).
     env = TransformedEnv(GymEnv("InvertedPendulum-v5"), DoubleToFloat())

@@ -1,0 +1,157 @@
+"""SafetySet and the envelope against closed forms and invariants."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from cogrun.safety import EnvelopeError, SafetySet, safety_envelope
+
+INF = math.inf
+
+# Real-DRL cart-pole (DESIGN.md): state [x, ẋ, θ, θ̇], T = 1/30
+A_CARTPOLE = [[1, 0.0333, 0, 0], [0, 1, -0.0565, 0], [0, 0, 1, 0.0333], [0, 0, 0.898, 1]]
+B_CARTPOLE = [0, 0.0334, 0, -0.0783]
+CARTPOLE_BOX = SafetySet(torch.eye(4), [-0.9, -100, -0.8, -100], [0.9, 100, 0.8, 100],
+                         names=["x", "x_dot", "theta", "theta_dot"])
+
+
+def sphere_points(P: torch.Tensor, center: torch.Tensor, n: int = 4000, seed: int = 0):
+    """Points on the ellipsoid boundary (y − c)ᵀP(y − c) = 1 (P positive definite)."""
+    g = torch.Generator().manual_seed(seed)
+    u = torch.randn(n, P.shape[0], generator=g, dtype=torch.float64)
+    u = u / u.norm(dim=1, keepdim=True)
+    L = torch.linalg.cholesky(torch.linalg.inv(P))
+    return center + u @ L.T
+
+
+# --------------------------------------------------------------------------- SafetySet
+def test_membership_and_margins_two_and_one_sided():
+    S = SafetySet([[1.0, 0.0], [0.0, 1.0]], [1.2, -0.15], [INF, 0.15], names=["d_min", "dh"])
+    y = torch.tensor([[2.0, 0.0], [1.2, 0.15], [1.0, 0.0], [3.0, -0.3], [float("nan"), 0.0]],
+                     dtype=torch.float64)
+    assert S.contains(y).tolist() == [True, True, False, False, False]
+    m = S.row_margins(y[:4])
+    assert m[0].tolist() == pytest.approx([0.8, 1.0])  # metres for d_min, half-widths for dh
+    assert m[1].tolist() == pytest.approx([0.0, 0.0])
+    assert m[3].tolist() == pytest.approx([1.8, -1.0])
+    assert S.margin(y[:4]).tolist() == pytest.approx([0.8, 0.0, -0.2, -1.0])
+    assert S.violated(y[3]) == ["dh"]
+    assert S.contains(y.reshape(5, 1, 2)).shape == (5, 1)
+
+
+def test_inputs_may_be_lists_numpy_or_torch():
+    a = SafetySet([[1.0, 2.0]], [-1.0], [1.0])
+    b = SafetySet(np.array([[1.0, 2.0]]), np.array([-1.0]), np.array([1.0]))
+    c = SafetySet(torch.tensor([[1.0, 2.0]]), torch.tensor([-1.0]), torch.tensor([1.0]))
+    y = torch.tensor([[0.1, 0.2], [1.0, 1.0]])
+    assert a.contains(y).tolist() == b.contains(y).tolist() == c.contains(y).tolist()
+
+
+@pytest.mark.parametrize("args, match", [
+    (([[1.0, 0.0]], [1.0], [0.0]), r"lower > upper for rows \[0\]"),
+    (([[1.0, 0.0]], [0.0, 1.0], [1.0]), "lower has 2 entries"),
+    (([[1.0, float("nan")]], [0.0], [1.0]), "C contains NaN"),
+    (([[1.0, 0.0]], [INF], [INF]), "empty"),
+])
+def test_bad_sets_are_named(args, match):
+    with pytest.raises(ValueError, match=match):
+        SafetySet(*args)
+
+
+def test_state_of_the_wrong_size_is_refused():
+    with pytest.raises(ValueError, match="expects 2"):
+        SafetySet(torch.eye(2), [-1, -1], [1, 1]).contains(torch.zeros(3))
+
+
+# --------------------------------------------------------------------------- envelope
+def test_box_gives_the_closed_form_by_both_routes():
+    S = SafetySet(torch.eye(3), [-1.0, -2.0, 0.0], [1.0, 2.0, 4.0])
+    Cbar = torch.diag(torch.tensor([1.0, 0.5, 0.5], dtype=torch.float64))
+    expected = Cbar.T @ Cbar
+    closed = safety_envelope(S)
+    solved = safety_envelope(S, closed_form=False)
+    assert torch.allclose(closed.P, expected)
+    assert torch.allclose(solved.P, expected, atol=1e-6)
+    assert solved.solver in ("CLARABEL", "SCS")
+    assert torch.allclose(closed.center, torch.tensor([0.0, 0.0, 2.0], dtype=torch.float64))
+    # energy is centred: the middle of the box has η = 0, a corner of a face η = 1
+    assert float(closed.eta(torch.tensor([0.0, 0.0, 2.0]))) == 0.0
+    assert float(closed.energy(torch.tensor([1.0, 0.0, 2.0]))) == pytest.approx(1.0)
+    assert float(closed.eta(torch.tensor([5.0, 0.0, 2.0]))) == 1.0
+
+
+def test_fewer_rows_than_states_leaves_free_directions_at_zero():
+    S = SafetySet([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 2.0, 0.0]], [-1.0, -1.0], [1.0, 1.0])
+    for env in (safety_envelope(S), safety_envelope(S, closed_form=False)):
+        assert env.info["free_directions"] == 2
+        assert torch.allclose(env.P, torch.diag(torch.tensor(
+            [1.0, 0.0, 4.0, 0.0], dtype=torch.float64)), atol=1e-6)
+        # moving along a free direction costs no energy
+        assert float(env.energy(torch.tensor([0.0, 1e6, 0.0, -1e6]))) == pytest.approx(0, abs=1e-3)
+
+
+def test_more_rows_than_states_ellipsoid_stays_inside():
+    # a hexagon-like polytope in 2-D: x, y and x + y bounded
+    S = SafetySet([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]], [-1.0, -1.0, -1.0], [1.0, 1.0, 1.0])
+    lmi = safety_envelope(S)
+    rows = safety_envelope(S, inscribed="rows")
+    for env in (lmi, rows):
+        pts = sphere_points(env.P, env.center)
+        assert bool(S.contains(pts * (1 - 1e-6)).all())
+        assert env.info["max_normalised_row"] <= 1 + 1e-6
+    # the row-wise program touches the boundary and has at least the paper LMI's volume
+    assert rows.info["max_normalised_row"] == pytest.approx(1.0, abs=1e-5)
+    assert torch.det(rows.P) <= torch.det(lmi.P) + 1e-9
+
+
+def test_real_drl_cartpole_envelope_is_invariant_under_its_gain():
+    env = safety_envelope(CARTPOLE_BOX, A=A_CARTPOLE, B=B_CARTPOLE, alpha=0.849, beta=0.002)
+    A = torch.tensor(A_CARTPOLE, dtype=torch.float64)
+    B = torch.tensor(B_CARTPOLE, dtype=torch.float64).reshape(4, 1)
+    P, F = env.P, env.F
+    assert F.shape == (1, 4)
+    closed = A + B @ F
+    lyap = closed.T @ P @ closed - 0.849 * P
+    assert float(torch.linalg.eigvalsh(lyap).max()) <= 1e-6 * float(P.abs().max())
+    # the ellipsoid lies inside the box, and the input bound |F y|² ≤ 1/β holds on it
+    pts = sphere_points(P, env.center)
+    assert bool(CARTPOLE_BOX.contains(pts).all())
+    u2 = ((pts - env.center) @ F.T).square().max()
+    assert float(u2) <= (1 / 0.002) * (1 + 1e-5)
+    # closed-loop rollouts from the boundary shrink by at least α per step
+    y = pts[:200] - env.center
+    e0 = env.energy(y + env.center)
+    for _ in range(30):
+        y = y @ closed.T
+        e1 = env.energy(y + env.center)
+        assert bool((e1 <= 0.849 * e0 * (1 + 1e-6) + 1e-12).all())
+        e0 = e1
+
+
+def test_envelope_errors_name_the_problem():
+    one_sided = SafetySet([[1.0, 0.0], [0.0, 1.0]], [1.2, -1.0], [INF, 1.0],
+                          names=["d_min", "v"])
+    with pytest.raises(ValueError, match=r"\['d_min'\] are one-sided"):
+        safety_envelope(one_sided)
+    env = safety_envelope(one_sided, rows=[1])  # the envelope on the bounded row only
+    assert env.info["free_directions"] == 1
+    with pytest.raises(ValueError, match="both A and B"):
+        safety_envelope(CARTPOLE_BOX, A=A_CARTPOLE)
+    with pytest.raises(ValueError, match="A must be"):
+        safety_envelope(CARTPOLE_BOX, A=np.eye(3), B=B_CARTPOLE)
+    with pytest.raises(ValueError, match="alpha"):
+        safety_envelope(CARTPOLE_BOX, A=A_CARTPOLE, B=B_CARTPOLE, alpha=1.5)
+    with pytest.raises(ValueError, match="inscribed"):
+        safety_envelope(CARTPOLE_BOX, inscribed="outer")
+
+
+def test_infeasible_program_carries_the_solver_status():
+    # an unstable mode the input cannot reach: no ellipsoid can decrease at rate alpha < 1
+    S = SafetySet(torch.eye(2), [-1.0, -1.0], [1.0, 1.0])
+    with pytest.raises(EnvelopeError, match="solver status") as info:
+        safety_envelope(S, A=[[1.5, 0.0], [0.0, 0.5]], B=[[0.0], [1.0]], alpha=0.9)
+    assert info.value.status is not None
