@@ -1,0 +1,245 @@
+"""Rational-Agent controllers: non-learning, verifiable policies (paper section "Rational-Agent").
+
+They are plain TensorDict modules that read a state key and write an action key, so the
+``SafetyCoordinator`` can call any of them the same way. Each checks its own output: a
+non-finite action raises :class:`RationalPolicyError` (the coordinator then applies the env's
+emergency action), and an action outside the action spec is saturated to it (or refused, with
+``on_violation="raise"``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+
+__all__ = ["LQRPolicy", "PHYTeacher", "RationalPolicyError", "dlqr_gain"]
+
+
+class RationalPolicyError(RuntimeError):
+    """A rational controller produced an action it cannot vouch for (non-finite, out of spec)."""
+
+
+def dlqr_gain(A, B, Q, R) -> torch.Tensor:
+    """The discrete-time LQR gain ``K`` of ``u = K s`` for ``s⁺ = A s + B u`` and cost
+    ``Σ sᵀQs + uᵀRu``: ``K = −(R + BᵀXB)⁻¹ BᵀXA`` with ``X`` from scipy's Riccati solver.
+
+    Examples:
+        >>> K = dlqr_gain([[1.0, 0.1], [0.0, 1.0]], [[0.0], [0.1]], [[1.0, 0.0], [0.0, 1.0]], 1.0)
+        >>> K.shape
+        torch.Size([1, 2])
+    """
+    from scipy.linalg import solve_discrete_are
+
+    A = np.asarray(A, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    if B.ndim == 1:
+        B = B.reshape(-1, 1)
+    Q = np.atleast_2d(np.asarray(Q, dtype=np.float64))
+    R = np.atleast_2d(np.asarray(R, dtype=np.float64))
+    X = solve_discrete_are(A, B, Q, R)
+    K = -np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)
+    return torch.as_tensor(K, dtype=torch.float64)
+
+
+class _LinearFeedback(TensorDictModuleBase):
+    """``action = u_ref + K (state − setpoint)``, checked against the action bounds."""
+
+    def __init__(
+        self,
+        gain,
+        *,
+        setpoint=None,
+        low=None,
+        high=None,
+        state_key: NestedKey = "state",
+        action_key: NestedKey = "action",
+        on_violation: str = "clip",
+    ) -> None:
+        super().__init__()
+        K = torch.as_tensor(np.asarray(gain, dtype=np.float64), dtype=torch.float64)
+        if K.ndim == 1:
+            K = K.reshape(1, -1)
+        if K.ndim != 2 or not bool(torch.isfinite(K).all()):
+            raise ValueError(f"gain must be a finite [m, n] matrix, got shape {list(K.shape)}")
+        if on_violation not in ("clip", "raise"):
+            raise ValueError(f"on_violation must be 'clip' or 'raise', got {on_violation!r}")
+        self.register_buffer("gain", K)
+        n, m = K.shape[1], K.shape[0]
+        s0 = torch.zeros(n, dtype=torch.float64) if setpoint is None else torch.as_tensor(
+            setpoint, dtype=torch.float64).reshape(-1)
+        if s0.numel() != n:
+            raise ValueError(f"setpoint has {s0.numel()} entries, the gain expects {n}")
+        self.register_buffer("setpoint", s0)
+        self.register_buffer("low", _bound(low, m, -torch.inf, "low"))
+        self.register_buffer("high", _bound(high, m, torch.inf, "high"))
+        if bool((self.low > self.high).any()):
+            raise ValueError("action bounds have low > high")
+        self.state_key, self.action_key = state_key, action_key
+        self.in_keys, self.out_keys = [state_key], [action_key]
+        self.on_violation = on_violation
+
+    def _reference(self, state: torch.Tensor) -> torch.Tensor:
+        return self.setpoint
+
+    def control(self, state: torch.Tensor) -> torch.Tensor:
+        """The checked action for a batch of states ``[..., n]`` (dtype of the state)."""
+        s = torch.as_tensor(state)
+        if s.shape[-1] != self.gain.shape[1]:
+            raise ValueError(
+                f"{type(self).__name__} expects a {self.gain.shape[1]}-dim state, got "
+                f"{s.shape[-1]}"
+            )
+        u = (s.to(torch.float64) - self._reference(s)) @ self.gain.T
+        if not bool(torch.isfinite(u).all()):
+            raise RationalPolicyError(
+                f"{type(self).__name__} computed a non-finite action from state {s.tolist()}"
+            )
+        outside = (u < self.low) | (u > self.high)
+        if bool(outside.any()):
+            if self.on_violation == "raise":
+                raise RationalPolicyError(
+                    f"{type(self).__name__} action {u.tolist()} is outside "
+                    f"[{self.low.tolist()}, {self.high.tolist()}]"
+                )
+            u = torch.maximum(torch.minimum(u, self.high), self.low)
+        dtype = s.dtype if s.is_floating_point() else torch.get_default_dtype()
+        return u.to(dtype)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        state = tensordict.get(self.state_key, None)
+        if state is None:
+            raise KeyError(f"{type(self).__name__} needs {self.state_key!r} in the tensordict")
+        tensordict.set(self.action_key, self.control(state))
+        return tensordict
+
+
+def _bound(value, m: int, default: float, name: str) -> torch.Tensor:
+    if value is None:
+        return torch.full((m,), default, dtype=torch.float64)
+    b = torch.as_tensor(np.asarray(value, dtype=np.float64), dtype=torch.float64).reshape(-1)
+    if b.numel() == 1:
+        b = b.expand(m).clone()
+    if b.numel() != m:
+        raise ValueError(f"{name} has {b.numel()} entries for a {m}-dim action")
+    return b
+
+
+def _spec_bounds(action_spec) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    if action_spec is None:
+        return None, None
+    space = getattr(action_spec, "space", None)
+    low, high = getattr(space, "low", None), getattr(space, "high", None)
+    if low is None or high is None:
+        raise ValueError(f"the action spec must be bounded, got {type(action_spec).__name__}")
+    return low.reshape(-1), high.reshape(-1)
+
+
+class LQRPolicy(_LinearFeedback):
+    """Linear state feedback ``u = K (s − s₀)``: the gain of the envelope (``from_envelope``) or
+    of scipy's discrete Riccati solver (``from_riccati``).
+
+    Args:
+        gain: ``[m, n]`` gain ``K``.
+        setpoint: ``s₀`` (default 0; the envelope's centre with ``from_envelope``).
+        action_spec: a bounded TorchRL spec; actions are kept inside it.
+        state_key, action_key: where the state is read and the action written.
+        on_violation: ``"clip"`` (saturate, default) or ``"raise"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> pi = LQRPolicy([[-1.0, -2.0]], low=-1.0, high=1.0)
+        >>> pi(TensorDict({"state": torch.tensor([[0.1, 0.1], [5.0, 0.0]])}, [2]))["action"]
+        tensor([[-0.3000],
+                [-1.0000]])
+    """
+
+    def __init__(
+        self,
+        gain,
+        *,
+        setpoint=None,
+        action_spec=None,
+        low=None,
+        high=None,
+        state_key: NestedKey = "state",
+        action_key: NestedKey = "action",
+        on_violation: str = "clip",
+    ) -> None:
+        if action_spec is not None:
+            low, high = _spec_bounds(action_spec)
+        super().__init__(gain, setpoint=setpoint, low=low, high=high, state_key=state_key,
+                         action_key=action_key, on_violation=on_violation)
+
+    @classmethod
+    def from_envelope(cls, envelope, **kwargs) -> LQRPolicy:
+        """The gain ``F`` of an envelope solved with dynamics, around its centre."""
+        if envelope.F is None:
+            raise ValueError("the envelope has no gain: solve it with A and B (safety_envelope)")
+        return cls(envelope.F, setpoint=envelope.center, **kwargs)
+
+    @classmethod
+    def from_riccati(cls, A, B, Q, R, **kwargs) -> LQRPolicy:
+        """The discrete LQR gain of ``(A, B, Q, R)`` (see :func:`dlqr_gain`)."""
+        return cls(dlqr_gain(A, B, Q, R), **kwargs)
+
+
+class PHYTeacher(_LinearFeedback):
+    """Real-DRL's physics-model teacher ``u = F (s − χ·s*)``: it steers towards a patch centre
+    ``χ·s*`` set from the state ``s*`` at which it took over (``activate``), so it does not
+    yank the robot straight back to the origin.
+
+    The patch centre is set by :meth:`activate` (the ``SafetyCoordinator`` calls it on hand-over)
+    or, if not, from the first state it sees; :meth:`deactivate` clears it. ``chi = 0`` is plain
+    linear feedback towards the setpoint.
+
+    Examples:
+        >>> import torch
+        >>> t = PHYTeacher([[-1.0, 0.0]], chi=0.5)
+        >>> t.activate(torch.tensor([2.0, 0.0]))
+        >>> t.control(torch.tensor([2.0, 0.0])).tolist()   # F (s − 0.5 s*) = −(2 − 1)
+        [-1.0]
+    """
+
+    def __init__(
+        self,
+        gain,
+        *,
+        chi: float = 0.3,
+        setpoint=None,
+        action_spec=None,
+        low=None,
+        high=None,
+        state_key: NestedKey = "state",
+        action_key: NestedKey = "action",
+        on_violation: str = "clip",
+    ) -> None:
+        if not 0.0 <= chi <= 1.0:
+            raise ValueError(f"chi must be in [0, 1], got {chi}")
+        if action_spec is not None:
+            low, high = _spec_bounds(action_spec)
+        super().__init__(gain, setpoint=setpoint, low=low, high=high, state_key=state_key,
+                         action_key=action_key, on_violation=on_violation)
+        self.chi = float(chi)
+        self.patch_state: torch.Tensor | None = None
+
+    @classmethod
+    def from_envelope(cls, envelope, **kwargs) -> PHYTeacher:
+        if envelope.F is None:
+            raise ValueError("the envelope has no gain: solve it with A and B (safety_envelope)")
+        return cls(envelope.F, setpoint=envelope.center, **kwargs)
+
+    def activate(self, state: torch.Tensor) -> None:
+        """Sets the patch centre from the state at hand-over (batched like the states)."""
+        self.patch_state = torch.as_tensor(state).to(torch.float64).clone()
+
+    def deactivate(self) -> None:
+        self.patch_state = None
+
+    def _reference(self, state: torch.Tensor) -> torch.Tensor:
+        if self.patch_state is None:
+            self.activate(state)
+        return self.setpoint + self.chi * (self.patch_state - self.setpoint)

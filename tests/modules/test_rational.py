@@ -1,0 +1,86 @@
+"""Rational controllers: the Riccati gain, the envelope gain, saturation and faults."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded
+
+from cogrun.modules import LQRPolicy, PHYTeacher, RationalPolicyError, dlqr_gain
+from cogrun.safety import safety_envelope
+from tests.test_safety import A_CARTPOLE, B_CARTPOLE, CARTPOLE_BOX
+
+A_DI = np.array([[1.0, 0.1], [0.0, 1.0]])  # double integrator, dt = 0.1
+B_DI = np.array([[0.005], [0.1]])
+
+
+def test_riccati_gain_satisfies_the_riccati_equation_and_stabilises():
+    Q, R = np.diag([1.0, 0.1]), np.array([[0.01]])
+    K = dlqr_gain(A_DI, B_DI, Q, R).numpy()
+    # independent check: iterate the Riccati recursion to its fixed point
+    X = Q.copy()
+    for _ in range(5000):
+        X = Q + A_DI.T @ X @ A_DI - A_DI.T @ X @ B_DI @ np.linalg.solve(
+            R + B_DI.T @ X @ B_DI, B_DI.T @ X @ A_DI)
+    K_iter = -np.linalg.solve(R + B_DI.T @ X @ B_DI, B_DI.T @ X @ A_DI)
+    assert np.allclose(K, K_iter, rtol=1e-6)
+    assert max(abs(np.linalg.eigvals(A_DI + B_DI @ K))) < 1
+
+
+def test_lqr_policy_in_a_tensordict_with_a_spec():
+    spec = Bounded(low=-2.0, high=2.0, shape=(1,))
+    pi = LQRPolicy.from_riccati(A_DI, B_DI, np.eye(2), [[1.0]], action_spec=spec)
+    td = TensorDict({"state": torch.tensor([[0.1, 0.0], [100.0, 0.0]])}, [2])
+    out = pi(td)["action"]
+    assert out.shape == (2, 1) and out.dtype == torch.float32
+    K = dlqr_gain(A_DI, B_DI, np.eye(2), [[1.0]])
+    assert out[0].item() == pytest.approx(float(K[0, 0] * 0.1), rel=1e-5)
+    assert out[1].item() == -2.0  # saturated at the spec's bound
+    strict = LQRPolicy(K, low=-2.0, high=2.0, on_violation="raise")
+    with pytest.raises(RationalPolicyError, match="outside"):
+        strict.control(torch.tensor([100.0, 0.0]))
+
+
+def test_envelope_gain_keeps_the_cartpole_in_its_envelope():
+    env = safety_envelope(CARTPOLE_BOX, A=A_CARTPOLE, B=B_CARTPOLE)
+    pi = LQRPolicy.from_envelope(env)
+    A = torch.tensor(A_CARTPOLE, dtype=torch.float64)
+    B = torch.tensor(B_CARTPOLE, dtype=torch.float64).reshape(4, 1)
+    s = torch.tensor([0.3, 0.5, -0.3, 0.2], dtype=torch.float64)
+    assert float(env.energy(s)) < 1
+    for _ in range(100):
+        s = A @ s + B @ pi.control(s)
+        assert float(env.energy(s)) < 1
+    assert float(s.abs().max()) < 1e-2  # and converges
+    with pytest.raises(ValueError, match="no gain"):
+        LQRPolicy.from_envelope(safety_envelope(CARTPOLE_BOX))
+
+
+def test_phy_teacher_patch_centre():
+    F = torch.tensor([[-1.0, -0.5]])
+    t = PHYTeacher(F, chi=0.25)
+    s = torch.tensor([2.0, 1.0])
+    u = t.control(s)  # first call sets the patch centre s* = s
+    assert u.tolist() == pytest.approx((F @ (s - 0.25 * s)).tolist())
+    s2 = torch.tensor([1.0, 0.0])
+    assert t.control(s2).tolist() == pytest.approx((F @ (s2 - 0.25 * s)).tolist())
+    t.activate(s2)
+    assert t.control(s2).tolist() == pytest.approx((F @ (0.75 * s2)).tolist())
+    t.deactivate()
+    assert t.patch_state is None
+    with pytest.raises(ValueError, match="chi"):
+        PHYTeacher(F, chi=1.5)
+
+
+def test_faults_are_named():
+    pi = LQRPolicy([[1.0, 1.0]])
+    with pytest.raises(RationalPolicyError, match="non-finite"):
+        pi.control(torch.tensor([float("nan"), 0.0]))
+    with pytest.raises(ValueError, match="2-dim state"):
+        pi.control(torch.zeros(3))
+    with pytest.raises(KeyError, match="state"):
+        pi(TensorDict({"observation": torch.zeros(2)}, []))
+    with pytest.raises(ValueError, match="finite"):
+        LQRPolicy([[float("inf"), 0.0]])
