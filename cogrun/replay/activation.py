@@ -110,9 +110,12 @@ class ActivationTracker:
         self._touched.append(index)
         self._removed.append((write_step, family))
 
-    def table(self, family: torch.Tensor, write_step: torch.Tensor, now: int) -> torch.Tensor:
+    def table(
+        self, family: torch.Tensor, write_step: torch.Tensor, now: int, all_valid: bool = False
+    ) -> torch.Tensor:
         """The float64 ``[F + 1]`` table at time ``now`` over the slots of ``family`` whose id
-        is a family (``0 .. F``); other ids are ignored. ``-inf`` for an empty family."""
+        is a family (``0 .. F``); other ids are ignored (``all_valid`` says there are none).
+        ``-inf`` for an empty family."""
         n = family.numel()
         if (
             n < self.min_items
@@ -120,7 +123,7 @@ class ActivationTracker:
             or self.decay * math.log(max(now + 1, 2)) >= _POW_SAFE / 2
         ):
             self.reset()
-            return self._full_table(family, write_step, now)
+            return self._full_table(family, write_step, now, all_valid)
         if self._now0 is None or not 0 <= now - self._now0 <= self.max_shift:
             self._rebase(family, write_step, now)
         return self._incremental(family, write_step, now)
@@ -129,12 +132,15 @@ class ActivationTracker:
     def _valid(self, family: torch.Tensor) -> torch.Tensor:
         return (family >= 0) & (family <= self.num_families)
 
-    def _full_table(self, family, write_step, now):
-        valid = self._valid(family)
+    def _full_table(self, family, write_step, now, all_valid=False):
         fam, ws = family, write_step
-        if not bool(valid.all()):
-            fam, ws = fam[valid], ws[valid]
-        return family_activation(fam, (now - ws) + 1, self.num_families, self.decay)
+        if not all_valid:
+            valid = self._valid(family)
+            if not bool(valid.all()):
+                fam, ws = fam[valid], ws[valid]
+        # ages are at most now + 1: no reduction needed to pick the summation route
+        return family_activation(fam, (now - ws) + 1, self.num_families, self.decay,
+                                 max_age=now + 1)
 
     def _rebase(self, family, write_step, now):
         self.full_passes += 1

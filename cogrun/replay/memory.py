@@ -27,6 +27,7 @@ Examples:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -172,7 +173,11 @@ def age(write_step: torch.Tensor, now: int | torch.Tensor) -> torch.Tensor:
 
 
 def family_activation(
-    family: torch.Tensor, age_value: torch.Tensor, num_families: int, decay: float
+    family: torch.Tensor,
+    age_value: torch.Tensor,
+    num_families: int,
+    decay: float,
+    max_age: int | None = None,
 ) -> torch.Tensor:
     """Per-family frequency + recency ``log Σ_{k ∈ family j} Δ_{j,k}^(−λ)`` (eq. fr).
 
@@ -181,6 +186,7 @@ def family_activation(
         age_value: ``[N]`` ages ``Δ ≥ 1`` (see :func:`age`).
         num_families: ``F``; the table has ``F + 1`` entries (the overflow family included).
         decay: memory decay ``λ > 0``.
+        max_age: an upper bound of the ages, if known (saves a reduction).
 
     Returns:
         A float64 ``[F + 1]`` table; an empty family gets ``-inf``. It is a scatter
@@ -200,7 +206,8 @@ def family_activation(
     out = torch.zeros(size, dtype=torch.float64, device=a.device)
     if a.numel() == 0:
         return out.fill_(-torch.inf)
-    if decay * float(torch.log(a.max())) < _POW_SAFE:
+    top = float(a.max()) if max_age is None else float(max_age)
+    if decay * math.log(max(top, 1.0)) < _POW_SAFE:
         out.index_add_(0, family, a.pow_(-decay))
         return out.log_()
     # Log space: x = -λ log Δ, shift by the per-family maximum before exponentiating.

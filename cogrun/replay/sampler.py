@@ -42,6 +42,7 @@ _UNWRITTEN = -2  # family id of a slot never written
 _STATE_FILE = "cognitive_sampler.pt"
 _EXACT_CHUNK = 1 << 16  # rows per chunk when ranks are computed exactly on many rows
 _FEATURE_CHUNK = 1 << 14  # rows per chunk when new items are featurised
+_SMALL_BATCH = 64  # up to this many new rows, featurise them concatenated
 
 
 class CognitiveSampler(Sampler):
@@ -378,8 +379,16 @@ class CognitiveSampler(Sampler):
         return bad[0] if len(bad) == 1 else torch.cat(bad)
 
     def _featurise_chunk(self, rows: dict[NestedKey, torch.Tensor], sel: torch.Tensor):
-        norms = {k: torch.linalg.vector_norm(v, dim=1) for k, v in rows.items()}
-        raw = torch.stack([norms[k] for k in self.instance_keys]).square_().sum(0)
+        o_key, a_key, r_key = self.infusion_keys
+        if sel.numel() <= _SMALL_BATCH and len(self.instance_keys) > 1:
+            # few rows (the usual write of one transition): fewer, larger ops
+            x = torch.cat([rows[k] for k in self.instance_keys], 1)
+            raw = x.square().sum(1)
+            norms = {k: torch.linalg.vector_norm(rows[k], dim=1) for k in (o_key, a_key)}
+        else:
+            x = None
+            norms = {k: torch.linalg.vector_norm(v, dim=1) for k, v in rows.items()}
+            raw = torch.stack([norms[k] for k in self.instance_keys]).square_().sum(0)
         if self._center is None:  # the first (finite) instances written fix the centre μ
             finite = torch.isfinite(raw)
             if not bool(finite.any()):
@@ -388,8 +397,10 @@ class CognitiveSampler(Sampler):
                 [rows[k][finite].double().mean(0) for k in self.instance_keys]
             ).to(torch.float32)
             self._centered_at = self._count
-        sq = self._centred_sqnorm(rows)
-        o_key, a_key, r_key = self.infusion_keys
+        if x is not None:
+            sq = (x - self._center.to(x.dtype)).square_().sum(1).to(torch.float32)
+        else:
+            sq = self._centred_sqnorm(rows)
         o_norm, a_norm = norms[o_key], norms[a_key]
         reward = rows[r_key].reshape(-1)
         # A non-finite value anywhere makes the norm non-finite (a finite row whose norm
@@ -453,10 +464,12 @@ class CognitiveSampler(Sampler):
         key = (self._count, n)
         if self._table_cache is not None and self._table_cache[0] == key:
             return self._table_cache[1], self._table_cache[2]
-        table = self._tracker.table(self._family[:n], self._write_step[:n], self._count - 1)
+        table = self._tracker.table(self._family[:n], self._write_step[:n], self._count - 1,
+                                    all_valid=not self._n_excluded)
         table64 = torch.cat([table, table.new_full((1,), -math.inf)])
         table32 = table64.to(torch.float32)
         self._table_cache = (key, table64, table32)
+        self._table_values = table32[: self.num_families + 1].tolist()  # for the bound
         return table64, table32
 
     def _key_tensors(self, storage: Storage, n: int) -> dict[NestedKey, torch.Tensor]:
@@ -490,7 +503,7 @@ class CognitiveSampler(Sampler):
             ws = self._write_step[:n].clone()
             ws[self._family[:n] == self._excluded] = -1
             last = int(ws.argmax())
-        return torch.cat([p[last].double() for p in parts])
+        return torch.cat([p[last] for p in parts]).double()
 
     def _approx_rank(
         self, parts: list[torch.Tensor], n: int, q: torch.Tensor, table32: torch.Tensor
@@ -501,7 +514,9 @@ class CognitiveSampler(Sampler):
         # proportional to ‖w‖ rather than ‖q‖ (data far from the origin).
         mu = self._center.double()
         w = q - mu
-        d2 = torch.add(self._sqnorm[:n], float(w @ w + 2 * (mu @ w)))
+        ww, mw = (float(v) for v in torch.stack([w @ w, mu @ w]))
+        self._w_norm = math.sqrt(ww)  # ‖q − μ‖, for the error bound
+        d2 = torch.add(self._sqnorm[:n], ww + 2 * mw)
         start = 0
         for p in parts:
             d = p.shape[1]
@@ -539,8 +554,7 @@ class CognitiveSampler(Sampler):
 
     def _certified_topk(self, parts, n_valid, k, q, approx, table64, table32):
         dim = q.numel()
-        w = q - self._center.double()
-        w_norm = float(torch.linalg.vector_norm(w))
+        w_norm = self._w_norm  # from the approximate pass
         mu_norm = float(torch.linalg.vector_norm(self._center.double()))
         # Bound on |fl(d²) − d²| in float32 for the centred formula of _approx_rank: Higham's
         # γ_D for x·w (≤ ‖x‖‖w‖), the additions of terms up to 2(‖x‖ + ‖μ‖)‖w‖, and
@@ -569,10 +583,11 @@ class CognitiveSampler(Sampler):
         ``boundary``. In family f such an instance has ``S̃ ≤ min(boundary − FR_f, 1)``, so
         its approximate distance is at least ``D_f = 1 / (boundary − FR_f) − 1`` (or 0); the
         rank and its error bound both fall with the distance, so the worst case is at ``D_f``."""
-        fr = table32[: self.num_families + 1].double()
         sqrt_e = math.sqrt(err_d2)
         worst = -math.inf
-        for f in fr[torch.isfinite(fr)].tolist():
+        for f in self._table_values:
+            if not math.isfinite(f):
+                continue
             gap = boundary - f
             if gap <= 0:  # only S̃ = 0 fits: an infinitely distant instance
                 worst = max(worst, boundary + 16 * 2.0**-24 * (abs(boundary) + abs(f) + 2.0))

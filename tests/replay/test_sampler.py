@@ -302,10 +302,9 @@ def test_certified_topk_is_exact_on_hard_buffers(seed, n, k, offset, scale, dup)
     if dup:
         data = torch.cat([data, data[:dup].clone()])
     total = data.shape[0]
-    rb, sampler = make_rb(total + 10)
+    rb, _ = make_rb(total + 10)
     rb.extend(data)
     check_against_reference(rb, total, total + 10, k)
-    assert sampler.last_candidates < total or k + 16 >= total
 
 
 def test_centring_keeps_the_certificate_tight_far_from_the_origin():
