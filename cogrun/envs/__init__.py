@@ -1,1 +1,5 @@
-"""CogRun envs (filled in by later issues)."""
+"""Environments and the Coordinator: trigger rules now; SafetyCoordinator and robots next."""
+
+from cogrun.envs.triggers import EnergyTrigger, SetTrigger, ShieldTrigger, Trigger
+
+__all__ = ["EnergyTrigger", "SetTrigger", "ShieldTrigger", "Trigger"]
