@@ -115,7 +115,8 @@ class DualReplayBuffer:
 
     Query. Both buffers are ranked against the same real-time instance ``I_t`` (eq. insdef): the
     newest transition written to either buffer, unless :meth:`set_query` gave another. Samplers
-    with a ``set_query`` method (``CognitiveSampler``) get it before each draw.
+    with a ``set_query`` method (``CognitiveSampler``) get it before each draw, so the buffer
+    manages their queries: a draw from ``rb.learning`` alone ranks against the last query set.
 
     Examples:
         >>> import torch

@@ -73,14 +73,19 @@ class CognitiveSampler(Sampler):
             buffer), for very large buffers. ``benchmarks/bench_sampler.py`` measures both
             options against the exact top-K.
 
-    Exactness. The full pass evaluates ``‖I_i − I_t‖² = ‖I_i‖² − 2 I_i·I_t + ‖I_t‖²`` with one
-    matrix-vector product per key (one read of the stored features), then recomputes the
-    distances of the leading candidates directly in float64 and widens the candidate set until
-    a floating-point error bound certifies that no other instance can enter the top-K. The
-    returned indices are the exact top-K; ties are broken arbitrarily.
+    Exactness. The full pass evaluates ``‖I_i − I_t‖²`` from the stored centred norms
+    ``‖I_i − μ‖²`` and one matrix-vector product per key (one read of the stored features),
+    then recomputes the distances of the leading candidates directly in float64 and widens the
+    candidate set until a floating-point error bound certifies that no other instance can enter
+    the top-K. The returned indices are the exact top-K; ties are broken arbitrarily. The
+    centre ``μ`` (the mean of the first instances, moved to the query when queries drift far
+    from it) keeps the bound tight for data far from the origin; when the features' offset
+    dwarfs their spread by ~1e4 or more, float32 cannot separate them and the exact pass covers
+    the whole buffer: still exact, but slower. The family activations are kept current by
+    :class:`~cogrun.replay.activation.ActivationTracker` rather than a pass per write.
 
     Contract with the replay buffer. The sampler keeps 16 bytes of state per slot (write step,
-    family id, squared norm) in step with the storage, ring-buffer overwrite included; new
+    family id, centred squared norm) in step with the storage, ring-buffer overwrite included; new
     items are featurised lazily, at the next :meth:`sample`. Data that TorchRL writes without
     telling the sampler (``storage.set``) needs ``rb.mark_update(index)``. Requests for more
     items than are stored return all of them. Do not use the buffer's ``prefetch``: the batch
@@ -93,6 +98,7 @@ class CognitiveSampler(Sampler):
         >>> from tensordict import TensorDict
         >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
         >>> from cogrun.replay import CognitiveSampler
+        >>> _ = torch.manual_seed(0)
         >>> sampler = CognitiveSampler(num_families=10, family_criterion=1.0, decay=0.5)
         >>> rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), sampler=sampler)
         >>> n = 100
@@ -104,8 +110,8 @@ class CognitiveSampler(Sampler):
         >>> batch = rb.sample(8)
         >>> batch["rank"].shape, bool((batch["rank"].diff() <= 0).all())
         (torch.Size([8]), True)
-        >>> int(batch["index"][0])   # the newest instance is the most similar to itself
-        99
+        >>> bool(torch.allclose(batch["rank"], batch["similarity"] + batch["activation"]))
+        True
     """
 
     def __init__(
