@@ -267,8 +267,6 @@ def safety_envelope(
         EnvelopeError: infeasible or failed solves (with the solver status), or a solution
             that fails the post-solve checks.
     """
-    import cvxpy as cp
-
     idx = list(range(safety_set.num_conditions)) if rows is None else list(rows)
     C = safety_set.C[idx]
     lo, up = safety_set.lower[idx], safety_set.upper[idx]
@@ -333,7 +331,6 @@ def safety_envelope(
         info=info,
     )
     _check_inside(env, torch.as_tensor(Cbar), tol)
-    del cp
     return env
 
 
