@@ -52,6 +52,7 @@ class _LinearFeedback(TensorDictModuleBase):
         gain,
         *,
         setpoint=None,
+        action_spec=None,
         low=None,
         high=None,
         state_key: NestedKey = "state",
@@ -59,6 +60,8 @@ class _LinearFeedback(TensorDictModuleBase):
         on_violation: str = "clip",
     ) -> None:
         super().__init__()
+        if action_spec is not None:
+            low, high = _spec_bounds(action_spec)
         K = torch.as_tensor(np.asarray(gain, dtype=np.float64), dtype=torch.float64)
         if K.ndim == 1:
             K = K.reshape(1, -1)
@@ -80,6 +83,13 @@ class _LinearFeedback(TensorDictModuleBase):
         self.state_key, self.action_key = state_key, action_key
         self.in_keys, self.out_keys = [state_key], [action_key]
         self.on_violation = on_violation
+
+    @classmethod
+    def from_envelope(cls, envelope, **kwargs):
+        """The gain ``F`` of an envelope solved with dynamics, around its centre."""
+        if envelope.F is None:
+            raise ValueError("the envelope has no gain: solve it with A and B (safety_envelope)")
+        return cls(envelope.F, setpoint=envelope.center, **kwargs)
 
     def _reference(self, state: torch.Tensor) -> torch.Tensor:
         return self.setpoint
@@ -157,30 +167,6 @@ class LQRPolicy(_LinearFeedback):
                 [-1.0000]])
     """
 
-    def __init__(
-        self,
-        gain,
-        *,
-        setpoint=None,
-        action_spec=None,
-        low=None,
-        high=None,
-        state_key: NestedKey = "state",
-        action_key: NestedKey = "action",
-        on_violation: str = "clip",
-    ) -> None:
-        if action_spec is not None:
-            low, high = _spec_bounds(action_spec)
-        super().__init__(gain, setpoint=setpoint, low=low, high=high, state_key=state_key,
-                         action_key=action_key, on_violation=on_violation)
-
-    @classmethod
-    def from_envelope(cls, envelope, **kwargs) -> LQRPolicy:
-        """The gain ``F`` of an envelope solved with dynamics, around its centre."""
-        if envelope.F is None:
-            raise ValueError("the envelope has no gain: solve it with A and B (safety_envelope)")
-        return cls(envelope.F, setpoint=envelope.center, **kwargs)
-
     @classmethod
     def from_riccati(cls, A, B, Q, R, **kwargs) -> LQRPolicy:
         """The discrete LQR gain of ``(A, B, Q, R)`` (see :func:`dlqr_gain`)."""
@@ -204,33 +190,12 @@ class PHYTeacher(_LinearFeedback):
         [-1.0]
     """
 
-    def __init__(
-        self,
-        gain,
-        *,
-        chi: float = 0.3,
-        setpoint=None,
-        action_spec=None,
-        low=None,
-        high=None,
-        state_key: NestedKey = "state",
-        action_key: NestedKey = "action",
-        on_violation: str = "clip",
-    ) -> None:
+    def __init__(self, gain, *, chi: float = 0.3, **kwargs) -> None:
         if not 0.0 <= chi <= 1.0:
             raise ValueError(f"chi must be in [0, 1], got {chi}")
-        if action_spec is not None:
-            low, high = _spec_bounds(action_spec)
-        super().__init__(gain, setpoint=setpoint, low=low, high=high, state_key=state_key,
-                         action_key=action_key, on_violation=on_violation)
+        super().__init__(gain, **kwargs)
         self.chi = float(chi)
         self.patch_state: torch.Tensor | None = None
-
-    @classmethod
-    def from_envelope(cls, envelope, **kwargs) -> PHYTeacher:
-        if envelope.F is None:
-            raise ValueError("the envelope has no gain: solve it with A and B (safety_envelope)")
-        return cls(envelope.F, setpoint=envelope.center, **kwargs)
 
     def activate(self, state: torch.Tensor) -> None:
         """Sets the patch centre from the state at hand-over (batched like the states)."""
