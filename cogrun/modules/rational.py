@@ -197,12 +197,21 @@ class PHYTeacher(_LinearFeedback):
         self.chi = float(chi)
         self.patch_state: torch.Tensor | None = None
 
-    def activate(self, state: torch.Tensor) -> None:
-        """Sets the patch centre from the state at hand-over (batched like the states)."""
-        self.patch_state = torch.as_tensor(state).to(torch.float64).clone()
+    def activate(self, state: torch.Tensor, mask: torch.Tensor | None = None) -> None:
+        """Sets the patch centre from the state at hand-over (batched like the states); with
+        ``mask``, only for the robots it selects."""
+        state = torch.as_tensor(state).to(torch.float64)
+        if mask is None or self.patch_state is None or self.patch_state.shape != state.shape:
+            self.patch_state = state.clone()
+        else:
+            self.patch_state[mask] = state[mask]
 
-    def deactivate(self) -> None:
-        self.patch_state = None
+    def deactivate(self, mask: torch.Tensor | None = None) -> None:
+        """Clears the patch centre (of the robots ``mask`` selects): set again on hand-over."""
+        if mask is None or self.patch_state is None:
+            self.patch_state = None
+        else:
+            self.patch_state[mask] = self.setpoint.to(self.patch_state.dtype)
 
     def _reference(self, state: torch.Tensor) -> torch.Tensor:
         if self.patch_state is None:

@@ -102,6 +102,10 @@ class DualReplayBuffer:
         rational_capacity: capacity of B_R, if it differs from ``capacity``.
         routing_key: the boolean key that routes a transition. Defaults to
             ``("next", "rational")``.
+        applied_action_key: where the applied action is (``SafetyCoordinator`` writes
+            ``("next", "action_applied")``). When the data has it, the stored ``action`` is the
+            applied action and the policy's proposal is kept as ``action_actor`` (DESIGN.md,
+            "what is stored"); ``None`` stores ``action`` as it comes.
         split: a rule ``(batch_size, newest_transition) -> K_R`` replacing the fixed split,
             e.g. :class:`EnergySplit` (Real-DRL). The newest transition is ``None`` before the
             first write.
@@ -149,6 +153,7 @@ class DualReplayBuffer:
         scratch_dir: str | Path | None = None,
         rational_capacity: int | None = None,
         routing_key: NestedKey = ("next", "rational"),
+        applied_action_key: NestedKey | None = ("next", "action_applied"),
         split: SplitRule | None = None,
         device: torch.device | str | None = None,
     ) -> None:
@@ -171,6 +176,7 @@ class DualReplayBuffer:
         self.k_learning = k_learning
         self.k_rational = k_rational
         self.routing_key = routing_key
+        self.applied_action_key = applied_action_key
         self.split = split
         make_sampler = sampler if sampler is not None else RandomSampler
         make_storage = _storage_factory(storage, scratch_dir, device)
@@ -213,6 +219,12 @@ class DualReplayBuffer:
                 f"{list(flag.shape)} for {n} transitions"
             )
         flag = flag.reshape(n)
+        applied = None if self.applied_action_key is None else data.get(
+            self.applied_action_key, None)
+        if applied is not None:
+            data = data.clone(recurse=False)
+            data.set("action_actor", data.get("action"))
+            data.set("action", applied)
         with self._lock:
             for rb in (self.learning, self.rational):
                 check = getattr(rb.sampler, "check_instances", None)

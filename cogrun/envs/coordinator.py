@@ -1,0 +1,319 @@
+"""``SafetyCoordinator``: the paper's Coordinator (eq. terminalaction) as an env transform."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs.transforms import Transform
+
+from cogrun.envs.triggers import EnergyTrigger, SetTrigger, ShieldTrigger, Trigger
+from cogrun.safety import SafetyEnvelope, SafetySet
+
+__all__ = ["REWARD_TERM", "SafetyCoordinator"]
+
+log = logging.getLogger("cogrun")
+
+REWARD_TERM = ("reward_terms", "rational_activation")
+FLAG_KEYS = ("rational", "fault", "emergency")
+
+
+class SafetyCoordinator(Transform):
+    """Hands control to a Rational-Agent whenever the safety state leaves S (eq. terminalaction).
+
+    At every (fast) step it checks ``safety_key`` against the trigger and applies either the
+    learning action (the policy's ``action``) or the action of ``rational_policy``; control goes
+    back to the learning agent when the trigger lets go (the state re-entered S). Every
+    transition carries, under ``next`` like the reward (so ``("next", "rational")`` describes
+    the step just taken):
+
+    * ``rational`` (bool ``[1]``): the Rational-Agent acted in at least one fast sub-step;
+    * ``rational_fraction`` (``[1]``): the share of fast sub-steps it acted in;
+    * ``action_actor``: the learning action proposed; ``action_applied``: the action applied,
+      averaged over the fast sub-steps (their zero-order-hold equivalent);
+    * ``fault`` (bool ``[1]``): the learning action was non-finite or outside the action spec
+      (counted as unsafe: the Rational-Agent acted);
+    * ``emergency`` (bool ``[1]``): the Rational-Agent failed (raised, or a non-finite action)
+      and the emergency action was applied instead, with an error logged on ``"cogrun"``;
+    * ``("reward_terms", "rational_activation")``: −1 when the Rational-Agent acted, else 0
+      (eq. activation), added to ``reward`` with weight ``activation_weight`` (ξ₄).
+
+    Args:
+        rational_policy: a non-learning TensorDict module reading ``state_key`` and writing
+            ``action_key`` (e.g. :class:`~cogrun.modules.LQRPolicy`); a ``control(state)``
+            method, when present, is used directly (no TensorDict round trip per sub-step).
+        safety_set: S, on ``safety_key``.
+
+    Keyword Args:
+        trigger: ``"set"`` (the paper), ``"energy"`` (Runtime Learning Machine: needs
+            ``envelope``, with ``epsilon`` and ``dwell``), ``"shield"`` (Model Predictive
+            Shielding: needs ``model`` and ``envelope``, with ``horizon``), or a
+            :class:`~cogrun.envs.triggers.Trigger`.
+        safety_key, state_key, action_key: the keys read (and written, for the action).
+        activation_weight: ξ₄ of the activation reward term (0 disables it).
+        hysteresis: margin S must be re-entered by before control is handed back (``"set"``).
+        emergency_action: the action applied when the Rational-Agent fails; defaults to the
+            base env's ``emergency_action`` attribute, else zeros clipped into the action spec.
+
+    Fast inner loop. When the base env offers sub-steps (``substeps`` and
+    ``set_supervisor(fn)``, as CogRun's MuJoCo envs do), the coordinator is called at every
+    fast sub-step with plain tensors and the learning action held; otherwise it decides once
+    per env step from the tensordict.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.envs import GymEnv, TransformedEnv
+        >>> from torchrl.envs.transforms import RenameTransform
+        >>> from cogrun.modules import LQRPolicy
+        >>> from cogrun.safety import SafetySet
+        >>> base = GymEnv("InvertedPendulum-v5")
+        >>> S = SafetySet([[0.0, 1.0, 0.0, 0.0]], [-0.05], [0.05], names=["theta"])
+        >>> rational = LQRPolicy([[0.5, 20.0, 0.5, 3.0]], low=-3.0, high=3.0)
+        >>> env = TransformedEnv(base, RenameTransform(["observation"], ["state"],
+        ...                                            create_copy=True))
+        >>> _ = env.append_transform(RenameTransform(["observation"], ["safety_state"],
+        ...                                          create_copy=True))
+        >>> _ = env.append_transform(SafetyCoordinator(rational, S))
+        >>> td = env.rollout(5)
+        >>> td["next", "rational"].shape
+        torch.Size([5, 1])
+    """
+
+    def __init__(
+        self,
+        rational_policy: Callable,
+        safety_set: SafetySet,
+        *,
+        trigger: str | Trigger = "set",
+        safety_key: NestedKey = "safety_state",
+        state_key: NestedKey = "state",
+        action_key: NestedKey = "action",
+        activation_weight: float = 1.0,
+        hysteresis: float = 0.0,
+        envelope: SafetyEnvelope | None = None,
+        epsilon: float = 1.0,
+        dwell: int = 10,
+        model: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+        horizon: int = 20,
+        safety_fn: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        emergency_action: torch.Tensor | None = None,
+    ) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+        self.rational_policy = rational_policy
+        self.safety_set = safety_set
+        self.safety_key, self.state_key, self.action_key = safety_key, state_key, action_key
+        self.activation_weight = float(activation_weight)
+        self.trigger = self._make_trigger(trigger, hysteresis, envelope, epsilon, dwell, model,
+                                          horizon, safety_fn)
+        self._emergency = None if emergency_action is None else torch.as_tensor(emergency_action)
+        self._supervised: bool | None = None  # decided on first use: does the env sub-step?
+        self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._acc: dict[str, torch.Tensor] | None = None
+        self._learning_action: torch.Tensor | None = None
+
+    # ------------------------------------------------------------------ set-up
+    def _make_trigger(self, trigger, hysteresis, envelope, epsilon, dwell, model, horizon,
+                      safety_fn) -> Trigger:
+        if isinstance(trigger, Trigger):
+            return trigger
+        if trigger == "set":
+            return SetTrigger(self.safety_set, hysteresis=hysteresis)
+        if trigger == "energy":
+            if envelope is None:
+                raise ValueError("trigger='energy' needs envelope= (the P of yᵀPy >= epsilon)")
+            return EnergyTrigger(envelope, epsilon=epsilon, dwell=dwell)
+        if trigger == "shield":
+            if model is None or envelope is None:
+                raise ValueError("trigger='shield' needs model= and envelope=")
+            return ShieldTrigger(model, self._rational_control, self.safety_set, envelope,
+                                 horizon=horizon, safety_fn=safety_fn)
+        raise ValueError(f"trigger must be 'set', 'energy', 'shield' or a Trigger, got {trigger!r}")
+
+    def _base_env(self):
+        parent = self.parent
+        return None if parent is None else parent.base_env
+
+    def _setup(self) -> None:
+        """Looks at the env once: does it sub-step, and what are the action bounds."""
+        if self._supervised is not None:
+            return
+        base = self._base_env()
+        self._supervised = base is not None and hasattr(base, "set_supervisor")
+        if self._supervised:
+            base.set_supervisor(self.supervise)
+        parent = self.parent
+        if parent is not None:
+            space = getattr(parent.full_action_spec[self.action_key], "space", None)
+            low, high = getattr(space, "low", None), getattr(space, "high", None)
+            if low is not None and high is not None:
+                self._bounds = (low, high)
+
+    def _action_bounds(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        self._setup()
+        return self._bounds
+
+    def _emergency_action(self, like: torch.Tensor) -> torch.Tensor:
+        action = self._emergency
+        if action is None:
+            base = self._base_env()
+            action = getattr(base, "emergency_action", None)
+        if action is None:
+            action = torch.zeros(like.shape[-1], dtype=like.dtype, device=like.device)
+            bounds = self._action_bounds()
+            if bounds is not None:
+                action = torch.maximum(torch.minimum(action, bounds[1]), bounds[0])
+        return torch.as_tensor(action, dtype=like.dtype, device=like.device).expand_as(like)
+
+    # ------------------------------------------------------------------ the decision
+    def _rational_control(self, state: torch.Tensor) -> torch.Tensor:
+        control = getattr(self.rational_policy, "control", None)
+        if control is not None:
+            return control(state)
+        td = TensorDict({self.state_key: state}, batch_size=state.shape[:-1])
+        return self.rational_policy(td).get(self.action_key)
+
+    def decide(self, safety_state: torch.Tensor, state: torch.Tensor,
+               learning_action: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One fast step: the applied action and the flags, for a batch ``[..., ·]``."""
+        batch = learning_action.shape[:-1]
+        finite = torch.isfinite(learning_action).all(-1)
+        fault = ~finite
+        bounds = self._action_bounds()
+        if bounds is not None:
+            low, high = (b.to(learning_action.device) for b in bounds)
+            fault = fault | ((learning_action < low) | (learning_action > high)).any(-1)
+        was_active = None if self.trigger.active is None else self.trigger.active.clone()
+        trig_in = state if isinstance(self.trigger, ShieldTrigger) else safety_state
+        rational = self.trigger.step(trig_in, action=learning_action).reshape(batch) | fault
+        applied = learning_action.clone()
+        emergency = torch.zeros(batch, dtype=torch.bool, device=applied.device)
+        if bool(rational.any()):
+            self._hand_over(state, rational, was_active)
+            try:
+                a_r = self._rational_control(state).to(applied.dtype).reshape(applied.shape)
+                if not bool(torch.isfinite(a_r[rational]).all()):
+                    raise ValueError(f"non-finite rational action {a_r[rational].tolist()}")
+            except Exception as err:  # the rational agent failed: never apply garbage
+                log.error("Rational-Agent failed (%s); applying the emergency action", err)
+                a_r = self._emergency_action(applied)
+                emergency = rational.clone()
+            applied = torch.where(rational.unsqueeze(-1), a_r, applied)
+        return {"applied": applied, "rational": rational, "fault": fault, "emergency": emergency}
+
+    def _hand_over(self, state, rational, was_active) -> None:
+        activate = getattr(self.rational_policy, "activate", None)
+        if activate is None:
+            return
+        rising = rational if was_active is None else rational & ~was_active.reshape(
+            rational.shape)
+        if bool(rising.any()):
+            activate(state, mask=rising if rising.ndim else None)
+
+    def supervise(self, safety_state: torch.Tensor, state: torch.Tensor,
+                  learning_action: torch.Tensor) -> torch.Tensor:
+        """The base env's per-sub-step hook: returns the action to apply and accumulates the
+        transition's flags."""
+        out = self.decide(safety_state, state, learning_action)
+        acc = self._acc
+        if acc is None:
+            self._acc = acc = {
+                "n": torch.zeros(out["rational"].shape, dtype=torch.long),
+                "rational": torch.zeros(out["rational"].shape, dtype=torch.long),
+                "applied": torch.zeros_like(out["applied"]),
+                "fault": torch.zeros_like(out["fault"]),
+                "emergency": torch.zeros_like(out["emergency"]),
+            }
+        acc["n"] += 1
+        acc["rational"] += out["rational"].long()
+        acc["applied"] += out["applied"]
+        acc["fault"] |= out["fault"]
+        acc["emergency"] |= out["emergency"]
+        return out["applied"]
+
+    # ------------------------------------------------------------------ TorchRL hooks
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self._setup()
+        action = tensordict.get(self.action_key, None)
+        if action is None:
+            raise KeyError(f"SafetyCoordinator needs the learning action {self.action_key!r}")
+        self._learning_action = action
+        self._acc = None
+        if self._supervised:
+            return tensordict  # the base env calls supervise() at each fast sub-step
+        for key in (self.safety_key, self.state_key):
+            if tensordict.get(key, None) is None:
+                raise KeyError(f"SafetyCoordinator needs {key!r} in the tensordict")
+        applied = self.supervise(tensordict.get(self.safety_key), tensordict.get(self.state_key),
+                                 action)
+        tensordict.set(self.action_key, applied)
+        return tensordict
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
+              ) -> TensorDictBase:
+        acc, proposed = self._acc, self._learning_action
+        if acc is None:
+            raise RuntimeError(
+                "SafetyCoordinator saw no safety decision for this step: the base env declares "
+                "sub-steps (set_supervisor) but did not call the supervisor"
+            )
+        n = acc["n"].clamp_min(1)
+        rational = acc["rational"] > 0
+        shape = (*rational.shape, 1)
+        next_tensordict.set("rational", rational.reshape(shape))
+        next_tensordict.set("rational_fraction",
+                            (acc["rational"].to(torch.float32) / n).reshape(shape))
+        next_tensordict.set("fault", acc["fault"].reshape(shape))
+        next_tensordict.set("emergency", acc["emergency"].reshape(shape))
+        next_tensordict.set("action_actor", proposed.clone())
+        next_tensordict.set("action_applied", acc["applied"] / n.unsqueeze(-1).to(proposed.dtype))
+        term = -rational.to(torch.float32).reshape(shape)
+        next_tensordict.set(REWARD_TERM, term)
+        if self.activation_weight:
+            reward = next_tensordict.get("reward")
+            next_tensordict.set("reward", reward + self.activation_weight * term.to(reward.dtype))
+        self._acc, self._learning_action = None, None
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+               ) -> TensorDictBase:
+        self._setup()
+        reset = tensordict.get("_reset", None) if tensordict is not None else None
+        if reset is not None and bool(reset.all()):
+            reset = None
+        self.trigger.reset(None if reset is None else reset.bool())
+        deactivate = getattr(self.rational_policy, "deactivate", None)
+        if deactivate is not None:
+            deactivate(None if reset is None else reset.reshape(-1).bool())
+        batch, device = tensordict_reset.batch_size, tensordict_reset.device
+        for key in FLAG_KEYS:
+            tensordict_reset.set(key, torch.zeros((*batch, 1), dtype=torch.bool, device=device))
+        tensordict_reset.set("rational_fraction", torch.zeros((*batch, 1), device=device))
+        tensordict_reset.set(REWARD_TERM, torch.zeros((*batch, 1), device=device))
+        if self.parent is not None:
+            zero = self.parent.full_action_spec[self.action_key].zero()
+            tensordict_reset.set("action_actor", zero)
+            tensordict_reset.set("action_applied", zero.clone())
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        parent = self.parent
+        batch = observation_spec.shape
+        device = observation_spec.device
+        action_spec = parent.full_action_spec[self.action_key] if parent is not None else None
+        flag = Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=device)
+        for key in FLAG_KEYS:
+            observation_spec[key] = flag.clone()
+        observation_spec["rational_fraction"] = Bounded(0.0, 1.0, shape=(*batch, 1),
+                                                        device=device)
+        if action_spec is not None:
+            free = Unbounded(shape=action_spec.shape, dtype=action_spec.dtype, device=device)
+            observation_spec["action_actor"] = free.clone()
+            observation_spec["action_applied"] = free.clone()
+        if "reward_terms" not in observation_spec:
+            observation_spec["reward_terms"] = Composite(shape=batch, device=device)
+        observation_spec[REWARD_TERM] = Unbounded(shape=(*batch, 1), device=device)
+        return observation_spec

@@ -1,0 +1,183 @@
+"""SafetyCoordinator: specs, flags, the fast inner loop, faults, and safety under attack."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.envs import GymEnv, TransformedEnv
+from torchrl.envs.transforms import RenameTransform
+from torchrl.envs.utils import check_env_specs
+
+from cogrun.envs import REWARD_TERM, SafetyCoordinator
+from cogrun.modules import LQRPolicy, dlqr_gain
+from cogrun.replay import DualReplayBuffer
+from cogrun.safety import SafetySet
+from tests.envs.mock import SubstepCart
+
+BOX = SafetySet(torch.eye(2), [-1.0, -1.0], [1.0, 1.0], names=["x", "v"])
+A_FAST = np.array([[1.0, 0.005], [0.0, 1.0]])
+B_FAST = np.array([[0.0], [0.005]])
+
+
+def cart_rational(u_max=5.0):
+    K = dlqr_gain(A_FAST, B_FAST, np.diag([10.0, 10.0]), [[0.01]])
+    return LQRPolicy(K, low=-u_max, high=u_max)
+
+
+def cart_env(**kw):
+    base = SubstepCart(**{k: kw.pop(k) for k in list(kw) if k in
+                          ("substeps", "dt", "u_max", "fail_x", "init_scale", "seed")})
+    coordinator = SafetyCoordinator(kw.pop("rational", cart_rational()), BOX, **kw)
+    return TransformedEnv(base, coordinator), base, coordinator
+
+
+def pendulum_env(**kw):
+    env = TransformedEnv(GymEnv("InvertedPendulum-v5"),
+                         RenameTransform(["observation"], ["state"], create_copy=True))
+    env.append_transform(RenameTransform(["observation"], ["safety_state"], create_copy=True))
+    S = SafetySet([[0.0, 1.0, 0.0, 0.0]], [-0.05], [0.05], names=["theta"])
+    rational = LQRPolicy([[0.5, 20.0, 0.5, 3.0]], low=-3.0, high=3.0)
+    env.append_transform(SafetyCoordinator(rational, S, **kw))
+    return env
+
+
+def test_specs_pass_on_a_gym_env_and_on_a_substepping_env():
+    check_env_specs(pendulum_env(), seed=0)
+    env, _, _ = cart_env()
+    check_env_specs(env, seed=0)
+    td = env.reset()
+    assert td["rational"].dtype == torch.bool and not bool(td["rational"])
+    assert td[REWARD_TERM].shape == (1,)
+
+
+def policy(action):
+    def fn(td):
+        td.set("action", torch.as_tensor(action, dtype=torch.float64).reshape(1).clone())
+        return td
+    return fn
+
+
+def test_fast_loop_aggregates_the_sub_steps_consistently():
+    env, base, _ = cart_env(substeps=10, init_scale=0.0)
+    env.reset()
+    # full force to the right from v = 0.98: v crosses 1 within the env step
+    base._s = torch.tensor([0.0, 0.98], dtype=torch.float64)
+    td = env.step(policy(5.0)(TensorDict({}, [])))
+    applied = torch.stack(base.applied_log)
+    rational_steps = int((applied[:, 0] != 5.0).sum())
+    nxt = td["next"]
+    assert 0 < rational_steps < 10  # part of the step was learning, part rational
+    assert bool(nxt["rational"])
+    assert float(nxt["rational_fraction"]) == pytest.approx(rational_steps / 10)
+    assert torch.allclose(nxt["action_applied"], applied.mean(0))
+    assert float(nxt["action_actor"]) == 5.0
+    assert float(nxt[REWARD_TERM]) == -1.0
+
+
+def test_set_trigger_hands_over_and_back():
+    env, base, _ = cart_env(substeps=1, init_scale=0.0, activation_weight=0.3)
+    env.reset()
+    base._s = torch.tensor([0.0, 1.05], dtype=torch.float64)  # outside S (v > 1)
+    td = env.step(policy(0.0)(TensorDict({}, [])))
+    assert bool(td["next", "rational"])
+    assert float(td["next", "action_applied"]) < 0  # the rational agent brakes
+    reward_without = -float(td["next", "state"][0]) ** 2
+    assert float(td["next", "reward"]) == pytest.approx(reward_without - 0.3)
+    base._s = torch.tensor([0.0, 0.5], dtype=torch.float64)  # back inside
+    td = env.step(policy(1.0)(TensorDict({}, [])))
+    assert not bool(td["next", "rational"])
+    assert float(td["next", "action_applied"]) == 1.0
+
+
+def test_bad_learning_actions_are_faults():
+    env, base, _ = cart_env(substeps=1, init_scale=0.0)
+    env.reset()
+    for bad in (float("nan"), float("inf"), 50.0):
+        base._s = torch.tensor([0.2, 0.0], dtype=torch.float64)
+        td = env.step(policy(bad)(TensorDict({}, [])))
+        nxt = td["next"]
+        assert bool(nxt["fault"]) and bool(nxt["rational"])
+        assert bool(torch.isfinite(nxt["action_applied"]).all())
+        assert float(nxt["action_applied"].abs()) <= 5.0
+
+
+class Broken(torch.nn.Module):
+    def control(self, state):
+        raise RuntimeError("sensor fusion lost")
+
+
+def test_a_failing_rational_agent_triggers_the_emergency_action(caplog):
+    env, base, _ = cart_env(substeps=1, init_scale=0.0, rational=Broken())
+    env.reset()
+    base._s = torch.tensor([1.5, 0.0], dtype=torch.float64)
+    with caplog.at_level(logging.ERROR, logger="cogrun"):
+        td = env.step(policy(3.0)(TensorDict({}, [])))
+    assert bool(td["next", "emergency"])
+    assert float(td["next", "action_applied"]) == 0.0  # the env's declared stop
+    assert "sensor fusion lost" in caplog.text
+
+
+def make_adversary(attack: str, seed: int):
+    g = torch.Generator().manual_seed(seed)
+
+    def adversary(td):
+        if attack == "saturated":
+            a = torch.tensor([5.0 if seed % 2 else -5.0], dtype=torch.float64)
+        else:
+            a = (torch.rand(1, generator=g, dtype=torch.float64) * 2 - 1) * 5.0
+        td.set("action", a)
+        return td
+
+    return adversary
+
+
+@pytest.mark.parametrize("attack", ["saturated", "random"])
+def test_safety_invariant_under_attack(attack):
+    """An adversarial learning policy: the state leaves S only as far as one fast sub-step and
+    the braking allow, and never reaches the failure set, over many seeded episodes.
+
+    With |u| ≤ 5 and sub-steps of 5 ms, a sub-step adds at most 0.025 to |v| before the check
+    catches it (|v| ≤ 1.025), and braking from there stops within v²/(2·5) (|x| ≤ 1.105)."""
+    worst_x = worst_v = 0.0
+    for seed in range(12):
+        env, base, _ = cart_env(substeps=10, seed=seed, fail_x=1.25)
+        td = env.rollout(200, make_adversary(attack, seed), break_when_any_done=False)
+        traj = torch.stack(base.trajectory)
+        assert not bool(td["next", "done"].any()), f"failure set reached (seed {seed})"
+        worst_x = max(worst_x, float(traj[:, 0].abs().max()))
+        worst_v = max(worst_v, float(traj[:, 1].abs().max()))
+        if attack == "saturated":
+            assert bool(td["next", "rational"].any())
+    assert worst_v <= 1 + 5.0 * 0.005 + 1e-9
+    assert worst_x <= 1 + (1 + 5.0 * 0.005) ** 2 / (2 * 5.0) + 0.01
+
+
+def test_collector_carries_the_flags_and_the_dual_buffer_routes_them():
+    env, _, _ = cart_env(substeps=10, init_scale=0.9)
+    collector = Collector(env, policy(4.0), frames_per_batch=64, total_frames=128)
+    rb = DualReplayBuffer(capacity=1000, k_learning=8, k_rational=8)
+    for data in collector:
+        for key in ("rational", "rational_fraction", "action_applied", "fault", "emergency"):
+            assert ("next", key) in data.keys(True, True)
+        rb.extend(data)
+    collector.shutdown()
+    assert len(rb.learning) > 0 and len(rb.rational) > 0
+    stored = rb.rational.storage.get(slice(0, len(rb.rational)))
+    assert bool(stored["next", "rational"].all())
+    # the stored action is the applied one; the proposal is kept beside it
+    assert torch.allclose(stored["action"], stored["next", "action_applied"])
+    assert bool((stored["action_actor"] == 4.0).all())
+
+
+def test_bad_configuration_is_named():
+    with pytest.raises(ValueError, match="trigger must be"):
+        SafetyCoordinator(cart_rational(), BOX, trigger="magic")
+    with pytest.raises(ValueError, match="envelope"):
+        SafetyCoordinator(cart_rational(), BOX, trigger="energy")
+    with pytest.raises(ValueError, match="model"):
+        SafetyCoordinator(cart_rational(), BOX, trigger="shield")
