@@ -33,8 +33,10 @@ class SafetyCoordinator(Transform):
 
     * ``rational`` (bool ``[1]``): the Rational-Agent acted in at least one fast sub-step;
     * ``rational_fraction`` (``[1]``): the share of fast sub-steps it acted in;
-    * ``action_actor``: the learning action proposed; ``action_applied``: the action applied,
-      averaged over the fast sub-steps (their zero-order-hold equivalent);
+    * ``action_learning``: the Learning-Agent's proposal ``a_learning``; ``action_applied``: the
+      action applied, averaged over the fast sub-steps (their zero-order-hold equivalent).
+      (``action_actor`` is kept for the pure actor network's output, which ``BlendedActor``
+      writes and which differs from the proposal once blending is on);
     * ``fault`` (bool ``[1]``): the learning action was non-finite or outside the action spec
       (counted as unsafe: the Rational-Agent acted);
     * ``emergency`` (bool ``[1]``): the Rational-Agent failed (raised, or a non-finite action)
@@ -268,7 +270,7 @@ class SafetyCoordinator(Transform):
                             (acc["rational"].to(torch.float32) / n).reshape(shape))
         next_tensordict.set("fault", acc["fault"].reshape(shape))
         next_tensordict.set("emergency", acc["emergency"].reshape(shape))
-        next_tensordict.set("action_actor", proposed.clone())
+        next_tensordict.set("action_learning", proposed.clone())
         next_tensordict.set("action_applied", acc["applied"] / n.unsqueeze(-1).to(proposed.dtype))
         term = -rational.to(torch.float32).reshape(shape)
         next_tensordict.set(REWARD_TERM, term)
@@ -295,7 +297,7 @@ class SafetyCoordinator(Transform):
         tensordict_reset.set(REWARD_TERM, torch.zeros((*batch, 1), device=device))
         if self.parent is not None:
             zero = self.parent.full_action_spec[self.action_key].zero()
-            tensordict_reset.set("action_actor", zero)
+            tensordict_reset.set("action_learning", zero)
             tensordict_reset.set("action_applied", zero.clone())
         return tensordict_reset
 
@@ -311,7 +313,7 @@ class SafetyCoordinator(Transform):
                                                         device=device)
         if action_spec is not None:
             free = Unbounded(shape=action_spec.shape, dtype=action_spec.dtype, device=device)
-            observation_spec["action_actor"] = free.clone()
+            observation_spec["action_learning"] = free.clone()
             observation_spec["action_applied"] = free.clone()
         if "reward_terms" not in observation_spec:
             observation_spec["reward_terms"] = Composite(shape=batch, device=device)

@@ -1,13 +1,17 @@
-"""Modules: the Rational-Agent controllers and the DDPG networks (BlendedActor comes next)."""
+"""Modules: the Rational-Agent controllers, the DDPG networks and the BlendedActor."""
 
+from cogrun.modules.blended import BlendedActor, blend, experience_action
 from cogrun.modules.networks import PAPER_HIDDEN, make_ddpg_actor_critic
 from cogrun.modules.rational import LQRPolicy, PHYTeacher, RationalPolicyError, dlqr_gain
 
 __all__ = [
     "PAPER_HIDDEN",
+    "BlendedActor",
     "LQRPolicy",
     "PHYTeacher",
     "RationalPolicyError",
+    "blend",
     "dlqr_gain",
+    "experience_action",
     "make_ddpg_actor_critic",
 ]

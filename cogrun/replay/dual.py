@@ -104,7 +104,7 @@ class DualReplayBuffer:
             ``("next", "rational")``.
         applied_action_key: where the applied action is (``SafetyCoordinator`` writes
             ``("next", "action_applied")``). When the data has it, the stored ``action`` is the
-            applied action and the policy's proposal is kept as ``action_actor`` (DESIGN.md,
+            applied action and the policy's proposal is kept as ``action_learning`` (DESIGN.md,
             "what is stored"); ``None`` stores ``action`` as it comes.
         split: a rule ``(batch_size, newest_transition) -> K_R`` replacing the fixed split,
             e.g. :class:`EnergySplit` (Real-DRL). The newest transition is ``None`` before the
@@ -223,7 +223,7 @@ class DualReplayBuffer:
             self.applied_action_key, None)
         if applied is not None:
             data = data.clone(recurse=False)
-            data.set("action_actor", data.get("action"))
+            data.set("action_learning", data.get("action"))
             data.set("action", applied)
         with self._lock:
             for rb in (self.learning, self.rational):

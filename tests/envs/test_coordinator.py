@@ -75,7 +75,7 @@ def test_fast_loop_aggregates_the_sub_steps_consistently():
     assert bool(nxt["rational"])
     assert float(nxt["rational_fraction"]) == pytest.approx(rational_steps / 10)
     assert torch.allclose(nxt["action_applied"], applied.mean(0))
-    assert float(nxt["action_actor"]) == 5.0
+    assert float(nxt["action_learning"]) == 5.0
     assert float(nxt[REWARD_TERM]) == -1.0
 
 
@@ -171,7 +171,7 @@ def test_collector_carries_the_flags_and_the_dual_buffer_routes_them():
     assert bool(stored["next", "rational"].all())
     # the stored action is the applied one; the proposal is kept beside it
     assert torch.allclose(stored["action"], stored["next", "action_applied"])
-    assert bool((stored["action_actor"] == 4.0).all())
+    assert bool((stored["action_learning"] == 4.0).all())
 
 
 def test_bad_configuration_is_named():

@@ -1,0 +1,27 @@
+"""The benchmark scripts still run (tiny sizes; they print figures, nothing is timed here)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def load(name: str):
+    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_sampler_benchmark_runs(capsys):
+    rows = load("bench_sampler").main(["--sizes", "3000", "--repeats", "2"])
+    assert rows[0]["N"] == 3000 and rows[0]["state_bytes_per_item"] == 16.0
+    assert "cold/roof" in capsys.readouterr().out
+
+
+def test_coordinator_benchmark_runs(capsys):
+    out = load("bench_coordinator").main(["--repeats", "3", "--rational", "2000"])
+    assert out["substep_outside_ms"] > 0 and out["blended_forward_ms"] > 0
+    assert "BlendedActor forward" in capsys.readouterr().out
