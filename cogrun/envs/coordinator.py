@@ -144,7 +144,9 @@ class SafetyCoordinator(Transform):
         if self._supervised is not None:
             return
         base = self._base_env()
-        self._supervised = base is not None and hasattr(base, "set_supervisor")
+        # the class must define it: batched envs forward unknown attributes to their workers,
+        # whose sub-steps the coordinator cannot aggregate per robot
+        self._supervised = base is not None and hasattr(type(base), "set_supervisor")
         if self._supervised:
             base.set_supervisor(self.supervise)
         parent = self.parent
@@ -161,8 +163,9 @@ class SafetyCoordinator(Transform):
     def _emergency_action(self, like: torch.Tensor) -> torch.Tensor:
         action = self._emergency
         if action is None:
-            base = self._base_env()
-            action = getattr(base, "emergency_action", None)
+            action = getattr(self._base_env(), "emergency_action", None)
+            if not isinstance(action, torch.Tensor):  # e.g. what a batched env forwards
+                action = None
         if action is None:
             action = torch.zeros(like.shape[-1], dtype=like.dtype, device=like.device)
             bounds = self._action_bounds()

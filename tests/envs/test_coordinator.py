@@ -16,7 +16,7 @@ from torchrl.envs.utils import check_env_specs
 from cogrun.envs import REWARD_TERM, SafetyCoordinator
 from cogrun.modules import LQRPolicy, dlqr_gain
 from cogrun.replay import DualReplayBuffer
-from cogrun.safety import SafetySet
+from cogrun.safety import SafetySet, safety_envelope
 from tests.envs.mock import SubstepCart
 
 BOX = SafetySet(torch.eye(2), [-1.0, -1.0], [1.0, 1.0], names=["x", "v"])
@@ -181,3 +181,77 @@ def test_bad_configuration_is_named():
         SafetyCoordinator(cart_rational(), BOX, trigger="energy")
     with pytest.raises(ValueError, match="model"):
         SafetyCoordinator(cart_rational(), BOX, trigger="shield")
+
+
+def test_energy_trigger_through_the_coordinator_dwells():
+    envelope = safety_envelope(BOX)  # energy = x² + v²
+    env, base, _ = cart_env(substeps=1, init_scale=0.0, trigger="energy", envelope=envelope,
+                            epsilon=0.25, dwell=3)
+    env.reset()
+    flags = []
+    for x in (0.1, 0.6, 0.0, 0.0, 0.0, 0.0):
+        base._s = torch.tensor([x, 0.0], dtype=torch.float64)
+        flags.append(bool(env.step(policy(0.0)(TensorDict({}, [])))["next", "rational"]))
+    assert flags == [False, True, True, True, False, False]
+
+
+def test_shield_through_the_coordinator_keeps_recoverable_actions():
+    envelope = safety_envelope(BOX)
+
+    def model(s, a):  # the cart over one fast sub-step
+        v = s[..., 1:] + a.to(s.dtype) * 0.005
+        return torch.cat([s[..., :1] + v * 0.005, v], -1)
+
+    env, base, _ = cart_env(substeps=1, init_scale=0.0, trigger="shield", model=model,
+                            envelope=envelope, horizon=400)
+    env.reset()
+    base._s = torch.tensor([0.0, 0.0], dtype=torch.float64)
+    assert not bool(env.step(policy(1.0)(TensorDict({}, [])))["next", "rational"])
+    base._s = torch.tensor([0.95, 0.99], dtype=torch.float64)  # pushing on into the wall
+    td = env.step(policy(5.0)(TensorDict({}, [])))
+    assert bool(td["next", "rational"]) and float(td["next", "action_applied"]) < 0
+
+
+def test_rational_agent_returning_nan_is_an_emergency():
+    class NaNPolicy(torch.nn.Module):
+        def control(self, state):
+            return torch.full((*state.shape[:-1], 1), float("nan"), dtype=state.dtype)
+
+    env, base, _ = cart_env(substeps=1, init_scale=0.0, rational=NaNPolicy(),
+                            emergency_action=torch.tensor([-1.0]))
+    env.reset()
+    base._s = torch.tensor([1.5, 0.0], dtype=torch.float64)
+    td = env.step(policy(0.0)(TensorDict({}, [])))
+    assert bool(td["next", "emergency"]) and float(td["next", "action_applied"]) == -1.0
+
+
+def test_phy_teacher_patch_centre_is_set_on_hand_over():
+    from cogrun.modules import PHYTeacher
+
+    K = dlqr_gain(A_FAST, B_FAST, np.diag([10.0, 10.0]), [[0.01]])
+    teacher = PHYTeacher(K, chi=0.5, low=-5.0, high=5.0)
+    env, base, _ = cart_env(substeps=1, init_scale=0.0, rational=teacher)
+    env.reset()
+    assert teacher.patch_state is None  # reset clears it
+    base._s = torch.tensor([1.2, 0.0], dtype=torch.float64)
+    env.step(policy(0.0)(TensorDict({}, [])))
+    assert teacher.patch_state.tolist() == [1.2, 0.0]
+    base._s = torch.tensor([1.1, -0.1], dtype=torch.float64)  # still outside: same patch
+    env.step(policy(0.0)(TensorDict({}, [])))
+    assert teacher.patch_state.tolist() == [1.2, 0.0]
+
+
+def test_batched_envs_decide_per_robot():
+    from torchrl.envs import SerialEnv
+
+    base = SerialEnv(2, lambda: SubstepCart(substeps=1, init_scale=0.0))
+    env = TransformedEnv(base, SafetyCoordinator(cart_rational(), BOX))
+    check_env_specs(env, seed=0)
+    td = env.reset()
+    td["state"] = torch.tensor([[0.0, 0.0], [1.5, 0.0]], dtype=torch.float64)
+    td["safety_state"] = td["state"].clone()
+    td["action"] = torch.tensor([[1.0], [1.0]], dtype=torch.float64)
+    out = env.step(td)["next"]
+    assert out["rational"].reshape(-1).tolist() == [False, True]
+    assert out["rational"].shape == (2, 1)
+    assert float(out["action_applied"][0]) == 1.0 and float(out["action_applied"][1]) < 0
