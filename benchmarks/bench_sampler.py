@@ -8,6 +8,9 @@ for each N:
   every draw (as in runtime learning), so the query, the recency terms and the family
   activations all change; ``warm`` repeats the draw with nothing written in between;
 * ``random`` / ``prioritized``: TorchRL's RandomSampler and PrioritizedSampler draws;
+* ``cycle``: one runtime-learning step, write one transition then draw, cognitive against
+  prioritized (each sampler's per-write work is then counted where it happens: the
+  prioritized sum tree at the write, the cognitive featurisation at the draw);
 * ``extend``: writing the buffer in chunks of 1000 with CognitiveSampler vs RandomSampler;
   the cognitive sampler featurises new items lazily at the next draw, so ``extend+feat``
   adds that deferred work;
@@ -100,7 +103,7 @@ def bench(n: int, args) -> dict[str, float]:
     k, reps = args.batch, args.repeats
     data = make_data(n, args.seed, args.offset, args.spread)
     # the new transitions written before cold draws
-    stream = make_data(reps * 4 + 8, args.seed + 1, args.offset, args.spread)
+    stream = make_data(reps * 8 + 8, args.seed + 1, args.offset, args.spread)
     cursor = iter(range(stream.shape[0]))
     out: dict[str, float] = {"N": n}
 
@@ -135,6 +138,12 @@ def bench(n: int, args) -> dict[str, float]:
         i = next(cursor)
         rb_cog.extend(stream[i:i + 1])
 
+    def cycle(rb):
+        """One runtime-learning step: write the newest transition, draw a batch."""
+        i = next(cursor)
+        rb.extend(stream[i:i + 1])
+        rb.sample(k)
+
     # The timings are interleaved, one of each per round, so that a slow spell of this noisy
     # machine hits all of them alike; the ratios are medians of per-round ratios.
     timed = {
@@ -143,6 +152,8 @@ def bench(n: int, args) -> dict[str, float]:
         "cog_warm": (lambda: rb_cog.sample(k), None),
         "random": (lambda: rb_rand.sample(k), None),
         "prioritized": (lambda: rb_prio.sample(k), None),
+        "cog_cycle": (lambda: cycle(rb_cog), None),
+        "prio_cycle": (lambda: cycle(rb_prio), None),
     }
     rounds = {name: [] for name in timed}
     for _ in range(reps):
@@ -156,6 +167,8 @@ def bench(n: int, args) -> dict[str, float]:
         c / p for c, p in zip(rounds["cog_cold"], rounds["prioritized"], strict=True))
     out["warm_over_prioritized"] = statistics.median(
         c / p for c, p in zip(rounds["cog_warm"], rounds["prioritized"], strict=True))
+    out["cycle_over_prioritized"] = statistics.median(
+        c / p for c, p in zip(rounds["cog_cycle"], rounds["prio_cycle"], strict=True))
     rb_cog.sample(k)
     out["cog_candidates"] = float(sampler.last_candidates)
 
@@ -189,13 +202,13 @@ def main(argv: list[str] | None = None) -> list[dict[str, float]]:
               f"{r['extend_random_s']:.3f} s random; + featurisation "
               f"{r['extend_feat_cog_s'] - r['extend_cog_s']:.3f} s")
     print(f"\n{'N':>9} {'roofline':>9} {'cog cold':>9} {'cog warm':>9} {'random':>8} "
-          f"{'prio':>8} {'cold/roof':>9} {'cold/prio':>9} {'warm/prio':>9} {'ext':>6} "
-          f"{'ext+feat':>8} {'B/item':>6} {'cand':>6}")
+          f"{'prio':>8} {'cold/roof':>9} {'cold/prio':>9} {'warm/prio':>9} {'cycle/prio':>10} "
+          f"{'ext':>6} {'ext+feat':>8} {'B/item':>6} {'cand':>6}")
     for r in rows:
         print(f"{int(r['N']):>9} {r['roofline_ms']:>7.2f}ms {r['cog_cold_ms']:>7.2f}ms "
               f"{r['cog_warm_ms']:>7.2f}ms {r['random_ms']:>6.2f}ms {r['prioritized_ms']:>6.2f}ms "
               f"{r['cold_over_roofline']:>9.2f} {r['cold_over_prioritized']:>9.2f} "
-              f"{r['warm_over_prioritized']:>9.2f} "
+              f"{r['warm_over_prioritized']:>9.2f} {r['cycle_over_prioritized']:>10.2f} "
               f"{r['extend_cog_s'] / r['extend_random_s']:>6.2f} "
               f"{r['extend_feat_cog_s'] / r['extend_random_s']:>8.2f} "
               f"{r['state_bytes_per_item']:>6.1f} {int(r['cog_candidates']):>6}")

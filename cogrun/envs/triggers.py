@@ -65,8 +65,8 @@ class SetTrigger(Trigger):
 
     def step(self, y: torch.Tensor, **_: object) -> torch.Tensor:
         active = self._state(y.shape[:-1], y.device)
-        margin = self.safety_set.margin(y)
-        outside = ~self.safety_set.contains(y)
+        margin = self.safety_set.margin(y)  # >= 0 exactly inside S; NaN (never inside) fails
+        outside = ~(margin >= 0)
         back = margin >= self.hysteresis
         self.active = torch.where(active, ~back, outside)
         return self.active
