@@ -1,9 +1,11 @@
-"""The `make demo` script runs end to end and fills both buffers."""
+"""The `make demo` script runs end to end: coordinator, blended policy, dual cognitive replay."""
 
 from __future__ import annotations
 
 import importlib.util
 from pathlib import Path
+
+import torch
 
 DEMO = Path(__file__).resolve().parents[1] / "examples" / "replay_demo.py"
 
@@ -15,14 +17,16 @@ def load_demo():
     return module
 
 
-def test_demo_fills_both_buffers_and_prints_batches(capsys):
-    rb = load_demo().main(["--steps", "600", "--batches", "2"])
+def test_demo_routes_by_the_safety_set_and_stores_applied_actions(capsys):
+    rb = load_demo().main(["--frames", "600", "--frames-per-batch", "200", "--batches", "2"])
+    assert len(rb) == 600
     assert len(rb.learning) > 0 and len(rb.rational) > 0
-    assert len(rb) == 600 + 50  # the second batch collected 50 more steps
     out = capsys.readouterr().out
-    assert "batch 1: 64 items (48 learning + 16 rational)" in out
-    # every rational transition in B_R was taken outside the toy safety set |θ| <= 0.03
-    stored = rb.rational.storage.get(slice(0, len(rb.rational)))
-    assert bool((stored["observation"][:, 1].abs() > 0.03).all())
-    stored = rb.learning.storage.get(slice(0, len(rb.learning)))
-    assert bool((stored["observation"][:, 1].abs() <= 0.03).all())
+    assert "batch 2: 64 items" in out
+    # B_R holds exactly the steps that started outside |θ| <= 0.05, B_L the others
+    rational = rb.rational.storage.get(slice(0, len(rb.rational)))
+    learning = rb.learning.storage.get(slice(0, len(rb.learning)))
+    assert bool((rational["observation"][:, 1].abs() > 0.05).all())
+    assert bool((learning["observation"][:, 1].abs() <= 0.05).all())
+    for stored in (rational, learning):
+        assert torch.allclose(stored["action"], stored["next", "action_applied"])
