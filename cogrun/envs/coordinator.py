@@ -54,7 +54,8 @@ class SafetyCoordinator(Transform):
         trigger: ``"set"`` (the paper), ``"energy"`` (Runtime Learning Machine: needs
             ``envelope``, with ``epsilon`` and ``dwell``), ``"shield"`` (Model Predictive
             Shielding: needs ``model`` and ``envelope``, with ``horizon``), or a
-            :class:`~cogrun.envs.triggers.Trigger`.
+            :class:`~cogrun.envs.triggers.Trigger`. The shield's ``model(state, action)``
+            predicts one decision step: a fast sub-step when the env sub-steps.
         safety_key, state_key, action_key: the keys read (and written, for the action).
         activation_weight: ξ₄ of the activation reward term (0 disables it).
         hysteresis: margin S must be re-entered by before control is handed back (``"set"``).
@@ -226,8 +227,8 @@ class SafetyCoordinator(Transform):
         acc = self._acc
         if acc is None:
             self._acc = acc = {
-                "n": torch.zeros(out["rational"].shape, dtype=torch.long),
-                "rational": torch.zeros(out["rational"].shape, dtype=torch.long),
+                "n": torch.zeros_like(out["rational"], dtype=torch.long),
+                "rational": torch.zeros_like(out["rational"], dtype=torch.long),
                 "applied": torch.zeros_like(out["applied"]),
                 "fault": torch.zeros_like(out["fault"]),
                 "emergency": torch.zeros_like(out["emergency"]),
