@@ -249,7 +249,8 @@ def safety_envelope(
 
     Args:
         safety_set: the set; the rows the envelope uses need finite bounds on both sides.
-        A, B: optional ``[n, n]`` and ``[n, m]`` model; both or neither.
+        A, B: optional ``[n, n]`` and ``[n, m]`` model, both or neither; or sequences of them,
+            the vertices of a polytope of models, for one gain robust to all of them.
         alpha: Lyapunov decrease rate, ``(A + BF)ᵀP(A + BF) ⪯ αP`` (with dynamics).
         beta: input bound, ``[[X, Rᵀ], [R, I/β]] ⪰ 0`` with ``R = F X`` (with dynamics).
         rows: the conditions the envelope is written on (default: all).
@@ -299,14 +300,7 @@ def safety_envelope(
         P, info, solver, status = _envelope_static(Cbar, solvers, closed_form, inscribed)
         F = None
     else:
-        A_ = _as_float64(A, "A").numpy()
-        B_ = _as_float64(B, "B").numpy()
-        if B_.ndim == 1:
-            B_ = B_.reshape(-1, 1)
-        if A_.shape != (n, n):
-            raise ValueError(f"A must be [{n}, {n}], got {list(A_.shape)}")
-        if B_.shape[0] != n:
-            raise ValueError(f"B must have {n} rows, got shape {list(B_.shape)}")
+        As, Bs = _vertices(A, B, n)
         if not (0 < alpha <= 1):
             raise ValueError(f"alpha must be in (0, 1], got {alpha}")
         if not beta > 0:
@@ -316,7 +310,7 @@ def safety_envelope(
                 "with dynamics the safety rows must constrain every state direction "
                 f"(rank {np.linalg.matrix_rank(Cbar)} < {n})"
             )
-        P, F, info, solver, status = _envelope_dynamic(Cbar, A_, B_, alpha, beta, solvers, tol,
+        P, F, info, solver, status = _envelope_dynamic(Cbar, As, Bs, alpha, beta, solvers, tol,
                                                        inscribed)
     elapsed = time.perf_counter() - start
     env = SafetyEnvelope(
@@ -364,36 +358,61 @@ def _envelope_static(Cbar: np.ndarray, solvers, closed_form: bool, inscribed: st
     return _symmetric(P), info, solver, status
 
 
-def _envelope_dynamic(Cbar, A, B, alpha, beta, solvers, tol, inscribed):
+def _vertices(A, B, n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """One model ``(A, B)`` or the vertices of a polytope of models (sequences of both)."""
+    many = isinstance(A, (list, tuple)) and len(A) > 0 and np.ndim(A[0]) == 2
+    As = list(A) if many else [A]
+    Bs = list(B) if many else [B]
+    if len(As) != len(Bs):
+        raise ValueError(f"{len(As)} A matrices but {len(Bs)} B matrices")
+    out_a, out_b = [], []
+    for i, (a, b) in enumerate(zip(As, Bs, strict=True)):
+        a = _as_float64(a, f"A[{i}]").numpy()
+        b = _as_float64(b, f"B[{i}]").numpy()
+        if b.ndim == 1:
+            b = b.reshape(-1, 1)
+        if a.shape != (n, n):
+            raise ValueError(f"A must be [{n}, {n}], got {list(a.shape)}")
+        if b.shape[0] != n:
+            raise ValueError(f"B must have {n} rows, got shape {list(b.shape)}")
+        if out_b and b.shape != out_b[0].shape:
+            raise ValueError("every B must have the same shape")
+        out_a.append(a)
+        out_b.append(b)
+    return out_a, out_b
+
+
+def _envelope_dynamic(Cbar, As, Bs, alpha, beta, solvers, tol, inscribed):
     """Phy-DRL / Real-DRL LMIs: max log det X s.t. C̄XC̄ᵀ ⪯ I,
-    [[αX, (AX + BR)ᵀ], [AX + BR, X]] ⪰ 0, [[X, Rᵀ], [R, I/β]] ⪰ 0; P = X⁻¹, F = R P."""
+    [[αX, (AX + BR)ᵀ], [AX + BR, X]] ⪰ 0 for every model vertex (A, B) (one for a nominal model,
+    several for a robust gain), [[X, Rᵀ], [R, I/β]] ⪰ 0; P = X⁻¹, F = R P."""
     import cvxpy as cp
 
-    n, m = B.shape
+    n, m = Bs[0].shape
     X = cp.Variable((n, n), symmetric=True)
     R = cp.Variable((m, n))
-    AXBR = A @ X + B @ R
-    lyap = cp.bmat([[alpha * X, AXBR.T], [AXBR, X]])
+    cons = [X >> 0, *_inside(Cbar, X, inscribed)]
+    for A, B in zip(As, Bs, strict=True):
+        AXBR = A @ X + B @ R
+        lyap = cp.bmat([[alpha * X, AXBR.T], [AXBR, X]])
+        cons.append((lyap + lyap.T) / 2 >> 0)
     inp = cp.bmat([[X, R.T], [R, np.eye(m) / beta]])
-    cons = [
-        X >> 0,
-        *_inside(Cbar, X, inscribed),
-        (lyap + lyap.T) / 2 >> 0,
-        (inp + inp.T) / 2 >> 0,
-    ]
+    cons.append((inp + inp.T) / 2 >> 0)
     problem = cp.Problem(cp.Maximize(cp.log_det(X)), cons)
     solver, status = _solve(problem, solvers)
     Xv = _symmetric(X.value)
     P = _symmetric(np.linalg.inv(Xv))
     F = R.value @ P
-    closed = A + B @ F
-    decrease = np.linalg.eigvalsh(closed.T @ P @ closed - alpha * P).max()
     scale = np.abs(P).max()
+    decrease = max(
+        np.linalg.eigvalsh((A + B @ F).T @ P @ (A + B @ F) - alpha * P).max()
+        for A, B in zip(As, Bs, strict=True)
+    )
     if decrease > tol * max(1.0, scale) * 10:
         raise EnvelopeError(
             f"the solution fails the Lyapunov check: max eig of (A+BF)ᵀP(A+BF) − αP is "
             f"{decrease:.3g}", status=status)
-    info = {"lyapunov_max_eig": float(decrease)}
+    info = {"lyapunov_max_eig": float(decrease), "vertices": len(As)}
     if status != cp.OPTIMAL:
         warnings.warn(f"envelope solved inaccurately by {solver}; the checks passed",
                       stacklevel=3)

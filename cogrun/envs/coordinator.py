@@ -275,7 +275,8 @@ class SafetyCoordinator(Transform):
         next_tensordict.set("fault", acc["fault"].reshape(shape))
         next_tensordict.set("emergency", acc["emergency"].reshape(shape))
         next_tensordict.set("action_learning", proposed.clone())
-        next_tensordict.set("action_applied", acc["applied"] / n.unsqueeze(-1).to(proposed.dtype))
+        applied = acc["applied"] / n.unsqueeze(-1).to(acc["applied"].dtype)
+        next_tensordict.set("action_applied", applied.to(proposed.dtype).reshape(proposed.shape))
         term = -rational.to(torch.float32).reshape(shape)
         next_tensordict.set(REWARD_TERM, term)
         if self.activation_weight:

@@ -1,0 +1,381 @@
+"""``SafeCartPole``: Real-DRL's cart-pole in MuJoCo, with its unknown unknowns.
+
+The model keeps Real-DRL's parameters (DESIGN.md): cart 0.94 kg, pole 0.23 kg and 0.64 m (a
+uniform rod on a hinge), viscous cart friction 18 N·s/m (shifted per episode when asked), force
+clipped to ±50 N, learning rate 30 Hz (the rate of Real-DRL's linear model ``A, B``). Each
+learning-rate step runs ``substeps`` fast steps (300 Hz by default) of two physics steps each, and
+calls the coordinator's supervisor at every fast step (``set_supervisor``).
+
+Keys: ``state`` and ``safety_state`` are ``[x, ẋ, θ, θ̇]`` (θ = 0 upright, positive towards
++x); ``observation`` is ``[x, ẋ, sin θ, cos θ, θ̇]``. Leaving the safety set ``SAFETY_SET`` is a
+failure (the episode terminates). ``env.envelope`` is the teacher's invariant envelope and gain
+(LMIs on this model's own linearisation, robust over the friction range); the Coordinator should
+hand over inside it: ``trigger="energy"`` on the envelope, or ``"set"`` on
+``env.switching_set()``. Real-DRL's learning space ``LEARNING_SPACE`` reaches well outside the
+envelope, so handing over only when leaving it does not certify recovery.
+
+Rewards (Phy-DRL's safety-embedded form, under ``("reward_terms", name)``, summed in
+``reward``): ``lyapunov = sᵀĀᵀPĀs − s′ᵀPs′`` with ``Ā = A + BF`` and an action penalty
+``action = −w·a²``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from functools import lru_cache
+
+import mujoco
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
+
+__all__ = [
+    "A_MATRIX",
+    "B_MATRIX",
+    "LEARNING_SPACE",
+    "SAFETY_SET",
+    "UNSAFE_INITIAL_CONDITIONS",
+    "SafeCartPole",
+    "cartpole_envelope",
+    "linearise",
+]
+
+NAMES = ["x", "x_dot", "theta", "theta_dot"]
+# A failure is the cart leaving the rail or the pole falling (Real-DRL's failure checks x and θ
+# only: the teacher's envelope bounds velocities no tighter than ~2 m/s, so DESIGN.md's velocity
+# bounds of ±2 would call its own recoveries failures).
+SAFETY_SET = SafetySet([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]], [-1.5, -1.0], [1.5, 1.0],
+                       names=["x", "theta"])
+LEARNING_SPACE = SafetySet(torch.eye(4), [-0.6, -0.7, -0.6, -0.7], [0.6, 0.7, 0.6, 0.7],
+                           names=NAMES)
+# Real-DRL's linearisation at T = 1/30 s and its envelope box (DESIGN.md).
+A_MATRIX = [[1, 0.0333, 0, 0], [0, 1, -0.0565, 0], [0, 0, 1, 0.0333], [0, 0, 0.898, 1]]
+B_MATRIX = [0, 0.0334, 0, -0.0783]
+ENVELOPE_BOX = SafetySet(torch.eye(4), [-0.9, -100.0, -0.8, -100.0], [0.9, 100.0, 0.8, 100.0],
+                         names=NAMES)
+# Fixed unsafe initial conditions for comparable experiments: outside the learning space (the
+# learning agent may not start there) but inside the teacher's envelope (energy < 0.7, for the
+# nominal friction and for friction drawn in 10-40), where its recovery is guaranteed.
+UNSAFE_INITIAL_CONDITIONS = [
+    [-0.08, 0.26, 0.08, -0.85],
+    [0.04, 0.49, -0.10, -0.72],
+    [0.02, -0.77, 0.10, 0.53],
+    [-0.06, 0.43, 0.06, -0.84],
+    [0.10, 0.79, -0.37, 0.04],
+    [-0.04, -0.47, 0.42, -0.76],
+    [0.19, -0.60, 0.32, -0.77],
+    [0.13, 0.36, -0.36, 0.89],
+    [-0.05, -0.60, 0.15, 0.92],
+    [-0.24, 0.75, -0.19, -0.10],
+]
+
+_MJCF = """
+<mujoco model="safe_cartpole">
+  <option timestep="{dt}" integrator="implicitfast" gravity="0 0 -9.8"/>
+  <worldbody>
+    <geom name="rail" type="box" size="3 0.02 0.02" pos="0 0 0" rgba="0.3 0.3 0.3 1"
+          contype="0" conaffinity="0"/>
+    <body name="cart" pos="0 0 0">
+      <joint name="slider" type="slide" axis="1 0 0" damping="{friction_cart}"/>
+      <geom name="cart" type="box" size="0.12 0.08 0.05" mass="{mass_cart}"
+            contype="0" conaffinity="0" rgba="0.2 0.4 0.8 1"/>
+      <body name="pole" pos="0 0 0">
+        <joint name="hinge" type="hinge" axis="0 1 0" damping="{friction_pole}"/>
+        <geom name="pole" type="capsule" fromto="0 0 0 0 0 {length}" size="0.01"
+              mass="{mass_pole}" contype="0" conaffinity="0" rgba="0.8 0.6 0.4 1"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor name="force" joint="slider" gear="1" ctrllimited="true"
+           ctrlrange="-{force_limit} {force_limit}"/>
+  </actuator>
+</mujoco>
+"""
+
+
+@lru_cache(maxsize=4)
+def cartpole_envelope(alpha: float = 0.849, beta: float = 0.002) -> SafetyEnvelope:
+    """Real-DRL's envelope of the cart-pole (box rows 0.9, 100, 0.8, 100; α, β) and its gain F,
+    from Real-DRL's frictionless linear model ``A_MATRIX, B_MATRIX``."""
+    return safety_envelope(ENVELOPE_BOX, A=A_MATRIX, B=B_MATRIX, alpha=alpha, beta=beta)
+
+
+def linearise(env: SafeCartPole, friction: float, eps: float = 1e-4
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of one learning-rate step of ``env``'s MuJoCo model at the upright
+    equilibrium with cart friction ``friction`` (zero-order hold, finite differences)."""
+    model = mujoco.MjModel.from_xml_string(env.xml)
+    model.dof_damping[0] = friction
+    data = mujoco.MjData(model)
+    steps = env.substeps * env.physics_per_substep
+
+    def step(s: np.ndarray, u: float) -> np.ndarray:
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = [s[0], s[2]]
+        data.qvel[:] = [s[1], s[3]]
+        data.ctrl[0] = u
+        for _ in range(steps):
+            mujoco.mj_step(model, data)
+        return np.array([data.qpos[0], data.qvel[0], data.qpos[1], data.qvel[1]])
+
+    f0 = step(np.zeros(4), 0.0)
+    A = np.stack([(step(eps * np.eye(4)[i], 0.0) - f0) / eps for i in range(4)], axis=1)
+    B = ((step(np.zeros(4), eps) - f0) / eps).reshape(4, 1)
+    return A, B
+
+
+class SafeCartPole(EnvBase):
+    """Real-DRL's cart-pole in MuJoCo, sub-stepping for the coordinator's fast loop.
+
+    Args:
+        frequency: learning-rate steps per second (30, the rate of ``A_MATRIX``).
+        substeps: fast steps per learning step (the coordinator's rate is
+            ``frequency · substeps``); each runs ``physics_per_substep`` physics steps.
+        friction_cart, friction_pole: viscous frictions (Real-DRL: 18, 0.0031).
+        friction_shift: ``(low, high)``: draw the cart friction per episode in it (an unknown
+            unknown, e.g. ``(10, 40)``); ``None`` keeps ``friction_cart``.
+        actuator_noise: σ of Gaussian noise on the applied force (N).
+        disturbance: scale of a Beta-difference disturbance ``scale·(b₁ − b₂)``,
+            ``b ~ Beta(disturbance_ab)``, on the learning action.
+        reset_mode: ``"random"`` (inside the envelope, energy < ``reset_energy``) or
+            ``"unsafe"`` (cycles through ``UNSAFE_INITIAL_CONDITIONS``).
+        action_weight: ``w`` of the action penalty ``−w·a²``.
+        max_steps: episode length in learning steps (truncation).
+        seed: seeds the resets and the unknown unknowns.
+
+    Examples:
+        >>> env = SafeCartPole(seed=0)
+        >>> td = env.rollout(3)
+        >>> td["next", "state"].shape, td["next", "observation"].shape
+        (torch.Size([3, 4]), torch.Size([3, 5]))
+    """
+
+    def __init__(
+        self,
+        *,
+        frequency: float = 30.0,
+        substeps: int = 10,
+        physics_per_substep: int = 2,
+        mass_cart: float = 0.94,
+        mass_pole: float = 0.23,
+        length_pole: float = 0.64,
+        friction_cart: float = 18.0,
+        friction_pole: float = 0.0031,
+        force_limit: float = 50.0,
+        friction_shift: tuple[float, float] | None = None,
+        actuator_noise: float = 0.0,
+        disturbance: float = 0.0,
+        disturbance_ab: tuple[float, float] = (2.0, 2.0),
+        reset_mode: str = "random",
+        reset_energy: float = 0.5,
+        action_weight: float = 1e-4,
+        max_steps: int = 300,
+        seed: int | None = None,
+    ) -> None:
+        super().__init__(batch_size=torch.Size([]))
+        for name, value in (("frequency", frequency), ("mass_cart", mass_cart),
+                            ("mass_pole", mass_pole), ("length_pole", length_pole),
+                            ("force_limit", force_limit)):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        for name, value in (("friction_cart", friction_cart), ("friction_pole", friction_pole),
+                            ("actuator_noise", actuator_noise), ("disturbance", disturbance),
+                            ("action_weight", action_weight)):
+            if not value >= 0:
+                raise ValueError(f"{name} must be >= 0, got {value}")
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        if reset_mode not in ("random", "unsafe"):
+            raise ValueError(f"reset_mode must be 'random' or 'unsafe', got {reset_mode!r}")
+        if friction_shift is not None and not 0 <= friction_shift[0] <= friction_shift[1]:
+            raise ValueError(f"friction_shift must be (low, high) with 0 <= low <= high, got "
+                             f"{friction_shift}")
+        self.frequency, self.substeps = float(frequency), substeps
+        self.physics_per_substep = int(physics_per_substep)
+        dt = 1.0 / (frequency * substeps * self.physics_per_substep)
+        self.xml = _MJCF.format(
+            dt=dt, friction_cart=friction_cart, friction_pole=friction_pole,
+            mass_cart=mass_cart, mass_pole=mass_pole, length=length_pole,
+            force_limit=force_limit)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        self.friction_cart, self.friction_shift = float(friction_cart), friction_shift
+        self.force_limit = float(force_limit)
+        self.actuator_noise, self.disturbance = float(actuator_noise), float(disturbance)
+        self.disturbance_ab = disturbance_ab
+        self.reset_mode, self.reset_energy = reset_mode, float(reset_energy)
+        self.action_weight, self.max_steps = float(action_weight), int(max_steps)
+        self.emergency_action = torch.zeros(1)
+        self.supervisor = None
+        # The teacher's envelope: LMIs on this model's own linearisation, robust over the
+        # frictions the episodes may draw (Real-DRL's frictionless A, B do not stabilise the
+        # cart with 18 N·s/m of friction: see cartpole_envelope for them).
+        frictions = (friction_cart,) if friction_shift is None else (
+            friction_shift[0], friction_cart, friction_shift[1])
+        models = [linearise(self, f) for f in sorted(set(frictions))]
+        self.linear_model = linearise(self, friction_cart)
+        self.envelope = safety_envelope(ENVELOPE_BOX, A=[a for a, _ in models],
+                                        B=[b for _, b in models], alpha=0.9, beta=0.0005)
+        A = torch.as_tensor(self.linear_model[0])
+        B = torch.as_tensor(self.linear_model[1])
+        self._a_bar = A + B @ self.envelope.F  # Ā = A + BF
+        self._episode = -1
+        self._steps = 0
+        self._make_specs()
+        self.set_seed(seed)
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        vec4 = Unbounded(shape=(4,), dtype=torch.float32)
+        self.observation_spec = Composite(
+            observation=Unbounded(shape=(5,), dtype=torch.float32),
+            state=vec4.clone(),
+            safety_state=vec4.clone(),
+            reward_terms=Composite(lyapunov=Unbounded(shape=(1,)), action=Unbounded(shape=(1,))),
+            failure=Categorical(2, shape=(1,), dtype=torch.bool),
+        )
+        self.action_spec = Bounded(-self.force_limit, self.force_limit, shape=(1,),
+                                   dtype=torch.float32)
+        self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(1,), dtype=torch.bool),
+            terminated=Categorical(2, shape=(1,), dtype=torch.bool),
+            truncated=Categorical(2, shape=(1,), dtype=torch.bool),
+        )
+
+    def switching_set(self, epsilon: float = 0.6) -> SafetySet:
+        """A box of the learning space's shape inside the teacher's level set ``sᵀPs ≤ ε``:
+        a ``"set"``-trigger coordinator on it hands over while recovery is still certified
+        (the learning space itself reaches far outside the envelope)."""
+        if not 0 < epsilon <= 1:
+            raise ValueError(f"epsilon must be in (0, 1], got {epsilon}")
+        half = torch.tensor([0.6, 0.7, 0.6, 0.7], dtype=torch.float64)
+        corners = torch.tensor(list(itertools.product((-1.0, 1.0), repeat=4)),
+                               dtype=torch.float64) * half
+        worst = float(self.envelope.energy(corners).max())
+        h = half * math.sqrt(epsilon / worst)
+        return SafetySet(torch.eye(4), -h, h, names=NAMES)
+
+    def rational_agent(self, kind: str = "lqr", chi: float = 0.3):
+        """The Rational-Agent of this env: the envelope's gain as an ``LQRPolicy`` or a
+        ``PHYTeacher`` (``kind="phy"``, patch centre ``chi``), inside the action spec."""
+        from cogrun.modules import LQRPolicy, PHYTeacher
+
+        if kind == "lqr":
+            return LQRPolicy.from_envelope(self.envelope, action_spec=self.action_spec)
+        if kind == "phy":
+            return PHYTeacher.from_envelope(self.envelope, chi=chi, action_spec=self.action_spec)
+        raise ValueError(f"kind must be 'lqr' or 'phy', got {kind!r}")
+
+    # ------------------------------------------------------------------ the fast loop protocol
+    def set_supervisor(self, fn) -> None:
+        """``fn(safety_state, state, learning_action) -> applied_action`` at every fast step."""
+        self.supervisor = fn
+
+    def _state(self) -> np.ndarray:
+        q, v = self.data.qpos, self.data.qvel
+        return np.array([q[0], v[0], q[1], v[1]])
+
+    # ------------------------------------------------------------------ dynamics
+    def _reset(self, tensordict: TensorDictBase | None) -> TensorDictBase:
+        self._episode += 1
+        self._steps = 0
+        mujoco.mj_resetData(self.model, self.data)
+        if self.friction_shift is not None:
+            low, high = self.friction_shift
+            self.model.dof_damping[0] = self._rng.uniform(low, high)
+        else:
+            self.model.dof_damping[0] = self.friction_cart
+        s0 = self._initial_state()
+        self.data.qpos[:] = [s0[0], s0[2]]
+        self.data.qvel[:] = [s0[1], s0[3]]
+        mujoco.mj_forward(self.model, self.data)
+        out = self._observe(self._state())
+        out.set(("reward_terms", "lyapunov"), torch.zeros(1))
+        out.set(("reward_terms", "action"), torch.zeros(1))
+        out.set("failure", torch.zeros(1, dtype=torch.bool))
+        for key in ("done", "terminated", "truncated"):
+            out.set(key, torch.zeros(1, dtype=torch.bool))
+        return out
+
+    def _initial_state(self) -> np.ndarray:
+        if self.reset_mode == "unsafe":
+            return np.array(UNSAFE_INITIAL_CONDITIONS[self._episode % len(
+                UNSAFE_INITIAL_CONDITIONS)])
+        P = self.envelope.P.numpy()
+        # Real-DRL's random reset: 80% of the position bounds, 5% of the velocity bounds
+        lo = np.array([-0.9, -2.0, -0.8, -2.0]) * np.array([0.8, 0.05, 0.8, 0.05])
+        for _ in range(10_000):
+            s = self._rng.uniform(lo, -lo)
+            if s @ P @ s < self.reset_energy:
+                return s
+        raise RuntimeError("no random initial state found inside the envelope")
+
+    def _observe(self, s: np.ndarray) -> TensorDict:
+        st = torch.as_tensor(s, dtype=torch.float32)
+        obs = torch.tensor([s[0], s[1], math.sin(s[2]), math.cos(s[2]), s[3]],
+                           dtype=torch.float32)
+        return TensorDict({"observation": obs, "state": st, "safety_state": st.clone()}, [])
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        s_before = self._state()
+        a_learn = tensordict.get("action").to(torch.float64).reshape(1)
+        if self.disturbance:
+            b = self._rng.beta(*self.disturbance_ab, size=2)
+            a_learn = a_learn + self.disturbance * float(b[0] - b[1])
+        applied_sum = 0.0
+        for _ in range(self.substeps):
+            s = self._state()
+            if self.supervisor is not None:
+                st = torch.as_tensor(s)
+                a = self.supervisor(st, st, a_learn)
+            else:
+                a = a_learn
+            force = float(np.clip(float(a.reshape(-1)[0]), -self.force_limit, self.force_limit))
+            if self.actuator_noise:
+                force += self._rng.normal(0.0, self.actuator_noise)
+            applied_sum += force
+            self.data.ctrl[0] = force  # the actuator clips to its ctrlrange again
+            for _ in range(self.physics_per_substep):
+                mujoco.mj_step(self.model, self.data)
+        self._steps += 1
+        s_after = self._state()
+        out = self._observe(s_after)
+        P = self.envelope.P
+        sb = torch.as_tensor(s_before)
+        sa = torch.as_tensor(s_after)
+        pred = self._a_bar @ sb
+        lyapunov = float(pred @ P @ pred - sa @ P @ sa)
+        mean_force = applied_sum / self.substeps
+        action_term = -self.action_weight * mean_force**2
+        failure = not bool(SAFETY_SET.contains(sa))
+        truncated = self._steps >= self.max_steps and not failure
+        out.set(("reward_terms", "lyapunov"), torch.tensor([lyapunov], dtype=torch.float32))
+        out.set(("reward_terms", "action"), torch.tensor([action_term], dtype=torch.float32))
+        out.set("reward", torch.tensor([lyapunov + action_term], dtype=torch.float32))
+        out.set("failure", torch.tensor([failure]))
+        out.set("terminated", torch.tensor([failure]))
+        out.set("truncated", torch.tensor([truncated]))
+        out.set("done", torch.tensor([failure or truncated]))
+        return out
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, width: int = 480, height: int = 320) -> np.ndarray:
+        """An RGB frame of the current state (MuJoCo offscreen, ``MUJOCO_GL=egl``)."""
+        renderer = getattr(self, "_renderer", None)
+        if renderer is None or renderer.width != width or renderer.height != height:
+            self._renderer = renderer = mujoco.Renderer(self.model, height=height, width=width)
+        camera = mujoco.MjvCamera()
+        camera.lookat[:] = [0.0, 0.0, 0.3]
+        camera.distance, camera.elevation, camera.azimuth = 3.0, -10.0, 90.0
+        renderer.update_scene(self.data, camera=camera)
+        return renderer.render()

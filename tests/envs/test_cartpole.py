@@ -1,0 +1,159 @@
+"""SafeCartPole: Real-DRL's parameters, the unknown unknowns, the reward, and the teacher."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from cogrun.envs import SafetyCoordinator
+from cogrun.envs.cartpole import (
+    A_MATRIX,
+    B_MATRIX,
+    LEARNING_SPACE,
+    SAFETY_SET,
+    UNSAFE_INITIAL_CONDITIONS,
+    SafeCartPole,
+    linearise,
+)
+
+
+def act(value: float) -> TensorDict:
+    return TensorDict({"action": torch.tensor([value], dtype=torch.float32)}, [])
+
+
+def test_specs_pass_bare_and_coordinated():
+    env = SafeCartPole(seed=0)
+    check_env_specs(env, seed=0)
+    coordinated = TransformedEnv(SafeCartPole(seed=0),
+                                 SafetyCoordinator(env.rational_agent(), LEARNING_SPACE))
+    check_env_specs(coordinated, seed=0)
+
+
+def test_frictionless_model_matches_real_drl_linearisation():
+    """The MJCF carries Real-DRL's masses and pole: without friction, one 1/30 s step of it is
+    Real-DRL's (A, B) to within a few per cent (their Euler step against MuJoCo's)."""
+    A, B = linearise(SafeCartPole(seed=0), friction=0.0)
+    A0, B0 = np.array(A_MATRIX), np.array(B_MATRIX)
+    # the physical entries (how force and gravity act) agree to 2%; the integrators differ by
+    # O(T²) terms (Euler against MuJoCo's semi-implicit step), hence the looser full check
+    for i, j in ((0, 1), (1, 2), (2, 3), (3, 2)):
+        assert A[i, j] == pytest.approx(A0[i, j], rel=0.02), (i, j)
+    for i in (1, 3):
+        assert B[i, 0] == pytest.approx(B0[i], rel=0.02), i
+    assert np.allclose(A, A0, atol=0.02) and np.allclose(B.reshape(-1), B0, atol=0.002)
+    # and friction slows the cart: ẋ keeps 55% per step at 18 N·s/m
+    A18, _ = linearise(SafeCartPole(seed=0), friction=18.0)
+    assert 0.5 < A18[1, 1] < 0.6
+
+
+def test_friction_shift_is_drawn_per_episode_and_seeded():
+    draws = []
+    for seed in (0, 0, 1):
+        env = SafeCartPole(seed=seed, friction_shift=(10.0, 40.0))
+        row = []
+        for _ in range(3):
+            env.reset()
+            row.append(float(env.model.dof_damping[0]))
+        draws.append(row)
+    assert draws[0] == draws[1] != draws[2]
+    assert all(10.0 <= d <= 40.0 for row in draws for d in row)
+    assert len(set(draws[0])) == 3
+
+
+def test_actuator_noise_and_disturbance_change_the_motion_reproducibly():
+    def trajectory(**kw):
+        env = SafeCartPole(seed=3, reset_mode="unsafe", **kw)
+        env.reset()
+        return torch.stack([env.step(act(5.0))["next", "state"] for _ in range(5)])
+
+    clean = trajectory()
+    for kw in ({"actuator_noise": 2.0}, {"disturbance": 10.0}):
+        noisy = trajectory(**kw)
+        assert not torch.allclose(noisy, clean)
+        assert torch.equal(noisy, trajectory(**kw))  # seeded
+
+
+def test_reward_is_the_phy_drl_form_plus_an_action_penalty():
+    env = SafeCartPole(seed=0, reset_mode="unsafe", action_weight=1e-3)
+    td = env.reset()
+    out = env.step(td.set("action", torch.tensor([7.0])))["next"]
+    s = td["state"].double()
+    s2 = out["state"].double()
+    P, Abar = env.envelope.P, env._a_bar
+    want = float((Abar @ s) @ P @ (Abar @ s) - s2 @ P @ s2)
+    assert float(out["reward_terms", "lyapunov"]) == pytest.approx(want, rel=1e-4, abs=1e-5)
+    assert float(out["reward_terms", "action"]) == pytest.approx(-1e-3 * 49.0, rel=1e-6)
+    assert float(out["reward"]) == pytest.approx(
+        float(out["reward_terms", "lyapunov"]) + float(out["reward_terms", "action"]), rel=1e-5)
+
+
+def test_resets_unsafe_list_and_random_inside_the_envelope():
+    env = SafeCartPole(seed=0, reset_mode="unsafe")
+    for ic in UNSAFE_INITIAL_CONDITIONS[:3]:
+        assert torch.allclose(env.reset()["state"], torch.tensor(ic), atol=1e-6)
+        assert not bool(LEARNING_SPACE.contains(torch.tensor(ic)))
+    env = SafeCartPole(seed=0, reset_energy=0.5)
+    for _ in range(20):
+        assert float(env.envelope.energy(env.reset()["state"])) < 0.5
+
+
+def pushing(force: float):
+    def adversary(td):
+        td.set("action", torch.tensor([force]))
+        return td
+
+    return adversary
+
+
+@pytest.mark.parametrize("trigger", ["energy", "set"])
+@pytest.mark.parametrize("friction_shift", [None, (10.0, 40.0)])
+def test_the_teacher_recovers_from_every_unsafe_start_under_attack(friction_shift, trigger):
+    """An adversarial learning policy (±50 N, the bound), with the coordinator handing over
+    inside the teacher's envelope: no failure from any unsafe initial condition and the energy
+    stays below 1 (the envelope is never left), with actuator noise and (second case) the cart
+    friction drawn in 10-40 per episode."""
+    failures, worst = 0, 0.0
+    for seed in range(4):
+        base = SafeCartPole(seed=seed, reset_mode="unsafe", friction_shift=friction_shift,
+                            actuator_noise=1.0, max_steps=150)
+        if trigger == "energy":
+            coordinator = SafetyCoordinator(base.rational_agent("lqr"), LEARNING_SPACE,
+                                            trigger="energy", envelope=base.envelope,
+                                            epsilon=0.5, dwell=1)
+        else:
+            coordinator = SafetyCoordinator(base.rational_agent("lqr"),
+                                            base.switching_set(0.5))
+        env = TransformedEnv(base, coordinator)
+        adversary = pushing(50.0 if seed % 2 else -50.0)
+        for _ in range(len(UNSAFE_INITIAL_CONDITIONS) // 4):
+            td = env.rollout(150, adversary, break_when_any_done=True)
+            failures += int(td["next", "failure"].any())
+            worst = max(worst, float(base.envelope.energy(td["next", "state"]).max()))
+            assert bool(td["next", "rational"].any())
+    assert failures == 0
+    assert worst < 1.0
+
+
+def test_failure_ends_the_episode():
+    env = SafeCartPole(seed=0)
+    env.reset()
+    td = env.rollout(200, pushing(50.0))
+    assert bool(td["next", "failure"][-1]) and bool(td["next", "terminated"][-1])
+    assert not bool(SAFETY_SET.contains(td["next", "state"][-1]))
+
+
+def test_render_and_bad_configuration():
+    frame = SafeCartPole(seed=0).render(width=64, height=48)
+    assert frame.shape == (48, 64, 3) and frame.dtype == np.uint8
+    with pytest.raises(ValueError, match="reset_mode"):
+        SafeCartPole(reset_mode="chaos")
+    with pytest.raises(ValueError, match="mass_pole"):
+        SafeCartPole(mass_pole=-1.0)
+    with pytest.raises(ValueError, match="friction_shift"):
+        SafeCartPole(friction_shift=(40.0, 10.0))
+    with pytest.raises(ValueError, match="kind"):
+        SafeCartPole(seed=0).rational_agent("mpc")
