@@ -156,18 +156,3 @@ def test_infeasible_program_carries_the_solver_status():
         safety_envelope(S, A=[[1.5, 0.0], [0.0, 0.5]], B=[[0.0], [1.0]], alpha=0.9)
     assert info.value.status is not None
 
-
-def test_robust_gain_over_a_polytope_of_models():
-    """Two cart-pole models (with and without cart damping): one gain keeps both invariant."""
-    A0 = np.array(A_CARTPOLE, dtype=float)
-    A1 = A0.copy()
-    A1[1, 1] = 0.55  # 18 N·s/m of cart friction over one step
-    B = np.array(B_CARTPOLE, dtype=float).reshape(4, 1)
-    env = safety_envelope(CARTPOLE_BOX, A=[A0, A1], B=[B, 0.75 * B], alpha=0.9, beta=0.0005)
-    assert env.info["vertices"] == 2
-    P, F = env.P.numpy(), env.F.numpy()
-    for A, Bv in ((A0, B), (A1, 0.75 * B)):
-        closed = A + Bv @ F
-        assert np.linalg.eigvalsh(closed.T @ P @ closed - 0.9 * P).max() <= 1e-6 * np.abs(P).max()
-    with pytest.raises(ValueError, match="2 A matrices but 1 B"):
-        safety_envelope(CARTPOLE_BOX, A=[A0, A1], B=[B])

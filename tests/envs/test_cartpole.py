@@ -157,3 +157,27 @@ def test_render_and_bad_configuration():
         SafeCartPole(friction_shift=(40.0, 10.0))
     with pytest.raises(ValueError, match="kind"):
         SafeCartPole(seed=0).rational_agent("mpc")
+
+
+def test_the_teacher_gain_is_robust_over_the_friction_range():
+    """One gain for the cart friction drawn in 10-40: the Lyapunov decrease holds at every
+    vertex model (and the gain Real-DRL's frictionless model gives does not even stabilise the
+    nominal 18 N·s/m cart)."""
+    from cogrun.envs.cartpole import cartpole_envelope
+
+    env = SafeCartPole(seed=0, friction_shift=(10.0, 40.0))
+    P, F = env.envelope.P.numpy(), env.envelope.F.numpy()
+    assert env.envelope.info["vertices"] == 3
+    for friction in (10.0, 18.0, 25.0, 40.0):
+        A, B = linearise(env, friction)
+        closed = A + B @ F
+        decrease = np.linalg.eigvalsh(closed.T @ P @ closed - 0.9 * P).max()
+        assert decrease <= 1e-6 * np.abs(P).max(), friction
+    A18, B18 = linearise(env, 18.0)
+    F_paper = cartpole_envelope().F.numpy()
+    assert max(abs(np.linalg.eigvals(A18 + B18 @ F_paper))) > 1.0
+    with pytest.raises(ValueError, match="2 A matrices but 1 B"):
+        from cogrun.envs.cartpole import ENVELOPE_BOX
+        from cogrun.safety import safety_envelope
+
+        safety_envelope(ENVELOPE_BOX, A=[A18, A18], B=[B18])
