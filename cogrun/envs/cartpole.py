@@ -24,10 +24,13 @@ from __future__ import annotations
 import itertools
 import math
 from functools import lru_cache
+from typing import ClassVar
 
+import gymnasium
 import mujoco
 import numpy as np
 import torch
+from gymnasium import spaces
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
@@ -41,6 +44,7 @@ __all__ = [
     "SAFETY_SET",
     "UNSAFE_INITIAL_CONDITIONS",
     "SafeCartPole",
+    "SafeCartPoleGym",
     "cartpole_envelope",
     "linearise",
 ]
@@ -366,7 +370,10 @@ class SafeCartPole(EnvBase):
         return out
 
     def _set_seed(self, seed: int | None) -> None:
+        """Seeds the resets and the unknown unknowns, and restarts the episode sequence (so the
+        unsafe initial conditions cycle from the first again)."""
         self._rng = np.random.default_rng(seed)
+        self._episode = -1
 
     # ------------------------------------------------------------------ rendering
     def render(self, width: int = 480, height: int = 320) -> np.ndarray:
@@ -379,3 +386,49 @@ class SafeCartPole(EnvBase):
         camera.distance, camera.elevation, camera.azimuth = 3.0, -10.0, 90.0
         renderer.update_scene(self.data, camera=camera)
         return renderer.render()
+
+
+class SafeCartPoleGym(gymnasium.Env):
+    """``SafeCartPole`` as a gymnasium env (``gymnasium.make("cogrun/SafeCartPole-v0")``).
+
+    Same physics and options (keyword arguments go to :class:`SafeCartPole`); the observation
+    is ``[x, ẋ, sin θ, cos θ, θ̇]`` and ``info`` carries ``state``, ``safety_state``,
+    ``reward_terms`` and ``failure``. The coordinator's fast loop is TorchRL-side: use
+    ``SafeCartPole`` with a ``SafetyCoordinator`` for it.
+    """
+
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, render_mode: str | None = None, **kwargs) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.sim = SafeCartPole(**kwargs)
+        limit = self.sim.force_limit
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(5,), dtype=np.float32)
+        self.action_space = spaces.Box(-limit, limit, shape=(1,), dtype=np.float32)
+
+    @staticmethod
+    def _info(td: TensorDictBase) -> dict:
+        return {
+            "state": td["state"].numpy(),
+            "safety_state": td["safety_state"].numpy(),
+            "reward_terms": {k: float(v) for k, v in td["reward_terms"].items()},
+            "failure": bool(td["failure"]),
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.sim.set_seed(seed)
+        td = self.sim.reset()
+        return td["observation"].numpy(), self._info(td)
+
+    def step(self, action):
+        action = torch.as_tensor(np.asarray(action, dtype=np.float32).reshape(1))
+        out = self.sim.step(TensorDict({"action": action}, []))["next"]
+        return (out["observation"].numpy(), float(out["reward"]), bool(out["terminated"]),
+                bool(out["truncated"]), self._info(out))
+
+    def render(self):
+        return self.sim.render() if self.render_mode == "rgb_array" else None

@@ -17,6 +17,7 @@ from cogrun.envs.cartpole import (
     SAFETY_SET,
     UNSAFE_INITIAL_CONDITIONS,
     SafeCartPole,
+    SafeCartPoleGym,
     linearise,
 )
 
@@ -181,3 +182,27 @@ def test_the_teacher_gain_is_robust_over_the_friction_range():
         from cogrun.safety import safety_envelope
 
         safety_envelope(ENVELOPE_BOX, A=[A18, A18], B=[B18])
+
+
+def test_gymnasium_registration_and_torchrl_access():
+    import warnings
+
+    import gymnasium
+    from gymnasium.utils.env_checker import check_env
+    from torchrl.envs import GymEnv
+
+    import cogrun.envs  # noqa: F401  (registers the ids)
+
+    env = gymnasium.make("cogrun/SafeCartPole-v0", render_mode="rgb_array", seed=0,
+                         reset_mode="unsafe")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gymnasium's note on unbounded observation boxes
+        check_env(env.unwrapped)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (5,) and np.allclose(info["state"], UNSAFE_INITIAL_CONDITIONS[0])
+    obs, reward, _, _, info = env.step(np.array([2.0], dtype=np.float32))
+    assert reward == pytest.approx(sum(info["reward_terms"].values()), rel=1e-5)
+    assert env.render().shape == (320, 480, 3)
+    check_env_specs(GymEnv("cogrun/SafeCartPole-v0"), seed=0)
+    with pytest.raises(ValueError, match="render_mode"):
+        SafeCartPoleGym(render_mode="human")
