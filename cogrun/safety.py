@@ -70,7 +70,9 @@ class SafetySet:
         names: optional names of the ``p`` conditions (used in messages and reports).
 
     ``C``, ``lower`` and ``upper`` may be numpy arrays, torch tensors or lists; they are kept as
-    float64 tensors. Every method takes a batch ``y`` of shape ``[..., n]``.
+    float64 tensors. Every method takes a batch ``y`` of shape ``[..., n]``. The bounds may be
+    infinite, the safety state may not: a non-finite entry makes ``C·y`` undefined and the
+    state counts as outside (report a sensor's maximum range, not inf).
 
     Examples:
         >>> S = SafetySet([[1.0, 0.0]], [1.2], [float("inf")], names=["d_min"])
@@ -108,6 +110,9 @@ class SafetySet:
             if len(names) != p:
                 raise ValueError(f"{len(names)} names for {p} conditions")
         self.C, self.lower, self.upper = C, lower, upper
+        two = torch.isfinite(lower) & torch.isfinite(upper)
+        half = torch.where(two, (upper - lower) / 2, torch.ones_like(lower))
+        self._half = torch.where(half > 0, half, torch.ones_like(half))  # normalisers
         self.names = names or [f"row{i}" for i in range(p)]
 
     @property
@@ -141,13 +146,10 @@ class SafetySet:
         the half-width for two-sided rows (1 at the centre, 0 on the boundary) and in the
         condition's own units for one-sided rows; negative outside. Shape ``[..., p]``."""
         cy = self._rows(y)
-        lo, up = self.lower.to(cy.device), self.upper.to(cy.device)
-        two = torch.isfinite(lo) & torch.isfinite(up)
-        half = torch.where(two, (up - lo) / 2, torch.ones_like(lo))
-        half = torch.where(half > 0, half, torch.ones_like(half))
-        to_lo = torch.where(torch.isfinite(lo), cy - lo, torch.full_like(cy, math.inf))
-        to_up = torch.where(torch.isfinite(up), up - cy, torch.full_like(cy, math.inf))
-        return torch.minimum(to_lo, to_up) / half
+        lo, up, half = (t.to(cy.device) for t in (self.lower, self.upper, self._half))
+        # An infinite bound gives an infinite distance to it; fmin keeps that when the state is
+        # infinite too (inf − inf is NaN), and NaN only where the state itself is NaN.
+        return torch.fmin(cy - lo, up - cy) / half
 
     def margin(self, y: torch.Tensor) -> torch.Tensor:
         """The smallest :meth:`row_margins` entry: ``> 0`` strictly inside, ``< 0`` outside."""

@@ -25,3 +25,9 @@ def test_coordinator_benchmark_runs(capsys):
     out = load("bench_coordinator").main(["--repeats", "3", "--rational", "2000"])
     assert out["substep_outside_ms"] > 0 and out["blended_forward_ms"] > 0
     assert "BlendedActor forward" in capsys.readouterr().out
+
+
+def test_env_benchmark_runs(capsys):
+    rows = load("bench_envs").main(["--steps", "20"])
+    assert all(v > 0 for v in rows.values())
+    assert "cartpole + coordinator" in capsys.readouterr().out

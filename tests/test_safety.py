@@ -43,6 +43,15 @@ def test_membership_and_margins_two_and_one_sided():
     assert S.contains(y.reshape(5, 1, 2)).shape == (5, 1)
 
 
+def test_non_finite_states_are_never_inside():
+    """A state entry of ±inf or NaN is refused (C·y is not defined for it: inf·0 is NaN), so a
+    sensor must report its maximum range, not inf, when it sees nothing."""
+    S = SafetySet([[1.0, 0.0], [0.0, 1.0]], [1.2, -1.0], [INF, 1.0])
+    y = torch.tensor([[INF, 0.0], [float("nan"), 0.0], [30.0, 0.0]], dtype=torch.float64)
+    assert S.contains(y).tolist() == [False, False, True]
+    assert not bool((S.margin(y[:2]) >= 0).any())
+
+
 def test_inputs_may_be_lists_numpy_or_torch():
     a = SafetySet([[1.0, 2.0]], [-1.0], [1.0])
     b = SafetySet(np.array([[1.0, 2.0]]), np.array([-1.0]), np.array([1.0]))
