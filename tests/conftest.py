@@ -4,8 +4,11 @@
 from __future__ import annotations
 
 import logging
+import os
 
 from hypothesis import settings
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering without a display
 
 settings.register_profile("reproducible", derandomize=True, print_blob=True)
 settings.register_profile("explore", derandomize=False, max_examples=200)

@@ -186,19 +186,22 @@ class SafetyCoordinator(Transform):
                learning_action: torch.Tensor) -> dict[str, torch.Tensor]:
         """One fast step: the applied action and the flags, for a batch ``[..., ·]``."""
         batch = learning_action.shape[:-1]
-        finite = torch.isfinite(learning_action).all(-1)
-        fault = ~finite
         bounds = self._action_bounds()
-        if bounds is not None:
+        if bounds is not None:  # NaN fails both comparisons, inf the bound: one test for all
             low, high = (b.to(learning_action.device) for b in bounds)
-            fault = fault | ((learning_action < low) | (learning_action > high)).any(-1)
-        was_active = None if self.trigger.active is None else self.trigger.active.clone()
+            fault = ~((learning_action >= low) & (learning_action <= high)).all(-1)
+        else:
+            fault = ~torch.isfinite(learning_action).all(-1)
+        hands_over = hasattr(self.rational_policy, "activate")
+        was_active = None if not hands_over or self.trigger.active is None \
+            else self.trigger.active.clone()
         trig_in = state if isinstance(self.trigger, ShieldTrigger) else safety_state
         rational = self.trigger.step(trig_in, action=learning_action).reshape(batch) | fault
-        applied = learning_action.clone()
-        emergency = torch.zeros(batch, dtype=torch.bool, device=applied.device)
+        applied = learning_action
+        emergency = torch.zeros_like(rational)
         if bool(rational.any()):
-            self._hand_over(state, rational, was_active)
+            if hands_over:
+                self._hand_over(state, rational, was_active)
             try:
                 a_r = self._rational_control(state).to(applied.dtype).reshape(applied.shape)
                 if not bool(torch.isfinite(a_r[rational]).all()):

@@ -107,14 +107,13 @@ class _LinearFeedback(TensorDictModuleBase):
             raise RationalPolicyError(
                 f"{type(self).__name__} computed a non-finite action from state {s.tolist()}"
             )
-        outside = (u < self.low) | (u > self.high)
-        if bool(outside.any()):
-            if self.on_violation == "raise":
-                raise RationalPolicyError(
-                    f"{type(self).__name__} action {u.tolist()} is outside "
-                    f"[{self.low.tolist()}, {self.high.tolist()}]"
-                )
-            u = torch.maximum(torch.minimum(u, self.high), self.low)
+        if self.on_violation == "clip":
+            u = torch.clamp(u, self.low, self.high)  # saturate, as the actuator would
+        elif bool(((u < self.low) | (u > self.high)).any()):
+            raise RationalPolicyError(
+                f"{type(self).__name__} action {u.tolist()} is outside "
+                f"[{self.low.tolist()}, {self.high.tolist()}]"
+            )
         dtype = s.dtype if s.is_floating_point() else torch.get_default_dtype()
         return u.to(dtype)
 
