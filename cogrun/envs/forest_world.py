@@ -1,0 +1,198 @@
+"""Procedural wild-forest worlds for ``ForestNav`` (issue 4): trees, terrain, holes, dead zones.
+
+A world is a pure function of its :class:`WorldConfig` and a seed: trees are Poisson-disk placed
+(Bridson's algorithm) with radii drawn per world, the home base and the goal keep clearings, the
+terrain is a seeded heightfield (roughness plus swales), and leaf-covered holes and dead zones are
+discs the perception does not see. :func:`world_mjcf` turns a world into MJCF.
+
+Examples:
+    >>> w = generate_world(PRESETS["stones"], seed=0)
+    >>> w.trees.shape[1], bool(w.clearance(w.goal) > PRESETS["stones"].clearing)
+    (3, True)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+__all__ = ["PRESETS", "World", "WorldConfig", "generate_world", "world_mjcf"]
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """What a forest world is drawn from (lengths in metres)."""
+
+    size: tuple[float, float] = (40.0, 16.0)  # x extent (home to goal) and y extent
+    goal_distance: float = 30.0
+    tree_density: float = 0.08  # trees per m² (at most what the spacing allows)
+    tree_radius: tuple[float, float] = (0.10, 0.30)
+    min_spacing: float = 1.6  # centre-to-centre, the Poisson-disk radius
+    clearing: float = 2.0  # free radius around home and goal
+    roughness: float = 0.03  # std of the terrain noise (m)
+    swales: int = 2  # shallow troughs across the path
+    holes: int = 2  # leaf-covered holes (unseen by perception)
+    dead_zones: int = 1  # areas whose demands exceed the robot
+    friction: float = 0.9
+    heightfield_cells: int = 64
+
+    def validate(self) -> None:
+        """Raises ``ValueError`` naming the first inconsistent field."""
+        if self.tree_density < 0:
+            raise ValueError(f"tree_density must be >= 0, got {self.tree_density}")
+        lo, hi = self.tree_radius
+        if not 0 < lo <= hi:
+            raise ValueError(f"tree_radius must be (low, high) with 0 < low <= high, got "
+                             f"{self.tree_radius}")
+        if self.min_spacing <= 2 * hi:
+            raise ValueError(f"min_spacing {self.min_spacing} must exceed twice the largest "
+                             f"tree radius {hi}: trees would overlap")
+        if not 0 < self.goal_distance < self.size[0]:
+            raise ValueError(f"goal_distance must be in (0, {self.size[0]}), got "
+                             f"{self.goal_distance}")
+        for name in ("roughness", "clearing", "friction"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("swales", "holes", "dead_zones"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+
+
+# The three non-stationary worlds of the paper's Fig. env2.
+PRESETS: dict[str, WorldConfig] = {
+    "stones": WorldConfig(),
+    "leaves": WorldConfig(tree_density=0.10, roughness=0.05, holes=4, friction=0.7),
+    "rocky_path": WorldConfig(size=(40.0, 8.0), tree_density=0.14, min_spacing=1.4,
+                              roughness=0.08, swales=3, holes=3, dead_zones=2, friction=1.0),
+}
+
+
+@dataclass
+class World:
+    """A drawn world: ``trees`` rows ``(x, y, r)``; ``holes`` and ``dead_zones`` rows
+    ``(x, y, r)``; ``heights`` the heightfield over ``size``; ``home`` and ``goal`` in xy."""
+
+    config: WorldConfig
+    seed: int
+    home: np.ndarray
+    goal: np.ndarray
+    trees: np.ndarray
+    holes: np.ndarray
+    dead_zones: np.ndarray
+    heights: np.ndarray = field(repr=False)
+
+    def clearance(self, point) -> float:
+        """Distance from ``point`` (xy) to the nearest tree surface (inf without trees)."""
+        if len(self.trees) == 0:
+            return math.inf
+        d = np.linalg.norm(self.trees[:, :2] - np.asarray(point, dtype=float), axis=1)
+        return float((d - self.trees[:, 2]).min())
+
+
+def _poisson_disk(rng: np.random.Generator, size, radius: float, k: int = 20) -> np.ndarray:
+    """Bridson's Poisson-disk sampling of the rectangle ``[0, w] × [0, h]``."""
+    w, h = size
+    cell = radius / math.sqrt(2)
+    gw, gh = math.ceil(w / cell), math.ceil(h / cell)
+    grid = -np.ones((gw, gh), dtype=int)
+    points = [np.array([rng.uniform(0, w), rng.uniform(0, h)])]
+    grid[int(points[0][0] / cell), int(points[0][1] / cell)] = 0
+    active = [0]
+    while active:
+        i = active[rng.integers(len(active))]
+        for _ in range(k):
+            angle = rng.uniform(0, 2 * math.pi)
+            dist = rng.uniform(radius, 2 * radius)
+            p = points[i] + dist * np.array([math.cos(angle), math.sin(angle)])
+            if not (0 <= p[0] < w and 0 <= p[1] < h):
+                continue
+            gx, gy = int(p[0] / cell), int(p[1] / cell)
+            near = grid[max(gx - 2, 0):gx + 3, max(gy - 2, 0):gy + 3]
+            if all(np.linalg.norm(points[j] - p) >= radius for j in near[near >= 0]):
+                grid[gx, gy] = len(points)
+                points.append(p)
+                active.append(len(points) - 1)
+                break
+        else:
+            active.remove(i)
+    return np.array(points)
+
+
+def generate_world(config: WorldConfig | str, seed: int, **overrides) -> World:
+    """Draws the world of ``config`` (or a preset name) for ``seed``; ``overrides`` replace
+    config fields. The same arguments always give the same world."""
+    if isinstance(config, str):
+        if config not in PRESETS:
+            raise ValueError(f"unknown world preset {config!r}; presets: {sorted(PRESETS)}")
+        config = PRESETS[config]
+    config = replace(config, **overrides)
+    config.validate()
+    rng = np.random.default_rng(seed)
+    w, h = config.size
+    home = np.array([(w - config.goal_distance) / 2, h / 2])
+    goal = home + np.array([config.goal_distance, 0.0])
+    candidates = _poisson_disk(rng, config.size, config.min_spacing)
+    # thin the maximal Poisson-disk set to the asked density (it caps what is reachable)
+    keep_share = min(1.0, config.tree_density * w * h / max(len(candidates), 1))
+    candidates = candidates[rng.random(len(candidates)) < keep_share]
+    radii = rng.uniform(*config.tree_radius, size=len(candidates))
+    free = np.ones(len(candidates), dtype=bool)
+    for centre in (home, goal):
+        free &= np.linalg.norm(candidates - centre, axis=1) - radii > config.clearing
+    trees = np.column_stack([candidates[free], radii[free]]) if free.any() else np.zeros((0, 3))
+
+    def discs(n: int, r_range: tuple[float, float]) -> np.ndarray:
+        out = []
+        while len(out) < n:
+            centre = np.array([rng.uniform(home[0] + config.clearing, goal[0] - config.clearing),
+                               rng.uniform(0.2 * h, 0.8 * h)])
+            r = rng.uniform(*r_range)
+            if len(trees) and (np.linalg.norm(trees[:, :2] - centre, axis=1) - trees[:, 2]
+                               < r).any():
+                continue  # keep holes and dead zones off the trees
+            out.append([*centre, r])
+        return np.array(out).reshape(-1, 3)
+
+    holes = discs(config.holes, (0.25, 0.4))
+    dead_zones = discs(config.dead_zones, (0.8, 1.5))
+    n = config.heightfield_cells
+    heights = rng.normal(0.0, config.roughness, size=(n, n))
+    xs = np.linspace(0, w, n)
+    for _ in range(config.swales):
+        x0, width = rng.uniform(home[0] + 3, goal[0] - 3), rng.uniform(1.0, 2.5)
+        heights -= 0.15 * np.exp(-((xs[None, :] - x0) / width) ** 2)
+    return World(config, seed, home, goal, trees, holes, dead_zones, heights)
+
+
+def world_mjcf(world: World, robot_xml: str = "") -> str:
+    """MJCF of the world (terrain heightfield, tree cylinders, goal marker) around
+    ``robot_xml`` (a ``<body>`` string)."""
+    w, h = world.config.size
+    n = world.config.heightfield_cells
+    heights = world.heights - world.heights.min()
+    top = max(float(heights.max()), 1e-3)
+    data = " ".join(f"{v / top:.4f}" for v in heights.reshape(-1))
+    trees = "\n".join(
+        f'    <geom name="tree{i}" type="cylinder" pos="{x:.3f} {y:.3f} 1.5" '
+        f'size="{r:.3f} 1.5" rgba="0.35 0.25 0.15 1" group="1"/>'
+        for i, (x, y, r) in enumerate(world.trees)
+    )
+    gx, gy = world.goal
+    return f"""<mujoco model="forest_{world.seed}">
+  <option timestep="0.002"/>
+  <asset>
+    <hfield name="terrain" nrow="{n}" ncol="{n}" size="{w / 2} {h / 2} {top:.4f} 0.1"
+            elevation="{data}"/>
+  </asset>
+  <worldbody>
+    <geom name="ground" type="hfield" hfield="terrain" pos="{w / 2} {h / 2} 0"
+          friction="{world.config.friction} 0.005 0.0001" rgba="0.3 0.4 0.2 1"/>
+{trees}
+    <site name="goal" pos="{gx:.3f} {gy:.3f} 0.05" size="0.3" rgba="0 1 0 0.5"/>
+{robot_xml}
+  </worldbody>
+</mujoco>
+"""
