@@ -114,6 +114,8 @@ class SafetySet:
         half = torch.where(two, (upper - lower) / 2, torch.ones_like(lower))
         self._half = torch.where(half > 0, half, torch.ones_like(half))  # normalisers
         self.names = names or [f"row{i}" for i in range(p)]
+        # numpy copies for margin_single (one robot per call, no tensor dispatch)
+        self._np = tuple(t.detach().cpu().numpy() for t in (C, lower, upper, self._half))
 
     @property
     def state_dim(self) -> int:
@@ -154,6 +156,14 @@ class SafetySet:
     def margin(self, y: torch.Tensor) -> torch.Tensor:
         """The smallest :meth:`row_margins` entry: ``> 0`` strictly inside, ``< 0`` outside."""
         return self.row_margins(y).min(-1).values
+
+    def margin_single(self, y: np.ndarray) -> float:
+        """:meth:`margin` of one safety state given as a numpy vector (a Python float; NaN for
+        a NaN state): the coordinator's per-sub-step check for a single robot."""
+        C, lo, up, half = self._np
+        cy = C @ y
+        with np.errstate(invalid="ignore"):
+            return float((np.fmin(cy - lo, up - cy) / half).min())
 
     def violated(self, y: torch.Tensor) -> list[str]:
         """Names of the conditions a single safety state violates."""

@@ -29,5 +29,6 @@ def test_coordinator_benchmark_runs(capsys):
 
 def test_env_benchmark_runs(capsys):
     rows = load("bench_envs").main(["--steps", "20"])
-    assert all(v > 0 for v in rows.values())
-    assert "cartpole + coordinator" in capsys.readouterr().out
+    assert all(v > 0 for k, v in rows.items() if k != "depth camera extra ms per step")
+    out = capsys.readouterr().out
+    assert "cartpole + coordinator" in out and "forest vehicle + coordinator" in out

@@ -26,7 +26,6 @@ import math
 from functools import lru_cache
 from typing import ClassVar
 
-import gymnasium
 import mujoco
 import numpy as np
 import torch
@@ -35,6 +34,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from cogrun.envs.gym_adapter import TorchRLGymEnv
 from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
 
 __all__ = [
@@ -388,7 +388,7 @@ class SafeCartPole(EnvBase):
         return renderer.render()
 
 
-class SafeCartPoleGym(gymnasium.Env):
+class SafeCartPoleGym(TorchRLGymEnv):
     """``SafeCartPole`` as a gymnasium env (``gymnasium.make("cogrun/SafeCartPole-v0")``).
 
     Same physics and options (keyword arguments go to :class:`SafeCartPole`); the observation
@@ -400,35 +400,16 @@ class SafeCartPoleGym(gymnasium.Env):
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 30}
 
     def __init__(self, render_mode: str | None = None, **kwargs) -> None:
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.render_mode = render_mode
+        super().__init__(render_mode)
         self.sim = SafeCartPole(**kwargs)
         limit = self.sim.force_limit
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(5,), dtype=np.float32)
         self.action_space = spaces.Box(-limit, limit, shape=(1,), dtype=np.float32)
 
-    @staticmethod
-    def _info(td: TensorDictBase) -> dict:
+    def info(self, td: TensorDictBase, done: bool) -> dict:
         return {
             "state": td["state"].numpy(),
             "safety_state": td["safety_state"].numpy(),
             "reward_terms": {k: float(v) for k, v in td["reward_terms"].items()},
             "failure": bool(td["failure"]),
         }
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        if seed is not None:
-            self.sim.set_seed(seed)
-        td = self.sim.reset()
-        return td["observation"].numpy(), self._info(td)
-
-    def step(self, action):
-        action = torch.as_tensor(np.asarray(action, dtype=np.float32).reshape(1))
-        out = self.sim.step(TensorDict({"action": action}, []))["next"]
-        return (out["observation"].numpy(), float(out["reward"]), bool(out["terminated"]),
-                bool(out["truncated"]), self._info(out))
-
-    def render(self):
-        return self.sim.render() if self.render_mode == "rgb_array" else None

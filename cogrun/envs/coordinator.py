@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
@@ -117,6 +118,7 @@ class SafetyCoordinator(Transform):
         self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None
         self._acc: dict[str, torch.Tensor] | None = None
         self._learning_action: torch.Tensor | None = None
+        self._np_bounds: tuple[np.ndarray, ...] | None = None  # () once known to be unbounded
 
     # ------------------------------------------------------------------ set-up
     def _make_trigger(self, trigger, hysteresis, envelope, epsilon, dwell, model, horizon,
@@ -222,10 +224,64 @@ class SafetyCoordinator(Transform):
         if bool(rising.any()):
             activate(state, mask=rising if rising.ndim else None)
 
+    def decide_single(self, safety_state: np.ndarray, state: torch.Tensor,
+                      learning_action: np.ndarray) -> tuple[np.ndarray, bool, bool, bool]:
+        """:meth:`decide` for one robot (a ``"set"`` trigger, vectors, numpy): the same
+        decision without tensor dispatch, for the fast loop. Returns ``(applied, rational,
+        fault, emergency)``."""
+        if self._np_bounds is None:
+            bounds = self._action_bounds()
+            self._np_bounds = () if bounds is None else tuple(
+                b.detach().cpu().numpy().astype(np.float64).reshape(-1) for b in bounds)
+        bounds = self._np_bounds or None
+        with np.errstate(invalid="ignore"):
+            if bounds is not None:  # NaN fails both comparisons, inf the bound
+                fault = not bool(((learning_action >= bounds[0])
+                                  & (learning_action <= bounds[1])).all())
+            else:
+                fault = not bool(np.isfinite(learning_action).all())
+        trigger = self.trigger
+        was_active = trigger.active is not None and bool(trigger.active)
+        rational = trigger.step_single(safety_state) or fault
+        if not rational:
+            return learning_action, False, fault, False
+        activate = getattr(self.rational_policy, "activate", None)
+        if activate is not None and not was_active:
+            activate(state)
+        try:
+            a_r = np.asarray(self._rational_control(state), dtype=np.float64).reshape(
+                learning_action.shape)
+            if not np.isfinite(a_r).all():
+                raise ValueError(f"non-finite rational action {a_r.tolist()}")
+        except Exception as err:  # the rational agent failed: never apply garbage
+            log.error("Rational-Agent failed (%s); applying the emergency action", err)
+            like = torch.from_numpy(np.asarray(learning_action, dtype=np.float64))
+            return self._emergency_action(like).numpy(), True, fault, True
+        return a_r, True, fault, False
+
+    def _single_path(self, safety_state: torch.Tensor) -> bool:
+        """One robot with a set trigger: the numpy fast path applies."""
+        return safety_state.ndim == 1 and hasattr(self.trigger, "step_single")
+
     def supervise(self, safety_state: torch.Tensor, state: torch.Tensor,
                   learning_action: torch.Tensor) -> torch.Tensor:
         """The base env's per-sub-step hook: returns the action to apply and accumulates the
         transition's flags."""
+        if self._single_path(safety_state):
+            applied, rational, fault, emergency = self.decide_single(
+                safety_state.detach().cpu().numpy(), state,
+                learning_action.detach().cpu().numpy().astype(np.float64))
+            acc = self._acc
+            if acc is None:
+                self._acc = acc = {"n": 0, "rational": 0, "applied": np.zeros(applied.shape),
+                                   "fault": False, "emergency": False}
+            acc["n"] += 1
+            acc["rational"] += rational
+            acc["applied"] += applied
+            acc["fault"] |= fault
+            acc["emergency"] |= emergency
+            return torch.from_numpy(np.asarray(applied, dtype=np.float64)).to(
+                learning_action.dtype)
         out = self.decide(safety_state, state, learning_action)
         acc = self._acc
         if acc is None:
@@ -269,6 +325,11 @@ class SafetyCoordinator(Transform):
                 "SafetyCoordinator saw no safety decision for this step: the base env declares "
                 "sub-steps (set_supervisor) but did not call the supervisor"
             )
+        if isinstance(acc["n"], int):  # the single-robot path kept plain numbers
+            acc = {"n": torch.tensor(acc["n"]), "rational": torch.tensor(acc["rational"]),
+                   "applied": torch.from_numpy(acc["applied"]),
+                   "fault": torch.tensor(acc["fault"]),
+                   "emergency": torch.tensor(acc["emergency"])}
         n = acc["n"].clamp_min(1)
         rational = acc["rational"] > 0
         shape = (*rational.shape, 1)

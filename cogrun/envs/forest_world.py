@@ -36,7 +36,9 @@ class WorldConfig:
     holes: int = 2  # leaf-covered holes (unseen by perception)
     dead_zones: int = 1  # areas whose demands exceed the robot
     friction: float = 0.9
-    heightfield_cells: int = 64
+    hole_depth: float = 0.12  # depth of the leaf-covered pits carved into the terrain
+    cell: float = 0.2  # heightfield resolution (m)
+    bump: float = 0.6  # correlation length of the roughness (m)
 
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first inconsistent field."""
@@ -52,7 +54,10 @@ class WorldConfig:
         if not 0 < self.goal_distance < self.size[0]:
             raise ValueError(f"goal_distance must be in (0, {self.size[0]}), got "
                              f"{self.goal_distance}")
-        for name in ("roughness", "clearing", "friction"):
+        for name in ("cell", "bump"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("roughness", "clearing", "friction", "hole_depth"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("swales", "holes", "dead_zones"):
@@ -73,7 +78,8 @@ PRESETS: dict[str, WorldConfig] = {
 @dataclass
 class World:
     """A drawn world: ``trees`` rows ``(x, y, r)``; ``holes`` and ``dead_zones`` rows
-    ``(x, y, r)``; ``heights`` the heightfield over ``size``; ``home`` and ``goal`` in xy."""
+    ``(x, y, r)``; ``heights`` the terrain heights (``[ny, nx]``, lowest point 0) on a grid of
+    ``config.cell`` over ``[0, size_x] × [0, size_y]``; ``home`` and ``goal`` in xy."""
 
     config: WorldConfig
     seed: int
@@ -90,6 +96,26 @@ class World:
             return math.inf
         d = np.linalg.norm(self.trees[:, :2] - np.asarray(point, dtype=float), axis=1)
         return float((d - self.trees[:, 2]).min())
+
+    def height_at(self, x: float, y: float) -> float:
+        """Terrain height at ``(x, y)`` (bilinear, as MuJoCo's heightfield triangles are close
+        to it; clamped to the world's edge)."""
+        ny, nx = self.heights.shape
+        w, h = self.config.size
+        fx = min(max(x / w * (nx - 1), 0.0), nx - 1.000001)
+        fy = min(max(y / h * (ny - 1), 0.0), ny - 1.000001)
+        i, j = int(fy), int(fx)
+        ty, tx = fy - i, fx - j
+        z = self.heights
+        return float((1 - ty) * ((1 - tx) * z[i, j] + tx * z[i, j + 1])
+                     + ty * ((1 - tx) * z[i + 1, j] + tx * z[i + 1, j + 1]))
+
+    def inside(self, discs: np.ndarray, point) -> bool:
+        """Whether ``point`` (xy) lies in one of ``discs`` (rows ``(x, y, r)``)."""
+        if len(discs) == 0:
+            return False
+        d = np.hypot(discs[:, 0] - point[0], discs[:, 1] - point[1])
+        return bool((d < discs[:, 2]).any())
 
 
 def _poisson_disk(rng: np.random.Generator, size, radius: float, k: int = 20) -> np.ndarray:
@@ -119,6 +145,18 @@ def _poisson_disk(rng: np.random.Generator, size, radius: float, k: int = 20) ->
         else:
             active.remove(i)
     return np.array(points)
+
+
+def _smooth_noise(rng: np.random.Generator, shape, std: float, width: float) -> np.ndarray:
+    """Gaussian noise blurred over ``width`` cells (bumps, not spikes), rescaled to ``std``."""
+    noise = rng.normal(0.0, 1.0, size=shape)
+    if width > 1:
+        k = np.arange(-int(2 * width), int(2 * width) + 1)
+        kernel = np.exp(-0.5 * (k / width) ** 2)
+        kernel /= kernel.sum()
+        for axis in (0, 1):
+            noise = np.apply_along_axis(np.convolve, axis, noise, kernel, mode="same")
+    return noise * (std / max(float(noise.std()), 1e-12))
 
 
 def generate_world(config: WorldConfig | str, seed: int, **overrides) -> World:
@@ -158,40 +196,63 @@ def generate_world(config: WorldConfig | str, seed: int, **overrides) -> World:
 
     holes = discs(config.holes, (0.25, 0.4))
     dead_zones = discs(config.dead_zones, (0.8, 1.5))
-    n = config.heightfield_cells
-    heights = rng.normal(0.0, config.roughness, size=(n, n))
-    xs = np.linspace(0, w, n)
+    nx, ny = round(w / config.cell) + 1, round(h / config.cell) + 1
+    heights = _smooth_noise(rng, (ny, nx), config.roughness, config.bump / config.cell)
+    xs, ys = np.linspace(0, w, nx), np.linspace(0, h, ny)
     for _ in range(config.swales):
         x0, width = rng.uniform(home[0] + 3, goal[0] - 3), rng.uniform(1.0, 2.5)
         heights -= 0.15 * np.exp(-((xs[None, :] - x0) / width) ** 2)
+    for x, y, r in holes:  # a pit under the leaves: flat-bottomed, hole_depth below its rim
+        pit = np.hypot(xs[None, :] - x, ys[:, None] - y) < r
+        if pit.any():
+            heights[pit] = heights[pit].max() - config.hole_depth
+    heights -= heights.min()
     return World(config, seed, home, goal, trees, holes, dead_zones, heights)
 
 
-def world_mjcf(world: World, robot_xml: str = "") -> str:
+def world_mjcf(world: World, robot_xml: str = "", timestep: float = 0.002) -> str:
     """MJCF of the world (terrain heightfield, tree cylinders, goal marker) around
-    ``robot_xml`` (a ``<body>`` string)."""
+    ``robot_xml`` (a ``<body>`` string).
+
+    Trees are the only geoms in group 1 (what a rangefinder restricted to that group sees) and
+    collide through contype/conaffinity bit 2; the terrain uses bit 1. The leaf covers of the
+    holes and the dead zones are drawn (group 2) but never collide and are never seen."""
     w, h = world.config.size
-    n = world.config.heightfield_cells
-    heights = world.heights - world.heights.min()
+    ny, nx = world.heights.shape
+    heights = world.heights
     top = max(float(heights.max()), 1e-3)
-    data = " ".join(f"{v / top:.4f}" for v in heights.reshape(-1))
+    # MuJoCo's elevation rows run from +y to -y: flip, so row i of ``heights`` sits at y_i
+    data = " ".join(f"{v / top:.4f}" for v in heights[::-1].reshape(-1))
     trees = "\n".join(
         f'    <geom name="tree{i}" type="cylinder" pos="{x:.3f} {y:.3f} 1.5" '
-        f'size="{r:.3f} 1.5" rgba="0.35 0.25 0.15 1" group="1"/>'
+        f'size="{r:.3f} 1.5" rgba="0.35 0.25 0.15 1" group="1" contype="2" conaffinity="2"/>'
         for i, (x, y, r) in enumerate(world.trees)
+    )
+    covers = "\n".join(
+        f'    <geom name="{kind}{i}" type="cylinder" pos="{x:.3f} {y:.3f} '
+        f'{world.height_at(x, y) + 0.01:.3f}" size="{r:.3f} 0.005" rgba="{rgba}" group="2" '
+        f'contype="0" conaffinity="0"/>'
+        for kind, discs, rgba in (("hole", world.holes, "0.45 0.35 0.1 0.6"),
+                                  ("deadzone", world.dead_zones, "0.25 0.15 0.05 0.5"))
+        for i, (x, y, r) in enumerate(discs)
     )
     gx, gy = world.goal
     return f"""<mujoco model="forest_{world.seed}">
-  <option timestep="0.002"/>
+  <option timestep="{timestep}"/>
+  <visual><global offwidth="640" offheight="480"/></visual>
   <asset>
-    <hfield name="terrain" nrow="{n}" ncol="{n}" size="{w / 2} {h / 2} {top:.4f} 0.1"
+    <hfield name="terrain" nrow="{ny}" ncol="{nx}" size="{w / 2} {h / 2} {top:.4f} 0.1"
             elevation="{data}"/>
   </asset>
   <worldbody>
+    <light pos="{w / 2} {h / 2} 20" dir="0 0 -1" directional="true"/>
     <geom name="ground" type="hfield" hfield="terrain" pos="{w / 2} {h / 2} 0"
-          friction="{world.config.friction} 0.005 0.0001" rgba="0.3 0.4 0.2 1"/>
+          friction="{world.config.friction} 0.005 0.0001" rgba="0.3 0.4 0.2 1"
+          contype="1" conaffinity="1"/>
 {trees}
-    <site name="goal" pos="{gx:.3f} {gy:.3f} 0.05" size="0.3" rgba="0 1 0 0.5"/>
+{covers}
+    <site name="goal" pos="{gx:.3f} {gy:.3f} {world.height_at(gx, gy) + 0.05:.3f}" size="0.3"
+          rgba="0 1 0 0.5"/>
 {robot_xml}
   </worldbody>
 </mujoco>

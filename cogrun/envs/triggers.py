@@ -71,6 +71,15 @@ class SetTrigger(Trigger):
         self.active = torch.where(active, ~back, outside)
         return self.active
 
+    def step_single(self, y) -> bool:
+        """:meth:`step` for one robot's safety state as a numpy vector (no tensor ops)."""
+        margin = self.safety_set.margin_single(y)
+        was = self.active is not None and bool(self.active)
+        now = not (margin >= self.hysteresis) if was else not (margin >= 0)
+        if self.active is None or was != now or self.active.ndim:
+            self.active = torch.tensor(now)
+        return now
+
 
 class EnergyTrigger(Trigger):
     """Rational once ``energy(y) ≥ epsilon``, for ``dwell`` steps at least (RLM).

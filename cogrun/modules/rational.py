@@ -9,13 +9,23 @@ emergency action), and an action outside the action spec is saturated to it (or 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
-__all__ = ["LQRPolicy", "PHYTeacher", "RationalPolicyError", "dlqr_gain"]
+__all__ = [
+    "CBFNavigator",
+    "LQRPolicy",
+    "PHYTeacher",
+    "RationalPolicyError",
+    "cbf_constraints",
+    "cbf_qp_2d",
+    "dlqr_gain",
+]
 
 
 class RationalPolicyError(RuntimeError):
@@ -216,3 +226,283 @@ class PHYTeacher(_LinearFeedback):
         if self.patch_state is None:
             self.activate(state)
         return self.setpoint + self.chi * (self.patch_state - self.setpoint)
+
+
+# ---------------------------------------------------------------------- the forest's navigator
+def cbf_constraints(position, points, clearance: float, gamma: float):
+    """The CBF rows ``A u ≥ b`` of a single-integrator ``ṗ = u`` kept ``clearance`` away from
+    each obstacle point: ``h_i = ‖p − o_i‖² − d²``, ``ḣ_i + γ h_i ≥ 0`` ⇔
+    ``2 (p − o_i)ᵀ u ≥ −γ h_i`` (the barrier condition of the navigator's CBF-QP).
+
+    Examples:
+        >>> A, b = cbf_constraints(np.zeros(2), np.array([[2.0, 0.0]]), 1.0, 1.0)
+        >>> A.tolist(), b.tolist()
+        ([[-4.0, 0.0]], [-3.0])
+    """
+    diff = np.asarray(position, dtype=np.float64)[None, :2] - np.asarray(points, np.float64)
+    h = (diff * diff).sum(1) - clearance * clearance
+    return 2.0 * diff, -gamma * h
+
+
+def cbf_qp_2d(u_nom, A, b, tol: float = 1e-9):
+    """The exact minimiser of ``‖u − u_nom‖²`` subject to ``A u ≥ b`` for ``u ∈ R²``.
+
+    In two dimensions the optimum is ``u_nom``, a projection onto one constraint line, or the
+    intersection of two; at least one active row is violated by ``u_nom`` (else the KKT
+    conditions of the active rows alone would give ``u_nom``). So the candidates are the
+    projections onto the rows ``u_nom`` violates and the intersections of those rows with
+    every other, and the feasible candidate of least cost is the optimum. Corners are only
+    formed on rows whose projection is cheaper than the best feasible projection (a corner
+    on a row costs at least the projection onto it). No iterations, no solver set-up.
+    Returns ``None`` when no candidate is feasible (the constraints have no common point).
+
+    Examples:
+        >>> u = cbf_qp_2d(np.array([1.0, 0.0]), np.array([[-1.0, 0.0]]), np.array([-0.5]))
+        >>> u.tolist()
+        [0.5, 0.0]
+    """
+    u_nom = np.asarray(u_nom, dtype=np.float64)
+    A, b = np.asarray(A, np.float64).reshape(-1, 2), np.asarray(b, np.float64).reshape(-1)
+    if len(b) == 0:
+        return u_nom
+    slack_nom = A @ u_nom - b
+    if bool((slack_nom >= -tol).all()):
+        return u_nom
+    norm2 = (A * A).sum(1)
+    ok = norm2 > 1e-18
+    if not ok.all():
+        A, b, norm2, slack_nom = A[ok], b[ok], norm2[ok], slack_nom[ok]
+    violated = np.flatnonzero(slack_nom < -tol)
+    scale = tol * (1.0 + np.abs(b).max())
+    # one active row: the projections onto the violated rows
+    singles = u_nom - (slack_nom[violated] / norm2[violated])[:, None] * A[violated]
+    single_cost = slack_nom[violated] ** 2 / norm2[violated]
+    ok = (singles @ A.T - b[None, :]).min(1) >= -scale
+    best, best_cost = None, np.inf
+    if ok.any():
+        k = int(np.flatnonzero(ok)[single_cost[ok].argmin()])
+        best, best_cost = singles[k], float(single_cost[k])
+    # two active rows: a corner on row i costs at least the projection onto row i, so only
+    # rows whose projection is cheaper than the best feasible single can do better
+    rows = violated[single_cost < best_cost]
+    n = len(b)
+    if n > 1 and len(rows):
+        i = np.repeat(rows, n)
+        j = np.tile(np.arange(n), len(rows))
+        det = A[i, 0] * A[j, 1] - A[i, 1] * A[j, 0]
+        keep = np.abs(det) > 1e-12  # drops i == j and parallel rows
+        i, j, det = i[keep], j[keep], det[keep]
+        x = (b[i] * A[j, 1] - A[i, 1] * b[j]) / det  # Cramer's rule on rows i and j
+        y = (A[i, 0] * b[j] - b[i] * A[j, 0]) / det
+        corners = np.column_stack([x, y])
+        feasible = (corners @ A.T - b[None, :]).min(1) >= -scale
+        if feasible.any():
+            corners = corners[feasible]
+            cost = ((corners - u_nom) ** 2).sum(1)
+            k = int(cost.argmin())
+            if cost[k] < best_cost:
+                best = corners[k]
+    return best
+
+
+class CBFNavigator(TensorDictModuleBase):
+    """The forest's Rational-Agent: a goal-seeking nominal velocity filtered by a
+    control-barrier-function QP over the obstacle points perceived now (no map).
+
+    Per call: the nominal velocity points at the goal at ``speed`` (slower near the goal and
+    where the pitch and roll rates rise); obstacle constraints that no velocity within
+    ``speed`` can violate are dropped exactly; the QP ``min ‖u − u_nom‖² s.t. A u ≥ b`` is
+    solved in closed form (:func:`cbf_qp_2d`); the result is scaled uniformly into the twist
+    limits (a uniform scaling keeps every barrier constraint with ``b ≤ 0``) and the heading
+    turns towards the direction of motion. When the filter blocks progress (a tree ahead), the
+    nominal turns 90° to the side the obstacle is passed on, held until progress resumes.
+
+    Args:
+        perception: the robot's onboard perception: an object with ``obstacles()`` (``[N, 2]``
+            points, odometry frame) and ``goal()`` (``[2]``, odometry frame), e.g. a
+            :class:`~cogrun.envs.ForestNav` env.
+        speed: cruise speed (m/s); clearance: robot centre to obstacle surface kept (m);
+        gamma: the barrier's class-K gain (1/s); twist_limit: ``|v_x|, |v_y|, |ω_z|``.
+        action_mode: ``"twist"`` (``[v_x, v_y, ω_z]``, body frame) or ``"acceleration"``
+            (``[a_x, a_y, a_z, α_x, α_y, α_z]`` from the low-level tracking law with
+            ``tracking_gain`` and ``attitude_gain``, for the end-to-end task).
+        state_key, action_key: the 12-d state read (``[x, y, z, roll, pitch, yaw, v (world),
+            ω (body)]``) and the action written.
+
+    Examples:
+        >>> class Open:   # no obstacles, goal 10 m ahead
+        ...     def obstacles(self): return np.zeros((0, 2))
+        ...     def goal(self): return np.array([10.0, 0.0])
+        >>> nav = CBFNavigator(Open(), speed=0.5, clearance=0.5)
+        >>> nav.control(torch.zeros(12)).tolist()
+        [0.5, 0.0, 0.0]
+    """
+
+    def __init__(
+        self,
+        perception,
+        *,
+        speed: float,
+        clearance: float,
+        gamma: float = 1.0,
+        twist_limit=(1.0, 1.0, 1.0),
+        heading_gain: float = 1.5,
+        balance_gain: float = 2.0,
+        goal_slowdown: float = 2.0,
+        action_mode: str = "twist",
+        tracking_gain=(4.0, 4.0),
+        attitude_gain=(40.0, 10.0),
+        accel_limit=None,
+        state_key: NestedKey = "state",
+        action_key: NestedKey = "action",
+    ) -> None:
+        super().__init__()
+        for name, value in (("speed", speed), ("clearance", clearance), ("gamma", gamma)):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        if action_mode not in ("twist", "acceleration"):
+            raise ValueError(f"action_mode must be 'twist' or 'acceleration', got "
+                             f"{action_mode!r}")
+        self.perception = perception
+        self.speed, self.clearance, self.gamma = float(speed), float(clearance), float(gamma)
+        self.twist_limit = np.asarray(twist_limit, dtype=np.float64)
+        self._limits = tuple(float(v) for v in self.twist_limit)
+        # beyond r_max no velocity within ``speed`` can violate a barrier (see velocity)
+        r_max = (self.speed + math.sqrt(self.speed**2 + (self.gamma * self.clearance) ** 2)) \
+            / self.gamma
+        self._r_max2 = r_max * r_max
+        self.heading_gain, self.balance_gain = float(heading_gain), float(balance_gain)
+        self.goal_slowdown = float(goal_slowdown)
+        self.action_mode = action_mode
+        self.tracking_gain, self.attitude_gain = tracking_gain, attitude_gain
+        self.accel_limit = None if accel_limit is None else np.asarray(accel_limit, np.float64)
+        self.state_key, self.action_key = state_key, action_key
+        self.in_keys, self.out_keys = [state_key], [action_key]
+        self._detour = 0  # 0: none, +1: pass obstacles on the left, -1: on the right
+        self._blocked_for = 0
+
+    @classmethod
+    def from_robot(cls, robot, perception, action_mode: str = "twist", **kwargs) -> CBFNavigator:
+        """A navigator with a :class:`~cogrun.envs.forest_robots.RobotConfig`'s speed,
+        clearance, limits and low-level gains."""
+        params = {"speed": robot.navigator_speed, "clearance": robot.navigator_clearance,
+                  "twist_limit": robot.twist_limit, "tracking_gain": robot.tracking_gain,
+                  "attitude_gain": robot.attitude_gain, "accel_limit": robot.accel_limit}
+        params.update(kwargs)
+        return cls(perception, action_mode=action_mode, **params)
+
+    def activate(self, state=None, mask=None) -> None:
+        """Starts afresh on hand-over: no detour side remembered from an earlier spell."""
+        self._detour, self._blocked_for = 0, 0
+
+    def deactivate(self, mask=None) -> None:
+        """Forgets the detour side (a new episode)."""
+        self._detour, self._blocked_for = 0, 0
+
+    def velocity(self, state: np.ndarray, goal: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """The filtered world-frame velocity ``u`` (the CBF-QP's solution)."""
+        px, py = float(state[0]), float(state[1])
+        gx, gy = float(goal[0]) - px, float(goal[1]) - py
+        dist = math.hypot(gx, gy)
+        rates = max(abs(float(state[9])), abs(float(state[10])))
+        cruise = self.speed / (1.0 + self.balance_gain * rates)
+        cruise *= min(1.0, dist / self.goal_slowdown)
+        dx, dy = (gx / dist, gy / dist) if dist > 1e-9 else (0.0, 0.0)
+        if self._detour:  # the goal direction turned by ±90°, leaning back to the goal a bit
+            side = float(self._detour)
+            dx, dy = 0.3 * dx - side * dy, 0.3 * dy + side * dx
+            norm = max(math.hypot(dx, dy), 1e-9)
+            dx, dy = dx / norm, dy / norm
+        u_nom = np.array([cruise * dx, cruise * dy])
+        if not len(points):
+            return u_nom
+        diff = np.array([px, py]) - points
+        r2 = (diff * diff).sum(1)
+        # rows no |u| <= speed can violate (2(p-o)ᵀu >= -2r·speed >= -γ(r² - d²)) are dropped:
+        # that is every point farther than r_max
+        live = r2 < self._r_max2
+        if not live.any():
+            self._update_detour(u_nom, u_nom, dx, dy, None, None, dist)
+            return u_nom
+        A = 2.0 * diff[live]
+        b = -self.gamma * (r2[live] - self.clearance * self.clearance)
+        u = cbf_qp_2d(u_nom, A, b)
+        if u is None:  # inside the clearance of several points: back away, slowly
+            k = int(r2.argmin())
+            away = diff[k] / max(math.sqrt(float(r2[k])), 1e-9)
+            u = 0.2 * self.speed * away
+        self._update_detour(u, u_nom, dx, dy, A, b, dist)
+        return u
+
+    def _update_detour(self, u, u_nom, dx, dy, A, b, dist) -> None:
+        blocked = math.hypot(u[0], u[1]) < 0.3 * math.hypot(u_nom[0], u_nom[1]) and dist > 1.0
+        if blocked:
+            self._blocked_for += 1
+            if not self._detour and self._blocked_for > 5 and A is not None:
+                # pass on the side the most active constraint's tangent leans to
+                row = A[int((A @ u_nom - b).argmin())]
+                self._detour = 1 if row[0] * dy - row[1] * dx < 0 else -1
+            elif self._detour and self._blocked_for > 400:  # that side is closed too: the other
+                self._detour, self._blocked_for = -self._detour, 6
+        else:
+            self._blocked_for = max(self._blocked_for - 1, 0)
+            if self._detour and self._blocked_for == 0:
+                self._detour = 0
+
+    def twist(self, state: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``[v_x, v_y, ω_z]`` in the body frame for the world velocity ``u``, inside the
+        twist limits (speeds scaled together, so the direction and the barriers hold)."""
+        yaw = float(state[5])
+        c, s = math.cos(yaw), math.sin(yaw)
+        ux, uy = float(u[0]), float(u[1])
+        vx, vy = c * ux + s * uy, -s * ux + c * uy
+        lx, ly, lw = self._limits
+        scale = min(1.0, lx / abs(vx) if abs(vx) > lx else 1.0, ly / abs(vy) if abs(vy) > ly
+                    else 1.0)
+        heading_error = 0.0
+        if math.hypot(ux, uy) > 0.05:
+            heading_error = (math.atan2(uy, ux) - yaw + math.pi) % (2 * math.pi) - math.pi
+        omega = min(max(self.heading_gain * heading_error, -lw), lw)
+        return np.array([vx * scale, vy * scale, omega])
+
+    def accelerate(self, state: np.ndarray, twist: np.ndarray) -> np.ndarray:
+        """The body acceleration that tracks ``twist`` (the low-level law, for the
+        ``"acceleration"`` action mode), roll and pitch held level."""
+        yaw = float(state[5])
+        c, s = math.cos(yaw), math.sin(yaw)
+        vb = np.array([c * state[6] + s * state[7], -s * state[6] + c * state[7]])
+        kv, kw = self.tracking_gain
+        kp, kd = self.attitude_gain
+        a = np.array([kv * (twist[0] - vb[0]), kv * (twist[1] - vb[1]), 0.0,
+                      -kp * state[3] - kd * state[9], -kp * state[4] - kd * state[10],
+                      kw * (twist[2] - state[11])])
+        if self.accel_limit is not None:
+            a = np.clip(a, -self.accel_limit, self.accel_limit)
+        return a
+
+    def action(self, state: np.ndarray) -> np.ndarray:
+        """The action for one 12-d state (numpy), from the perception's current view."""
+        state = np.asarray(state, dtype=np.float64).reshape(-1)
+        if state.shape[0] != 12:
+            raise ValueError(f"CBFNavigator expects the 12-d state, got {state.shape[0]}")
+        u = self.velocity(state, np.asarray(self.perception.goal(), np.float64),
+                          np.asarray(self.perception.obstacles(), np.float64).reshape(-1, 2))
+        twist = self.twist(state, u)
+        out = twist if self.action_mode == "twist" else self.accelerate(state, twist)
+        if not np.isfinite(out).all():
+            raise RationalPolicyError(f"CBFNavigator computed a non-finite action {out}")
+        return out
+
+    def control(self, state: torch.Tensor) -> torch.Tensor:
+        """The action for ``state`` (``[12]`` or ``[1, 12]``), as a tensor of its dtype."""
+        s = torch.as_tensor(state)
+        out = torch.as_tensor(self.action(s.detach().cpu().numpy()))
+        dtype = s.dtype if s.is_floating_point() else torch.get_default_dtype()
+        return out.to(dtype).reshape(*s.shape[:-1], -1)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        state = tensordict.get(self.state_key, None)
+        if state is None:
+            raise KeyError(f"CBFNavigator needs {self.state_key!r} in the tensordict")
+        tensordict.set(self.action_key, self.control(state))
+        return tensordict

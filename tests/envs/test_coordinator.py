@@ -7,6 +7,8 @@ import logging
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.envs import GymEnv, TransformedEnv
@@ -255,3 +257,28 @@ def test_batched_envs_decide_per_robot():
     assert out["rational"].reshape(-1).tolist() == [False, True]
     assert out["rational"].shape == (2, 1)
     assert float(out["action_applied"][0]) == 1.0 and float(out["action_applied"][1]) < 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), hysteresis=st.sampled_from([0.0, 0.3]))
+def test_single_robot_fast_path_decides_as_the_batched_path(seed, hysteresis):
+    """decide_single (numpy, one robot) and decide (tensors) on the same sequence of states,
+    NaN and out-of-spec actions included: same applied action and flags at every step."""
+    rng = np.random.default_rng(seed)
+    env_a, _, fast = cart_env(hysteresis=hysteresis)
+    env_b, _, slow = cart_env(hysteresis=hysteresis)
+    env_a.reset()
+    env_b.reset()
+    for _ in range(30):
+        y = rng.uniform(-1.6, 1.6, 2)
+        if rng.random() < 0.1:
+            y[rng.integers(2)] = np.nan
+        a = rng.uniform(-7.0, 7.0, 1)
+        if rng.random() < 0.1:
+            a[0] = np.nan
+        state = torch.as_tensor(np.nan_to_num(y))
+        applied, rational, fault, emergency = fast.decide_single(y, state, a)
+        out = slow.decide(torch.as_tensor(y)[None], state[None], torch.as_tensor(a)[None])
+        assert rational == bool(out["rational"][0]) and fault == bool(out["fault"][0])
+        assert emergency == bool(out["emergency"][0])
+        assert np.allclose(applied, out["applied"][0].numpy(), equal_nan=True)

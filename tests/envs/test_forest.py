@@ -1,0 +1,309 @@
+"""ForestNav: specs, perception against closed forms, events that really happen, rewards against
+their definitions, the non-stationary switch, bad configuration, and the CBF navigator driving
+seeded worlds without a collision or a fall."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium
+import mujoco
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+from torchrl.envs import GymWrapper, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+import cogrun.envs  # noqa: F401  (registers the gymnasium ids)
+from cogrun.envs import SafetyCoordinator
+from cogrun.envs.forest import EVENTS, REWARD_TERMS, ForestNav
+from cogrun.envs.forest_robots import ROBOTS
+from cogrun.envs.forest_world import WorldConfig, generate_world
+
+FLAT = WorldConfig(tree_density=0.0, roughness=0.0, swales=0, holes=0, dead_zones=0)
+
+
+def _flat_world(trees=(), holes=(), dead_zones=()):
+    w = generate_world(FLAT, seed=0)
+    w.trees = np.array(trees, dtype=float).reshape(-1, 3)
+    w.holes = np.array(holes, dtype=float).reshape(-1, 3)
+    w.dead_zones = np.array(dead_zones, dtype=float).reshape(-1, 3)
+    return w
+
+
+def _drive(env, action, steps, td=None):
+    td = env.reset() if td is None else td
+    out = []
+    for _ in range(steps):
+        td.set("action", torch.as_tensor(action, dtype=torch.float32))
+        td = env.step(td)["next"]
+        out.append(td.clone())
+        if bool(td["done"]):
+            break
+    return out
+
+
+@pytest.mark.parametrize("robot", sorted(ROBOTS))
+@pytest.mark.parametrize("action_mode", ["twist", "acceleration"])
+def test_specs_hold_bare_and_with_the_coordinator(robot, action_mode):
+    base = ForestNav(robot=robot, action_mode=action_mode, seed=0)
+    check_env_specs(base)
+    env = TransformedEnv(ForestNav(robot=robot, action_mode=action_mode, seed=0),
+                         SafetyCoordinator(base.rational_agent(), base.safety_set,
+                                           activation_weight=base.activation_weight))
+    check_env_specs(env)
+    td = env.rollout(3)
+    assert td["next", "observation"].shape == (3, 12 + 24 + 2)
+    assert td["next", "action_applied"].shape[-1] == (3 if action_mode == "twist" else 6)
+
+
+def test_depth_perception_specs_and_what_it_sees():
+    w = _flat_world()
+    tree_x = w.home[0] + 3.0
+    w.trees = np.array([[tree_x, w.home[1], 0.3]])
+    env = ForestNav(robot="vehicle", world=w, perception="depth")
+    check_env_specs(env)
+    z = env.reset()["perception"].numpy()
+    assert ((z >= 0) & (z <= 1)).all()
+    # the central sectors look at the tree: the camera sits on the front face, 0.25 m ahead
+    front = z[len(z) // 2 - 1: len(z) // 2 + 1].min() * env.ray_range
+    assert front == pytest.approx(3.0 - 0.3 - ROBOTS["vehicle"].half_size[0], abs=0.1)
+    assert z.max() == pytest.approx(1.0)  # elsewhere: nothing within range
+
+
+@pytest.mark.parametrize("robot", ["vehicle", "quadruped"])
+def test_gymnasium_registration_and_check_env(robot):
+    env = gymnasium.make("cogrun/ForestNav-v0", robot=robot, render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (38,) and set(info["events"]) == set(EVENTS)
+    frame = env.render()
+    assert frame.shape[2] == 3 and frame.dtype == np.uint8 and frame.std() > 0
+    torchrl_env = GymWrapper(gymnasium.make("cogrun/ForestNav-v0", robot=robot))
+    check_env_specs(torchrl_env)
+
+
+def test_worlds_and_trajectories_are_reproducible():
+    a, b, c = (ForestNav(robot="vehicle", seed=s) for s in (5, 5, 6))
+    ra, rb, _ = (_drive(e, [0.8, 0.1, 0.2], 20) for e in (a, b, c))
+    assert np.array_equal(a.world.trees, b.world.trees)
+    assert not np.array_equal(a.world.trees, c.world.trees)
+    assert torch.equal(torch.stack([t["state"] for t in ra]), torch.stack([t["state"] for t in rb]))
+
+
+def test_rangefinder_distance_is_the_closed_form_and_follows_odometry():
+    w = _flat_world(trees=[[0.0, 0.0, 0.2]])
+    w.trees[0, :2] = w.home + np.array([3.0, 0.5])
+    env = ForestNav(robot="vehicle", world=w)
+    td = env.reset()
+    # from the sensor (above the body centre) to the tree surface, horizontally
+    centre = td["state"][:2].numpy() + w.home
+    expected = float(np.hypot(*(w.trees[0, :2] - centre)) - 0.2)
+    assert float(td["safety_state"][0]) == pytest.approx(expected, abs=0.01)
+    sector = int(np.argmin(td["perception"].numpy()))
+    bearing = math.atan2(0.5, 3.0)  # sectors tile [-π, π) from the robot's heading
+    assert sector == int((bearing + math.pi) / (2 * math.pi / 24))
+    for t in _drive(env, [0.6, 0.0, 0.0], 40, td):
+        # d_min (perceived, propagated by odometry between scans) vs the true clearance
+        assert float(t["safety_state"][0]) == pytest.approx(
+            float(t["metrics", "obstacle_distance"]), abs=0.02)
+
+
+def test_collision_is_seen_and_the_navigator_avoids_it():
+    w = _flat_world(trees=[[0.0, 0.0, 0.25]])
+    w.trees[0, :2] = w.home + np.array([3.0, 0.0])
+    env = ForestNav(robot="vehicle", world=w)
+    steps = _drive(env, [1.0, 0.0, 0.0], 100)
+    hits = [bool(t["events", "collision"]) for t in steps]
+    assert any(hits)
+    first = hits.index(True)
+    # contact happens where the body's front face meets the bark
+    assert float(steps[first]["metrics", "obstacle_distance"]) <= \
+        ROBOTS["vehicle"].half_size[0] + 0.02
+    assert env.summary()["collisions"] >= 1
+    # the same world, the coordinator with the CBF navigator: no contact, ever
+    base = ForestNav(robot="vehicle", world=w)
+    safe = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.safety_set))
+    steps = _drive(safe, [1.0, 0.0, 0.0], 200)
+    assert not any(bool(t["events", "collision"]) for t in steps)
+    assert any(bool(t["rational"]) for t in steps)
+    # handed over at d_min < 0.55 at 1 m/s, it brakes inside the footprint's margin
+    closest = min(float(t["metrics", "obstacle_distance"]) for t in steps)
+    assert closest > ROBOTS["vehicle"].half_size[0] + 0.05
+
+
+def test_a_deep_hole_is_a_loss_of_balance_that_ends_the_episode():
+    w = _flat_world(holes=[[0.0, 0.0, 0.4]])
+    w.holes[0, :2] = w.home + np.array([2.0, 0.0])
+    ny, nx = w.heights.shape
+    xs, ys = np.linspace(0, w.config.size[0], nx), np.linspace(0, w.config.size[1], ny)
+    pit = np.hypot(xs[None, :] - w.holes[0, 0], ys[:, None] - w.holes[0, 1]) < 0.4
+    w.heights = w.heights + 0.5
+    w.heights[pit] -= 0.5
+    env = ForestNav(robot="vehicle", world=w)
+    steps = _drive(env, [1.0, 0.0, 0.0], 100)
+    last = steps[-1]
+    assert bool(last["events", "loss_of_balance"]) and bool(last["terminated"])
+    assert env.summary()["loss_of_balance"]
+    # perception never saw it: nothing within range the whole way
+    assert all(float(t["safety_state"][0]) == env.ray_range for t in steps)
+
+
+@pytest.mark.parametrize("robot", ["vehicle", "quadruped"])
+def test_the_low_level_controller_holds_the_robot_on_a_slope(robot):
+    w = _flat_world()
+    ny, nx = w.heights.shape
+    w.heights = np.tile(0.15 * np.linspace(0, w.config.size[0], nx), (ny, 1))  # 8.5° uphill
+    env = ForestNav(robot=robot, world=w)
+    start = env.reset()["state"][:2].clone()
+    steps = _drive(env, [0.0, 0.0, 0.0], 60)  # told to stand still for 3 s
+    # frictionless supports: without the controller it would roll back ~2 m in 3 s
+    assert float((steps[-1]["state"][:2] - start).norm()) < 0.05
+    steps = _drive(env, [0.5, 0.0, 0.0], 60, steps[-1])  # and it climbs at the asked speed
+    assert float(steps[-1]["state"][6]) == pytest.approx(0.5 * math.cos(math.atan(0.15)),
+                                                         abs=0.05)
+
+
+def test_dead_zone_slows_the_robot_and_is_counted_once_per_entry():
+    w = _flat_world(dead_zones=[[0.0, 0.0, 1.0]])
+    w.dead_zones[0, :2] = w.home + np.array([3.0, 0.0])
+    env = ForestNav(robot="vehicle", world=w)
+    steps = _drive(env, [1.0, 0.0, 0.0], 160)
+    inside = [t for t in steps if bool(t["events", "dead_zone"])]
+    outside = [t for t in steps[:40] if not bool(t["events", "dead_zone"])]
+    assert inside and env.summary()["dead_zone_encounters"] == 1
+    assert max(float(t["state"][6]) for t in inside[5:]) < 0.4  # soft ground: a crawl
+    assert max(float(t["state"][6]) for t in outside) > 0.8
+
+
+def test_goal_reached_ends_the_episode_with_its_time():
+    w = _flat_world()
+    env = ForestNav(robot="vehicle", world=w, goal=tuple(w.home + np.array([3.0, 0.0])))
+    steps = _drive(env, [1.0, 0.0, 0.0], 200)
+    assert bool(steps[-1]["events", "goal_reached"]) and bool(steps[-1]["terminated"])
+    summary = env.summary()
+    assert summary["goal_reached"] and summary["time_to_goal"] == pytest.approx(
+        len(steps) / 20.0)
+    # within GOAL_RADIUS of the goal
+    assert float(np.hypot(*(steps[-1]["state"][:2].numpy() - [3.0, 0.0]))) < 1.0 + 0.06
+
+
+@pytest.mark.parametrize("action_mode", ["twist", "acceleration"])
+def test_reward_terms_are_the_papers_formulas(action_mode):
+    env = ForestNav(robot="quadruped", action_mode=action_mode, seed=1)
+    td = env.reset()
+    rng = np.random.default_rng(0)
+    prev = np.zeros(env.action_spec.shape[-1])
+    r = ROBOTS["quadruped"]
+    for _ in range(5):
+        a = rng.uniform(-0.5, 0.5, env.action_spec.shape[-1]).astype(np.float32)
+        td.set("action", torch.as_tensor(a))
+        td = env.step(td)["next"]
+        s, y = td["state"].numpy().astype(float), td["safety_state"].numpy().astype(float)
+        terms = {k: float(td["reward_terms", k]) for k in REWARD_TERMS}
+        goal = env.goal()
+        assert terms["goaldistance"] == pytest.approx(-((s[:2] - goal) ** 2).sum(), rel=1e-4)
+        assert terms["pathsafety"] == pytest.approx(-1 / (y[0] + 0.1), rel=1e-4)
+        assert terms["jerk"] == pytest.approx(-((a - prev) ** 2).sum(), rel=1e-4)
+        dev = np.array([y[1] - r.nominal_height, s[3], s[4], s[8], s[9], s[10]])
+        assert terms["sta"] == pytest.approx(-(np.array(r.stability_weights) * dev**2).sum(),
+                                             rel=1e-3, abs=1e-6)
+        vx = math.cos(s[5]) * s[6] + math.sin(s[5]) * s[7]
+        vy = -math.sin(s[5]) * s[6] + math.cos(s[5]) * s[7]
+        assert terms["velocity"] == pytest.approx(-(0.1 / (abs(vx) + 0.1) + vy * vy), rel=1e-3)
+        expected = sum(env.reward_weights[k] * v for k, v in terms.items())
+        assert float(td["reward"]) == pytest.approx(expected, rel=1e-4)
+        prev = a
+    # the paper's weights: the end-to-end task adds the jerk term
+    assert env.reward_weights["jerk"] == (0.0002 if action_mode == "acceleration" else 0.0)
+    assert env.activation_weight == 0.5 and ForestNav(robot="vehicle").activation_weight == 0.3
+
+
+@pytest.mark.parametrize("preset", ["stones", "leaves", "rocky_path"])
+def test_specs_hold_in_every_world_preset(preset):
+    check_env_specs(ForestNav(robot="quadruped", world=preset, seed=0))
+    env = gymnasium.make("cogrun/ForestNav-v0", robot="vehicle", world=preset)
+    check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_switching_worlds_keeps_the_specs():
+    env = ForestNav(robot="vehicle", world="stones", seed=0)
+    spec = env.observation_spec.clone()
+    env.reset()
+    trees_before = env.world.trees
+    env.set_world("rocky_path")
+    env.reset()
+    assert env.summary()["preset"] == "rocky_path" and env.world.config.size == (40.0, 8.0)
+    assert env.observation_spec == spec
+    assert not np.array_equal(env.world.trees, trees_before)
+    check_env_specs(env)
+
+
+def test_safety_sets_are_the_papers():
+    q, v = ROBOTS["quadruped"].safety_set(), ROBOTS["vehicle"].safety_set()
+    # [d_min, h, pitch rate, roll rate]
+    assert bool(q.contains(torch.tensor([1.3, 0.3, 5.0, 5.0])))
+    assert not bool(q.contains(torch.tensor([1.1, 0.3, 0.0, 0.0])))
+    assert not bool(q.contains(torch.tensor([2.0, 0.46, 0.0, 0.0])))
+    assert bool(v.contains(torch.tensor([0.6, 0.0, 0.9, -0.9])))
+    assert not bool(v.contains(torch.tensor([0.6, 0.3, 1.1, 0.0])))
+    assert not bool(v.contains(torch.tensor([0.5, 0.3, 0.0, 0.0])))
+
+
+def test_terrain_height_matches_mujocos_heightfield():
+    env = ForestNav(robot="vehicle", world="leaves", seed=1)
+    env.reset()
+    ground = np.zeros(6, dtype=np.uint8)
+    ground[0] = 1
+    rng = np.random.default_rng(0)
+    errors = []
+    for _ in range(100):
+        x, y = rng.uniform(1, 39), rng.uniform(1, 15)
+        dist = mujoco.mj_ray(env.model, env.data, np.array([x, y, 5.0]), np.array([0, 0, -1.0]),
+                             ground, 1, env.model.body("robot").id, None)
+        errors.append(5.0 - dist - env.world.height_at(x, y))
+    assert np.abs(errors).max() < 0.02  # bilinear vs MuJoCo's triangles
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"robot": "hexapod"}, "unknown robot"),
+    ({"world": "swamp"}, "unknown world preset"),
+    ({"action_mode": "torque"}, "action_mode"),
+    ({"perception": "lidar3d"}, "perception"),
+    ({"fast_hz": 300.0}, "integer multiple"),
+    ({"rays": 100}, "multiple of features"),
+])
+def test_bad_configuration_is_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ForestNav(**kwargs)
+
+
+def test_bad_world_and_goal_inside_a_tree_are_named():
+    with pytest.raises(ValueError, match="tree_density"):
+        ForestNav(world=WorldConfig(tree_density=-1.0))
+    w = _flat_world(trees=[[10.0, 8.0, 0.3]])
+    with pytest.raises(ValueError, match="inside a tree"):
+        ForestNav(world=w, goal=(10.1, 8.0))
+    with pytest.raises(ValueError, match="outside the world"):
+        ForestNav(world=w, goal=(60.0, 8.0))
+    # a goal override on drawn worlds is checked against each world as it is drawn
+    env = ForestNav(world=WorldConfig(tree_density=0.0), goal=(10.1, 8.0))
+    env.reset()
+    assert env.goal().tolist() == pytest.approx([10.1 - env.world.home[0], 0.0])
+
+
+@pytest.mark.parametrize("robot, preset, seed", [
+    ("vehicle", "stones", 0), ("vehicle", "rocky_path", 1), ("quadruped", "stones", 2),
+])
+def test_cbf_navigator_alone_never_collides_or_falls(robot, preset, seed):
+    """A whole trip (or 120 s of it) through a seeded world, the navigator in control."""
+    env = ForestNav(robot=robot, world=preset, seed=seed, max_steps=2400)
+    navigator = env.rational_agent()
+    env.set_supervisor(lambda safety_state, state, action: navigator.control(state))
+    steps = _drive(env, np.zeros(3), 2400)
+    summary = env.summary()
+    assert summary["collisions"] == 0 and not summary["loss_of_balance"]
+    assert summary["min_obstacle_distance"] > ROBOTS[robot].half_size[0]
+    travelled = float(steps[-1]["state"][0])
+    assert travelled > 10.0  # it makes progress towards the goal, 30 m ahead

@@ -1,0 +1,149 @@
+"""The CBF navigator's math: the closed-form 2-D QP against an independent solver, the barrier
+rows against their definition, and the navigator's guarantees on its own output."""
+
+from __future__ import annotations
+
+import math
+
+import cvxpy as cp
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cogrun.modules import CBFNavigator
+from cogrun.modules.rational import cbf_constraints, cbf_qp_2d
+
+
+def _reference_qp(u_nom, A, b):
+    u = cp.Variable(2)
+    problem = cp.Problem(cp.Minimize(cp.sum_squares(u - u_nom)), [A @ u >= b])
+    problem.solve(solver=cp.CLARABEL)
+    return None if problem.status != "optimal" else u.value
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), rows=st.integers(1, 12))
+def test_closed_form_qp_matches_an_interior_point_solver(seed, rows):
+    rng = np.random.default_rng(seed)
+    u_nom = rng.normal(size=2)
+    A = rng.normal(size=(rows, 2))
+    b = rng.normal(size=rows) - 0.5  # mostly feasible, sometimes not
+    ours = cbf_qp_2d(u_nom, A, b)
+    ref = _reference_qp(u_nom, A, b)
+    if ref is None:
+        assert ours is None
+        return
+    assert ours is not None
+    assert (A @ ours >= b - 1e-7).all()
+    # same optimum (the cost is strictly convex, so the minimiser is unique)
+    assert np.linalg.norm(ours - ref) < 1e-5
+
+
+def test_qp_keeps_a_feasible_nominal_and_reports_infeasibility():
+    u = np.array([0.3, -0.2])
+    assert np.array_equal(cbf_qp_2d(u, np.array([[1.0, 0.0]]), np.array([-1.0])), u)
+    # u_x >= 1 and u_x <= -1 have no common point
+    assert cbf_qp_2d(u, np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([1.0, 1.0])) is None
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_barrier_rows_are_the_derivative_condition(seed):
+    rng = np.random.default_rng(seed)
+    p, pts = rng.normal(size=2), rng.normal(size=(5, 2)) * 3
+    clearance, gamma = 0.5, 1.3
+    A, b = cbf_constraints(p, pts, clearance, gamma)
+    u = rng.normal(size=2)
+    h = ((p - pts) ** 2).sum(1) - clearance**2
+    h_dot = 2 * ((p - pts) * u).sum(1)  # d/dt ‖p − o‖² along ṗ = u
+    assert np.allclose(A @ u - b, h_dot + gamma * h)
+
+
+class _Scene:
+    def __init__(self, points, goal):
+        self.points, self.target = np.asarray(points, float).reshape(-1, 2), np.asarray(goal)
+
+    def obstacles(self):
+        return self.points
+
+    def goal(self):
+        return self.target
+
+
+def _state(x=0.0, y=0.0, yaw=0.0):
+    s = np.zeros(12)
+    s[0], s[1], s[5] = x, y, yaw
+    return s
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_navigator_output_satisfies_every_barrier_and_the_limits(seed):
+    rng = np.random.default_rng(seed)
+    # obstacle points all outside the clearance, anywhere around the robot
+    angles = rng.uniform(0, 2 * math.pi, 40)
+    radii = rng.uniform(0.6, 3.0, 40)
+    pts = np.column_stack([radii * np.cos(angles), radii * np.sin(angles)])
+    nav = CBFNavigator(_Scene(pts, rng.uniform(-10, 10, 2)), speed=0.8, clearance=0.5,
+                       twist_limit=(1.0, 0.5, 1.0))
+    s = _state(yaw=rng.uniform(-math.pi, math.pi))
+    u = nav.velocity(s, nav.perception.goal(), pts)
+    A, b = cbf_constraints(s[:2], pts, 0.5, nav.gamma)
+    assert (A @ u >= b - 1e-7).all()
+    assert np.hypot(*u) <= 0.8 + 1e-9
+    twist = nav.twist(s, u)
+    assert abs(twist[0]) <= 1.0 + 1e-9 and abs(twist[1]) <= 0.5 + 1e-9
+    # the body-frame twist is the same direction as u (uniform scaling keeps the barriers)
+    c, sn = math.cos(s[5]), math.sin(s[5])
+    world = np.array([c * twist[0] - sn * twist[1], sn * twist[0] + c * twist[1]])
+    assert (A @ world >= b - 1e-7).all()
+    assert abs(world[0] * u[1] - world[1] * u[0]) < 1e-9 and float(world @ u) >= 0
+
+
+def test_navigator_heads_for_the_goal_and_slows_near_it():
+    nav = CBFNavigator(_Scene(np.zeros((0, 2)), [10.0, 0.0]), speed=0.5, clearance=0.5)
+    assert nav.control(torch.zeros(12)).tolist() == pytest.approx([0.5, 0.0, 0.0])
+    near = torch.tensor(_state(x=9.5))
+    assert float(nav.control(near)[0]) == pytest.approx(0.5 * 0.5 / 2.0)
+    shaky = _state()
+    shaky[9] = 1.0  # a roll rate of 1 rad/s: cruise / (1 + balance gain 2 · 1)
+    assert float(nav.control(torch.tensor(shaky))[0]) == pytest.approx(0.5 / 3.0)
+
+
+def test_navigator_stops_short_of_a_tree_dead_ahead():
+    # a wall of points 0.6 m ahead, robot driving straight at it
+    pts = np.column_stack([np.full(21, 0.6), np.linspace(-1, 1, 21)])
+    nav = CBFNavigator(_Scene(pts, [10.0, 0.0]), speed=0.5, clearance=0.5)
+    u = nav.velocity(_state(), nav.perception.goal(), pts)
+    # approach speed bounded by γ h / (2 d) on the nearest point
+    assert u[0] <= nav.gamma * (0.6**2 - 0.5**2) / (2 * 0.6) + 1e-9
+
+
+def test_acceleration_mode_tracks_the_twist_with_the_low_level_law():
+    nav = CBFNavigator(_Scene(np.zeros((0, 2)), [10.0, 0.0]), speed=0.5, clearance=0.5,
+                       action_mode="acceleration", tracking_gain=(4.0, 3.0),
+                       attitude_gain=(40.0, 10.0))
+    s = _state()
+    s[3], s[6] = 0.1, 0.2  # rolled, already moving at 0.2 m/s
+    a = nav.control(torch.tensor(s)).numpy()
+    assert a.shape == (6,)
+    assert a[0] == pytest.approx(4.0 * (0.5 - 0.2))
+    assert a[3] == pytest.approx(-40.0 * 0.1)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"speed": 0.0, "clearance": 0.5}, "speed"),
+    ({"speed": 0.5, "clearance": -1.0}, "clearance"),
+    ({"speed": 0.5, "clearance": 0.5, "action_mode": "torque"}, "action_mode"),
+])
+def test_bad_navigator_configuration_is_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        CBFNavigator(_Scene(np.zeros((0, 2)), [1.0, 0.0]), **kwargs)
+
+
+def test_wrong_state_size_is_refused():
+    nav = CBFNavigator(_Scene(np.zeros((0, 2)), [1.0, 0.0]), speed=0.5, clearance=0.5)
+    with pytest.raises(ValueError, match="12-d state"):
+        nav.control(torch.zeros(4))
