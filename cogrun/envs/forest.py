@@ -80,8 +80,8 @@ class _Run:
     ``EnvBase``, an ``nn.Module``, cost microseconds each, and the fast loop makes many)."""
 
     __slots__ = (
+        "dead_zones_met",
         "fast_count",
-        "in_dead_zone",
         "integral",
         "points",
         "prev_action",
@@ -496,7 +496,7 @@ class ForestNav(EnvBase):
                        "goal_reached": False, "time_to_goal": None,
                        "min_obstacle_distance": math.inf, "steps": 0, "time": 0.0,
                        "world_seed": self.world.seed, "preset": self._preset_name()}
-        run.in_dead_zone, run.touching = False, False
+        run.dead_zones_met, run.touching = set(), False
         run.integral = [0.0, 0.0, 0.0]
         self._scan()
         s = self._state_vector()
@@ -555,7 +555,9 @@ class ForestNav(EnvBase):
             a = np.minimum(np.maximum(a, self._low), self._high)
             if not np.isfinite(a).all():
                 a = np.zeros_like(a)  # a non-finite command never reaches the motors
-            soft = world.inside(world.dead_zones, (s[0] + self._origin[0], s[1] + self._origin[1]))
+            zone = world.inside(world.dead_zones, (s[0] + self._origin[0],
+                                                   s[1] + self._origin[1]))
+            soft = zone >= 0
             d.xfrc_applied[self._body] = self._wrench(s, a, soft)
             for _ in range(self.physics_per_fast):
                 mujoco.mj_step(model, d)
@@ -567,9 +569,9 @@ class ForestNav(EnvBase):
                 run.summary["collisions"] += 1
             run.touching = touching
             events["collision"] |= touching
-            if soft and not run.in_dead_zone:
+            if soft and zone not in run.dead_zones_met:  # a dead zone counts once per trip
+                run.dead_zones_met.add(zone)
                 run.summary["dead_zone_encounters"] += 1
-            run.in_dead_zone = soft
             events["dead_zone"] |= soft
             if math.cos(s[3]) * math.cos(s[4]) < self._cos_tip or self._height(s) < r.fall_height:
                 events["loss_of_balance"] = True
@@ -624,7 +626,7 @@ class ForestNav(EnvBase):
 
     def summary(self) -> dict:
         """The current episode: collisions (onsets), loss_of_balance, dead_zone_encounters
-        (entries), goal_reached, time_to_goal (s), min_obstacle_distance (m), steps, time."""
+        (distinct dead zones entered), goal_reached, time_to_goal (s), min_obstacle_distance (m), steps, time."""
         return dict(self._run.summary)
 
     def _set_seed(self, seed: int | None) -> None:

@@ -71,7 +71,7 @@ PRESETS: dict[str, WorldConfig] = {
     "stones": WorldConfig(),
     "leaves": WorldConfig(tree_density=0.10, roughness=0.05, holes=4, friction=0.7),
     "rocky_path": WorldConfig(size=(40.0, 8.0), tree_density=0.14, min_spacing=1.4,
-                              roughness=0.08, swales=3, holes=3, dead_zones=2, friction=1.0),
+                              roughness=0.06, swales=3, holes=3, dead_zones=2, friction=1.0),
 }
 
 
@@ -110,12 +110,14 @@ class World:
         return float((1 - ty) * ((1 - tx) * z[i, j] + tx * z[i, j + 1])
                      + ty * ((1 - tx) * z[i + 1, j] + tx * z[i + 1, j + 1]))
 
-    def inside(self, discs: np.ndarray, point) -> bool:
-        """Whether ``point`` (xy) lies in one of ``discs`` (rows ``(x, y, r)``)."""
+    def inside(self, discs: np.ndarray, point) -> int:
+        """The index of the first of ``discs`` (rows ``(x, y, r)``) that holds ``point`` (xy),
+        or -1."""
         if len(discs) == 0:
-            return False
+            return -1
         d = np.hypot(discs[:, 0] - point[0], discs[:, 1] - point[1])
-        return bool((d < discs[:, 2]).any())
+        hit = np.flatnonzero(d < discs[:, 2])
+        return int(hit[0]) if len(hit) else -1
 
 
 def _poisson_disk(rng: np.random.Generator, size, radius: float, k: int = 20) -> np.ndarray:

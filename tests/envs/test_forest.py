@@ -165,7 +165,7 @@ def test_the_low_level_controller_holds_the_robot_on_a_slope(robot):
                                                          abs=0.05)
 
 
-def test_dead_zone_slows_the_robot_and_is_counted_once_per_entry():
+def test_dead_zone_slows_the_robot_and_is_counted_once_per_trip():
     w = _flat_world(dead_zones=[[0.0, 0.0, 1.0]])
     w.dead_zones[0, :2] = w.home + np.array([3.0, 0.0])
     env = ForestNav(robot="vehicle", world=w)
