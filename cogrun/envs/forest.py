@@ -58,6 +58,7 @@ from torchrl.envs import EnvBase
 from cogrun.envs.forest_robots import ROBOTS, RobotConfig, robot_mjcf
 from cogrun.envs.forest_world import PRESETS, World, WorldConfig, generate_world, world_mjcf
 from cogrun.envs.gym_adapter import TorchRLGymEnv
+from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
 
 __all__ = ["EVENTS", "REWARD_TERMS", "ForestNav", "ForestNavGym"]
 
@@ -268,6 +269,17 @@ class ForestNav(EnvBase):
         self.done_spec = Composite(
             done=flag.clone(), terminated=flag.clone(), truncated=flag.clone())
 
+    def blending_envelope(self) -> SafetyEnvelope:
+        """The envelope whose ``η(y) = min(yᵀPy, 1)`` weights the experience action
+        (BlendedActor): the safety set's ellipsoid, with the one-sided ``d_min ≥ d₀`` row
+        written as the box ``[d₀, 2R − d₀]`` (``R`` the range, which ``d_min`` never exceeds),
+        so η grows as an obstacle nears and is 0 with nothing in range."""
+        S = self.safety_set
+        lower, upper = S.lower.clone(), S.upper.clone()
+        d_row = S.names.index("d_min")
+        upper[d_row] = 2 * self.ray_range - lower[d_row]
+        return safety_envelope(SafetySet(S.C, lower, upper, names=S.names))
+
     def rational_agent(self, **kwargs):
         """The forest's Rational-Agent: a :class:`~cogrun.modules.CBFNavigator` with this
         robot's parameters, reading this env's perception (``obstacles()``, ``goal()``)."""
@@ -304,9 +316,12 @@ class ForestNav(EnvBase):
         if self._fixed_world is not None:
             world = copy.deepcopy(self._fixed_world)
         else:
-            seed = int(self._rng.integers(2**31))
+            # each trip's world is a pure function of (seed, trip): a resumed life redraws it
+            trip = self._episode if self.world_per_episode else 0
+            rng = np.random.default_rng([self._seed, trip])
+            seed = int(rng.integers(2**31))
             if self.density_jitter and config.tree_density > 0:
-                factor = self._rng.uniform(1 - self.density_jitter, 1 + self.density_jitter)
+                factor = rng.uniform(1 - self.density_jitter, 1 + self.density_jitter)
                 config = replace(config, tree_density=config.tree_density * factor)
             world = generate_world(config, seed=seed)
         if self._goal_override is not None:
@@ -337,7 +352,9 @@ class ForestNav(EnvBase):
             for _ in range(self.physics_per_fast):
                 mujoco.mj_step(self.model, self.data)
         self.data.xfrc_applied[self._body] = 0.0
-        self._settled = (self.data.qpos.copy(), self.data.qvel.copy())
+        # every trip starts from this exact data (warm starts included): a rebuilt world and a
+        # reset one give the same trip to the last bit
+        self._settled = copy.copy(self.data)
         self._pending_world = False
 
     # ------------------------------------------------------------------ sensing
@@ -483,12 +500,11 @@ class ForestNav(EnvBase):
 
     # ------------------------------------------------------------------ episode
     def _reset(self, tensordict: TensorDictBase | None) -> TensorDictBase:
+        self._episode += 1
         if self._pending_world or (self.world_per_episode and self._fixed_world is None):
             self._build()
         else:
-            mujoco.mj_resetData(self.model, self.data)
-            self.data.qpos[:], self.data.qvel[:] = self._settled
-            mujoco.mj_forward(self.model, self.data)
+            mujoco.mj_copyData(self.data, self.model, self._settled)
         run = self._run
         run.steps, run.fast_count = 0, 0
         run.prev_action = np.zeros(self.action_spec.shape[-1])
@@ -626,12 +642,14 @@ class ForestNav(EnvBase):
 
     def summary(self) -> dict:
         """The current episode: collisions (onsets), loss_of_balance, dead_zone_encounters
-        (distinct dead zones entered), goal_reached, time_to_goal (s), min_obstacle_distance (m), steps, time."""
+        (distinct dead zones entered), goal_reached, time_to_goal (s), min_obstacle_distance
+        (m), steps, time."""
         return dict(self._run.summary)
 
     def _set_seed(self, seed: int | None) -> None:
-        """Seeds the sequence of worlds (rebuilt at the next reset)."""
-        self._rng = np.random.default_rng(seed)
+        """Seeds the sequence of worlds (rebuilt at the next reset) and restarts it."""
+        self._seed = int(np.random.SeedSequence(seed).entropy) if seed is None else int(seed)
+        self._episode = -1
         self._pending_world = True
 
     # ------------------------------------------------------------------ rendering

@@ -338,8 +338,11 @@ class DualReplayBuffer:
         path = Path(path)
         path.mkdir(parents=True, exist_ok=True)
         with self._lock:
-            self.learning.dumps(path / "learning")
-            self.rational.dumps(path / "rational")
+            for name, buffer in (("learning", self.learning), ("rational", self.rational)):
+                if len(buffer) == 0:  # TorchRL cannot save a storage never written to
+                    (path / f"{name}.empty").touch()
+                else:
+                    buffer.dumps(path / name)
             torch.save(self._meta(), path / _META_FILE)
 
     def loads(self, path: str | Path) -> None:
@@ -351,8 +354,11 @@ class DualReplayBuffer:
         meta = torch.load(meta_file, weights_only=False)
         with self._lock:
             self._check_meta(meta)
-            self.learning.loads(path / "learning")
-            self.rational.loads(path / "rational")
+            for name, buffer in (("learning", self.learning), ("rational", self.rational)):
+                if (path / f"{name}.empty").exists():
+                    buffer.empty()
+                else:
+                    buffer.loads(path / name)
             self._set_meta(meta)
 
     def _meta(self) -> dict[str, Any]:

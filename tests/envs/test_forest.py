@@ -92,6 +92,24 @@ def test_worlds_and_trajectories_are_reproducible():
     assert torch.equal(torch.stack([t["state"] for t in ra]), torch.stack([t["state"] for t in rb]))
 
 
+def test_each_trips_world_is_a_function_of_seed_and_trip():
+    a = ForestNav(robot="vehicle", seed=5)
+    worlds = []
+    for _ in range(3):
+        a.reset()
+        worlds.append(a.world.trees.copy())
+    assert not np.array_equal(worlds[0], worlds[1])
+    b = ForestNav(robot="vehicle", seed=5)
+    b._episode = 1  # a life resumed before its third trip redraws that trip's world
+    b.reset()
+    assert np.array_equal(b.world.trees, worlds[2])
+    fixed = ForestNav(robot="vehicle", seed=5, world_per_episode=False)
+    fixed.reset()
+    first = fixed.world.trees.copy()
+    fixed.reset()
+    assert np.array_equal(fixed.world.trees, first) and np.array_equal(first, worlds[0])
+
+
 def test_rangefinder_distance_is_the_closed_form_and_follows_odometry():
     w = _flat_world(trees=[[0.0, 0.0, 0.2]])
     w.trees[0, :2] = w.home + np.array([3.0, 0.5])

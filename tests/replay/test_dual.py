@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.data.replay_buffers.samplers import PrioritizedSampler, RandomSampler
 
 from cogrun.replay import CognitiveSampler, DualReplayBuffer, EnergySplit
@@ -225,3 +226,17 @@ def test_empty_and_bad_configuration():
     bad.extend(routed(5, seed=26)[0])
     with pytest.raises(ValueError, match="split rule"):
         bad.sample()
+
+
+def test_dumps_and_loads_with_one_buffer_never_written(tmp_path):
+    rb = DualReplayBuffer(100, 4, 4, sampler=lambda: CognitiveSampler(10, 1.0, 0.5))
+    n = 12
+    rb.extend(TensorDict({"observation": torch.randn(n, 3), "action": torch.randn(n, 1),
+                          "next": {"observation": torch.randn(n, 3), "reward": torch.randn(n, 1),
+                                   "rational": torch.zeros(n, 1, dtype=torch.bool)}}, [n]))
+    assert len(rb.rational) == 0
+    rb.dumps(tmp_path / "rb")
+    again = DualReplayBuffer(100, 4, 4, sampler=lambda: CognitiveSampler(10, 1.0, 0.5))
+    again.loads(tmp_path / "rb")
+    assert (len(again.learning), len(again.rational)) == (12, 0)
+    assert torch.equal(again.sample()["index"], rb.sample()["index"])

@@ -1,0 +1,49 @@
+"""RunConfig: the paper's defaults, YAML round trip, and bad input named."""
+
+from __future__ import annotations
+
+import pytest
+
+from cogrun.runtime import RunConfig
+
+
+def test_defaults_are_the_papers_table():
+    cfg = RunConfig().validate()
+    assert cfg.agent.hidden == [512, 256, 128] and cfg.agent.gamma == 0.99
+    assert cfg.replay.batch_size == 256 and cfg.replay.capacity == 1_000_000
+    k_l, k_r = cfg.replay.split()
+    assert k_l + k_r == 256 and k_r == 64
+
+
+def test_yaml_round_trip(tmp_path):
+    cfg = RunConfig.from_dict({"env": {"robot": "quadruped", "world": "leaves"},
+                               "agent": {"hidden": [64, 64]}, "seed": 3})
+    cfg.save(tmp_path / "config.yaml")
+    again = RunConfig.load(tmp_path / "config.yaml")
+    assert again == cfg and again.to_dict() == cfg.to_dict()
+
+
+@pytest.mark.parametrize("data, match", [
+    ({"agent": {"hiden": [64]}}, "unknown config key 'agent.hiden'"),
+    ({"agnet": {}}, "unknown config section"),
+    ({"env": {"robot": "hexapod"}}, "EnvConfig.robot"),
+    ({"env": {"name": "mars"}}, "EnvConfig.name"),
+    ({"agent": {"gamma": 1.5}}, "AgentConfig.gamma"),
+    ({"agent": {"hidden": [64, -1]}}, "AgentConfig.hidden"),
+    ({"replay": {"rational_share": 2.0}}, "ReplayConfig.rational_share"),
+    ({"replay": {"sampler": "prioritised"}}, "ReplayConfig.sampler"),
+    ({"loop": {"episodes": 0}}, "LoopConfig.episodes"),
+    ({"loop": {"device": "tpu"}}, "LoopConfig.device"),
+    ({"seed": -1}, "RunConfig.seed"),
+    ({"env": "forest"}, "must be a mapping"),
+])
+def test_bad_config_is_named(data, match):
+    with pytest.raises(ValueError, match=match):
+        RunConfig.from_dict(data)
+
+
+def test_broken_yaml_is_named(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("env: {robot: [unclosed\n")
+    with pytest.raises(ValueError, match="not valid YAML"):
+        RunConfig.load(path)

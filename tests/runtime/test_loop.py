@@ -1,0 +1,69 @@
+"""The runtime loop: trips learn and are recorded; a resumed life is the uninterrupted one."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+import torch
+
+from cogrun.runtime import CheckpointError, RunConfig
+from cogrun.runtime.loop import RuntimeLearner
+
+
+def tiny(env="cartpole", **loop):
+    data = {"env": {"name": env, "max_steps": 25},
+            "agent": {"hidden": [32, 32], "blend_k": 8},
+            "replay": {"batch_size": 16, "capacity": 2000},
+            "loop": {"episodes": 3, "warmup_steps": 8, **loop}, "seed": 1}
+    if env == "forest-nav":
+        data["env"]["max_steps"] = 15
+    return RunConfig.from_dict(data)
+
+
+def _params(learner):
+    return torch.cat([p.detach().reshape(-1) for p in learner.loss.parameters()])
+
+
+def _rows(history):
+    return [{k: v for k, v in row.items() if k != "wall_seconds"} for row in history]
+
+
+@pytest.mark.parametrize("env", ["cartpole", "forest-nav"])
+def test_resumed_life_equals_the_uninterrupted_one(tmp_path, env):
+    whole = RuntimeLearner(tiny(env), tmp_path / "whole")
+    whole.run()
+    first = RuntimeLearner(tiny(env), tmp_path / "split")
+    first.run(episodes=1)  # ... and the process dies here
+    del first
+    second = RuntimeLearner(tiny(env), tmp_path / "split", resume=True)
+    assert second.trips == 1
+    second.run()
+    assert _rows(second.history) == _rows(whole.history)
+    assert torch.equal(_params(second), _params(whole))
+    assert (len(second.replay.learning), len(second.replay.rational)) == \
+        (len(whole.replay.learning), len(whole.replay.rational))
+    with (tmp_path / "split" / "metrics.csv").open() as f:
+        assert [int(r["trip"]) for r in csv.DictReader(f)] == [1, 2, 3]
+
+
+def test_trips_learn_and_record(tmp_path):
+    learner = RuntimeLearner(tiny(), tmp_path / "run")
+    before = _params(learner).clone()
+    history = learner.run()
+    assert len(history) == 3 and learner.updates > 0
+    assert not torch.equal(before, _params(learner))  # the networks moved
+    assert all(0.0 <= row["rational_fraction"] <= 1.0 for row in history)
+    for name in ("config.yaml", "metrics.csv", "summary.json", "LATEST"):
+        assert (tmp_path / "run" / name).exists()
+    assert RunConfig.load(tmp_path / "run" / "config.yaml") == tiny()
+
+
+def test_a_run_folder_is_never_overwritten_and_resume_checks_the_config(tmp_path):
+    RuntimeLearner(tiny(), tmp_path / "run").run(episodes=1)
+    with pytest.raises(FileExistsError, match="already holds a run"):
+        RuntimeLearner(tiny(), tmp_path / "run")
+    other = tiny()
+    other.agent.actor_lr = 3e-4
+    with pytest.raises(CheckpointError, match="another config"):
+        RuntimeLearner(other, tmp_path / "run", resume=True)

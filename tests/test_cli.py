@@ -1,0 +1,51 @@
+"""The ``cogrun`` command in a subprocess: help, a tiny life, its resume, eval, bad input."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+TINY = ["--env", "cartpole", "--seed", "2", "--set", "env.max_steps=20",
+        "--set", "agent.hidden=[32, 32]", "--set", "replay.batch_size=16",
+        "--set", "replay.capacity=500", "--set", "loop.warmup_steps=8"]
+
+
+def cogrun(*args, check=True):
+    out = subprocess.run([sys.executable, "-m", "cogrun.cli", *args], capture_output=True,
+                         text=True, timeout=300)
+    if check and out.returncode != 0:
+        raise AssertionError(f"cogrun {' '.join(args)} failed:\n{out.stdout}\n{out.stderr}")
+    return out
+
+
+def test_help_names_every_command_and_option():
+    top = cogrun("--help").stdout
+    assert "train" in top and "eval" in top
+    train = cogrun("train", "--help").stdout
+    for option in ("--config", "--env", "--robot", "--world", "--episodes", "--seed",
+                   "--run-dir", "--resume", "--set"):
+        assert option in train
+
+
+def test_train_resume_and_eval(tmp_path):
+    run = tmp_path / "life"
+    first = cogrun("train", *TINY, "--episodes", "1", "--run-dir", str(run))
+    assert "trip   1" in first.stdout
+    # the same life, one trip longer: resume reads the run's own config
+    resumed = cogrun("train", "--run-dir", str(run), "--resume", "--episodes", "2")
+    assert "trip 1 of 2" in resumed.stdout and "trip   2" in resumed.stdout
+    with (run / "metrics.csv").open() as f:
+        assert [r["trip"] for r in csv.DictReader(f)] == ["1", "2"]
+    evaluated = cogrun("eval", "--run", str(run), "--episodes", "1")
+    assert "eval trip 1" in evaluated.stdout and (run / "eval.json").exists()
+
+
+def test_bad_input_is_a_clear_error(tmp_path):
+    out = cogrun("train", "--env", "cartpole", "--set", "agent.gamma=2",
+                 "--run-dir", str(tmp_path / "x"), check=False)
+    assert out.returncode == 2 and "AgentConfig.gamma" in out.stderr
+    out = cogrun("train", "--set", "nodot=1", check=False)
+    assert out.returncode != 0 and "SECTION.KEY=VALUE" in out.stderr
+    out = cogrun("eval", "--run", str(tmp_path / "missing"), check=False)
+    assert out.returncode == 2 and "config.yaml" in out.stderr
