@@ -25,7 +25,9 @@ __all__ = ["main"]
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cogrun", description=__doc__.splitlines()[0],
+    parser = argparse.ArgumentParser(prog="cogrun",
+                                     description="CogRun: safe runtime learning. Train a life "
+                                                 "(trips of acting and learning), evaluate it.",
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog="\n".join(__doc__.splitlines()[2:]))
     sub = parser.add_subparsers(dest="command", required=True)

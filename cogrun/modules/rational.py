@@ -315,7 +315,9 @@ class CBFNavigator(TensorDictModuleBase):
     solved in closed form (:func:`cbf_qp_2d`); the result is scaled uniformly into the twist
     limits (a uniform scaling keeps every barrier constraint with ``b ≤ 0``) and the heading
     turns towards the direction of motion. When the filter blocks progress (a tree ahead), the
-    nominal turns 90° to the side the obstacle is passed on, held until progress resumes.
+    nominal turns 90° to the side the obstacle is passed on, held until progress resumes. A
+    body tilted beyond ``hazard_tilt`` (an unseen hole under a foot or wheel) adds a point
+    ``hazard_offset`` under its low side to the obstacles for the rest of the trip.
 
     Args:
         perception: the robot's onboard perception: an object with ``obstacles()`` (``[N, 2]``
@@ -353,6 +355,8 @@ class CBFNavigator(TensorDictModuleBase):
         tracking_gain=(4.0, 4.0),
         attitude_gain=(40.0, 10.0),
         accel_limit=None,
+        hazard_tilt: float = 0.25,
+        hazard_offset: float = 0.3,
         state_key: NestedKey = "state",
         action_key: NestedKey = "action",
     ) -> None:
@@ -380,6 +384,8 @@ class CBFNavigator(TensorDictModuleBase):
         self.in_keys, self.out_keys = [state_key], [action_key]
         self._detour = 0  # 0: none, +1: pass obstacles on the left, -1: on the right
         self._blocked_for = 0
+        self.hazard_tilt, self.hazard_offset = float(hazard_tilt), float(hazard_offset)
+        self._hazards: list[tuple[float, float]] = []  # felt, not seen (odometry frame)
 
     @classmethod
     def from_robot(cls, robot, perception, action_mode: str = "twist", **kwargs) -> CBFNavigator:
@@ -391,13 +397,32 @@ class CBFNavigator(TensorDictModuleBase):
         params.update(kwargs)
         return cls(perception, action_mode=action_mode, **params)
 
+    def _notice_hazard(self, state: np.ndarray) -> None:
+        """Proprioception: a body tilted beyond ``hazard_tilt`` (a foot or wheel in an unseen
+        hole, a bank too steep) marks a point under its low side as an obstacle for the rest
+        of the trip, so the barrier backs the robot out and keeps it away."""
+        roll, pitch, yaw = float(state[3]), float(state[4]), float(state[5])
+        if math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))) < self.hazard_tilt:
+            return
+        bx, by = math.cos(roll) * math.sin(pitch), -math.sin(roll)  # body z, horizontal part
+        c, s = math.cos(yaw), math.sin(yaw)
+        wx, wy = c * bx - s * by, s * bx + c * by  # towards the low side
+        norm = math.hypot(wx, wy)
+        if norm < 1e-9:
+            return
+        point = (float(state[0]) + self.hazard_offset * wx / norm,
+                 float(state[1]) + self.hazard_offset * wy / norm)
+        if all(math.hypot(point[0] - h[0], point[1] - h[1]) > 0.15 for h in self._hazards):
+            self._hazards.append(point)
+
     def activate(self, state=None, mask=None) -> None:
         """Starts afresh on hand-over: no detour side remembered from an earlier spell."""
         self._detour, self._blocked_for = 0, 0
 
     def deactivate(self, mask=None) -> None:
-        """Forgets the detour side (a new episode)."""
+        """Forgets the detour side and the hazards felt (a new episode)."""
         self._detour, self._blocked_for = 0, 0
+        self._hazards = []
 
     def velocity(self, state: np.ndarray, goal: np.ndarray, points: np.ndarray) -> np.ndarray:
         """The filtered world-frame velocity ``u`` (the CBF-QP's solution)."""
@@ -485,8 +510,11 @@ class CBFNavigator(TensorDictModuleBase):
         state = np.asarray(state, dtype=np.float64).reshape(-1)
         if state.shape[0] != 12:
             raise ValueError(f"CBFNavigator expects the 12-d state, got {state.shape[0]}")
-        u = self.velocity(state, np.asarray(self.perception.goal(), np.float64),
-                          np.asarray(self.perception.obstacles(), np.float64).reshape(-1, 2))
+        points = np.asarray(self.perception.obstacles(), np.float64).reshape(-1, 2)
+        self._notice_hazard(state)
+        if self._hazards:
+            points = np.concatenate([points, np.asarray(self._hazards)])
+        u = self.velocity(state, np.asarray(self.perception.goal(), np.float64), points)
         twist = self.twist(state, u)
         out = twist if self.action_mode == "twist" else self.accelerate(state, twist)
         if not np.isfinite(out).all():

@@ -12,8 +12,8 @@ Examples:
     >>> try:
     ...     RunConfig.from_dict({"agent": {"hiden": [64]}})
     ... except ValueError as err:
-    ...     print(str(err)[:40])
-    unknown config key 'agent.hiden'; agent
+    ...     print(str(err).split(';')[0])
+    unknown config key 'agent.hiden'
 """
 
 from __future__ import annotations
@@ -142,6 +142,7 @@ class LoopConfig:
     updates_per_step: int = 1  # gradient updates per learning step
     warmup_steps: int = 256  # transitions stored before the first update
     checkpoint_every: int = 1  # trips between checkpoints (and one at the end)
+    learner: str = "thread"  # updates beside the acting loop; "sync": after each step
     device: str = "auto"  # the learner's device: "auto" (CUDA when present), "cpu", "cuda"
 
     def validate(self) -> None:
@@ -149,6 +150,7 @@ class LoopConfig:
         _integer(self, "updates_per_step", 0)
         _integer(self, "warmup_steps", 1)
         _integer(self, "checkpoint_every", 1)
+        _choice(self, "learner", ("thread", "sync"))
         if self.device not in ("auto", "cpu") and not str(self.device).startswith("cuda"):
             raise ValueError(f"LoopConfig.device must be 'auto', 'cpu' or 'cuda[:n]', got "
                              f"{self.device!r}")

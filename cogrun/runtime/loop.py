@@ -7,10 +7,12 @@ exploration) as the collection policy, a :class:`~cogrun.replay.DualReplayBuffer
 :class:`~cogrun.replay.CognitiveSampler` in each buffer, and ``DDPGLoss`` with a TD(0)
 estimator, ``SoftUpdate`` and Adam on the pure actor and the critic.
 
-This first version learns in the acting thread, ``updates_per_step`` gradient updates after
-each learning step; the asynchronous learner comes next (issue 5). It checkpoints at the end of
+Learning runs in a learner thread beside the acting loop (``loop.learner="thread"``, the
+paper's decoupled execution: the robot never waits for a gradient step), or after each step
+in the acting thread (``"sync"``, deterministic). Every trip records the achieved control rate,
+the 99th-percentile step time and the control-deadline misses. It checkpoints at the end of
 every ``checkpoint_every`` trips (:mod:`cogrun.runtime.checkpoint`): a killed process resumes
-from the last finished checkpointed trip and loses the experience since.
+from the last checkpointed trip and loses the experience since.
 
 Examples:
     >>> import tempfile
@@ -18,7 +20,8 @@ Examples:
     >>> cfg = RunConfig.from_dict({"env": {"name": "cartpole", "max_steps": 20},
     ...                            "agent": {"hidden": [32, 32]},
     ...                            "replay": {"batch_size": 16, "capacity": 1000},
-    ...                            "loop": {"episodes": 1, "warmup_steps": 8}})
+    ...                            "loop": {"episodes": 1, "warmup_steps": 8,
+    ...                                     "learner": "sync"}})
     >>> learner = RuntimeLearner(cfg, tempfile.mkdtemp())
     >>> trip = learner.trip()
     >>> trip["steps"] == 20 or trip["terminated"], learner.updates > 0
@@ -30,6 +33,7 @@ from __future__ import annotations
 import csv
 import json
 import random
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -53,7 +57,7 @@ __all__ = ["RuntimeLearner", "make_env"]
 
 TRIP_FIELDS = ["trip", "steps", "return", "rational_fraction", "collisions", "loss_of_balance",
                "dead_zone_encounters", "goal_reached", "time_to_goal", "mean_eta", "updates",
-               "wall_seconds"]
+               "control_hz", "step_ms_p99", "deadline_misses", "updates_per_s", "wall_seconds"]
 
 
 def make_env(config: RunConfig):
@@ -141,6 +145,7 @@ class RuntimeLearner:
         self.trips = 0
         self.steps = 0
         self.updates = 0
+        self._params_lock = threading.Lock()
         self.history: list[dict[str, Any]] = []
         if resume:
             self.resume()  # raises before anything is written when the config is not the run's
@@ -159,9 +164,10 @@ class RuntimeLearner:
         self.optim_critic.zero_grad()
         # the actor loss reads the critic (detached): both backward before either step
         (out["loss_actor"] + out["loss_value"]).backward()
-        self.optim_critic.step()
-        self.optim_actor.step()
-        self.target_updater.step()
+        with self._params_lock:  # the acting thread never sees a half-written step
+            self.optim_critic.step()
+            self.optim_actor.step()
+            self.target_updater.step()
         self.updates += 1
         return {"loss_actor": float(out["loss_actor"].detach()),
                 "loss_value": float(out["loss_value"].detach())}
@@ -169,7 +175,13 @@ class RuntimeLearner:
     def trip(self, *, learn: bool = True) -> dict[str, Any]:
         """One trip: act (the coordinator guarding every fast step), store, learn. With
         ``learn=False`` (evaluation): no exploration noise, nothing stored, no update, no
-        checkpoint, and the life's counters stay as they are."""
+        checkpoint, and the life's counters stay as they are.
+
+        ``loop.learner="thread"`` runs the updates in a learner thread while the robot acts
+        (at most ``updates_per_step`` per stored step, never ahead of the data);
+        ``"sync"`` runs them after each step in the acting thread (deterministic: a resumed
+        life is bit-identical). Each step's wall time is measured against the learning
+        period ``1 / learning_hz``: a step slower than it is a control-deadline miss."""
         if not learn:
             return self._evaluate_trip()
         start = time.perf_counter()
@@ -177,25 +189,38 @@ class RuntimeLearner:
         total, rational, eta, steps = 0.0, 0.0, 0.0, 0
         updates_before = self.updates
         cfg = self.config.loop
-        while True:
-            with torch.no_grad():
-                td = self.policy(td)
-            td = self.env.step(td)
-            self.replay.extend(_transition(td))
-            nxt = td["next"]
-            total += float(nxt["reward"])
-            rational += float(nxt["rational_fraction"])
-            eta += float(td.get("eta", torch.zeros(1)).mean())
-            steps += 1
-            self.steps += 1
-            if len(self.replay) >= cfg.warmup_steps:
-                for _ in range(cfg.updates_per_step):
-                    self.update()
-            if bool(nxt["done"]):
-                break
-            td = step_mdp(td)
+        period = 1.0 / float(getattr(self.base, "frequency", 20.0))
+        latencies: list[float] = []
+        learner = _LearnerThread(self) if cfg.learner == "thread" else None
+        if learner is not None:
+            learner.start()
+        try:
+            while True:
+                t0 = time.perf_counter()
+                with self._params_lock, torch.no_grad():
+                    td = self.policy(td)
+                td = self.env.step(td)
+                latencies.append(time.perf_counter() - t0)
+                self.replay.extend(_transition(td))
+                nxt = td["next"]
+                total += float(nxt["reward"])
+                rational += float(nxt["rational_fraction"])
+                eta += float(td.get("eta", torch.zeros(1)).mean())
+                steps += 1
+                self.steps += 1
+                if learner is None and len(self.replay) >= cfg.warmup_steps:
+                    for _ in range(cfg.updates_per_step):
+                        self.update()
+                if bool(nxt["done"]):
+                    break
+                td = step_mdp(td)
+        finally:
+            if learner is not None:
+                learner.stop()  # no update in flight while the trip is recorded and saved
         self.trips += 1
+        wall = time.perf_counter() - start
         summary = self.base.summary() if hasattr(self.base, "summary") else {}
+        lat = np.asarray(latencies)
         row = {"trip": self.trips, "steps": steps, "return": total,
                "rational_fraction": rational / steps,
                "collisions": summary.get("collisions", 0),
@@ -205,8 +230,12 @@ class RuntimeLearner:
                "goal_reached": bool(summary.get("goal_reached", False)),
                "time_to_goal": summary.get("time_to_goal"),
                "mean_eta": eta / steps, "updates": self.updates - updates_before,
+               "control_hz": steps / float(lat.sum()),
+               "step_ms_p99": 1e3 * float(np.percentile(lat, 99)),
+               "deadline_misses": int((lat > period).sum()),
+               "updates_per_s": (self.updates - updates_before) / wall,
                "terminated": bool(nxt["terminated"]),
-               "wall_seconds": time.perf_counter() - start}
+               "wall_seconds": wall}
         self.history.append(row)
         self._write_metrics(row)
         if self.trips % cfg.checkpoint_every == 0:
@@ -306,6 +335,36 @@ class RuntimeLearner:
             path.unlink()
         for row in self.history:
             self._write_metrics(row)
+
+
+class _LearnerThread(threading.Thread):
+    """Gradient updates beside the acting loop: at most ``updates_per_step`` per stored step
+    (so the learner never runs ahead of the data), from the warm-up on."""
+
+    def __init__(self, learner: RuntimeLearner) -> None:
+        super().__init__(name="cogrun-learner", daemon=True)
+        self.learner = learner
+        self._stop_event = threading.Event()
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        learner, cfg = self.learner, self.learner.config.loop
+        base = learner.updates - learner.steps * cfg.updates_per_step
+        try:
+            while not self._stop_event.is_set():
+                allowed = base + learner.steps * cfg.updates_per_step
+                if len(learner.replay) >= cfg.warmup_steps and learner.updates < allowed:
+                    learner.update()
+                else:
+                    self._stop_event.wait(0.001)
+        except BaseException as err:  # surfaced in the acting thread by stop()
+            self.error = err
+
+    def stop(self) -> None:
+        self._stop_event.set()
+        self.join()
+        if self.error is not None:
+            raise RuntimeError("the learner thread failed") from self.error
 
 
 def _transition(td: TensorDictBase) -> TensorDictBase:

@@ -147,3 +147,20 @@ def test_wrong_state_size_is_refused():
     nav = CBFNavigator(_Scene(np.zeros((0, 2)), [1.0, 0.0]), speed=0.5, clearance=0.5)
     with pytest.raises(ValueError, match="12-d state"):
         nav.control(torch.zeros(4))
+
+
+def test_a_felt_tilt_becomes_an_obstacle_the_navigator_backs_away_from():
+    nav = CBFNavigator(_Scene(np.zeros((0, 2)), [10.0, 0.0]), speed=0.5, clearance=0.5)
+    level = nav.control(torch.zeros(12)).numpy()
+    assert level[0] == pytest.approx(0.5) and not nav._hazards
+    tilted = _state()
+    tilted[3] = 0.35  # rolled: the right side (−y) is low, a wheel in an unseen hole
+    nav.control(torch.tensor(tilted))
+    assert len(nav._hazards) == 1
+    hx, hy = nav._hazards[0]
+    assert hx == pytest.approx(0.0, abs=1e-9) and hy == pytest.approx(-0.3)
+    # the hazard is inside the clearance: the barrier moves the robot away from it (+y)
+    u = nav.velocity(_state(), nav.perception.goal(), np.array(nav._hazards))
+    assert u[1] > 0
+    nav.deactivate()  # a new trip: hazards forgotten
+    assert not nav._hazards

@@ -11,11 +11,12 @@ from cogrun.runtime import CheckpointError, RunConfig
 from cogrun.runtime.loop import RuntimeLearner
 
 
-def tiny(env="cartpole", **loop):
+def tiny(env="cartpole", learner="sync", **loop):
     data = {"env": {"name": env, "max_steps": 25},
             "agent": {"hidden": [32, 32], "blend_k": 8},
             "replay": {"batch_size": 16, "capacity": 2000},
-            "loop": {"episodes": 3, "warmup_steps": 8, **loop}, "seed": 1}
+            "loop": {"episodes": 3, "warmup_steps": 8, "learner": learner, **loop},
+            "seed": 1}
     if env == "forest-nav":
         data["env"]["max_steps"] = 15
     return RunConfig.from_dict(data)
@@ -25,8 +26,11 @@ def _params(learner):
     return torch.cat([p.detach().reshape(-1) for p in learner.loss.parameters()])
 
 
+TIMINGS = {"wall_seconds", "control_hz", "step_ms_p99", "deadline_misses", "updates_per_s"}
+
+
 def _rows(history):
-    return [{k: v for k, v in row.items() if k != "wall_seconds"} for row in history]
+    return [{k: v for k, v in row.items() if k not in TIMINGS} for row in history]
 
 
 @pytest.mark.parametrize("env", ["cartpole", "forest-nav"])
@@ -67,3 +71,15 @@ def test_a_run_folder_is_never_overwritten_and_resume_checks_the_config(tmp_path
     other.agent.actor_lr = 3e-4
     with pytest.raises(CheckpointError, match="another config"):
         RuntimeLearner(other, tmp_path / "run", resume=True)
+
+
+def test_threaded_learner_learns_beside_the_acting_loop_and_never_runs_ahead(tmp_path):
+    learner = RuntimeLearner(tiny(learner="thread", episodes=2), tmp_path / "run")
+    before = _params(learner).clone()
+    history = learner.run()
+    assert learner.updates > 0 and not torch.equal(before, _params(learner))
+    # never more updates than stored steps allow (one per step after the warm-up)
+    assert learner.updates <= learner.steps
+    for row in history:
+        assert row["control_hz"] > 0 and row["deadline_misses"] >= 0
+        assert row["step_ms_p99"] > 0
