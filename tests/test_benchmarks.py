@@ -32,3 +32,10 @@ def test_env_benchmark_runs(capsys):
     assert all(v > 0 for k, v in rows.items() if k != "depth camera extra ms per step")
     out = capsys.readouterr().out
     assert "cartpole + coordinator" in out and "forest vehicle + coordinator" in out
+
+
+def test_runtime_benchmark_runs(capsys):
+    rows = load("bench_runtime").main(["--steps", "12", "--warmup", "4", "--hidden", "16",
+                                       "--batch", "8"])
+    assert rows["learner thread"]["steps"] == 12 and rows["update split"]["sample_ms"] > 0
+    assert "deadline misses" in capsys.readouterr().out

@@ -200,7 +200,6 @@ class RuntimeLearner:
                 with self._params_lock, torch.no_grad():
                     td = self.policy(td)
                 td = self.env.step(td)
-                latencies.append(time.perf_counter() - t0)
                 self.replay.extend(_transition(td))
                 nxt = td["next"]
                 total += float(nxt["reward"])
@@ -211,6 +210,8 @@ class RuntimeLearner:
                 if learner is None and len(self.replay) >= cfg.warmup_steps:
                     for _ in range(cfg.updates_per_step):
                         self.update()
+                # the time from this decision to the next one: what the robot waited
+                latencies.append(time.perf_counter() - t0)
                 if bool(nxt["done"]):
                     break
                 td = step_mdp(td)
