@@ -143,7 +143,6 @@ class LoopConfig:
     warmup_steps: int = 256  # transitions stored before the first update
     checkpoint_every: int = 1  # trips between checkpoints (and one at the end)
     learner: str = "thread"  # updates beside the acting loop; "sync": after each step
-    device: str = "auto"  # the learner's device: "auto" (CUDA when present), "cpu", "cuda"
 
     def validate(self) -> None:
         _integer(self, "episodes", 1)
@@ -151,9 +150,6 @@ class LoopConfig:
         _integer(self, "warmup_steps", 1)
         _integer(self, "checkpoint_every", 1)
         _choice(self, "learner", ("thread", "sync"))
-        if self.device not in ("auto", "cpu") and not str(self.device).startswith("cuda"):
-            raise ValueError(f"LoopConfig.device must be 'auto', 'cpu' or 'cuda[:n]', got "
-                             f"{self.device!r}")
 
 
 @dataclass

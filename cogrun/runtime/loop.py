@@ -83,12 +83,6 @@ def make_env(config: RunConfig):
     return base, TransformedEnv(base, coordinator), envelope
 
 
-def _device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
-
-
 class RuntimeLearner:
     """One robot's runtime-learning life in ``run_dir`` (see the module docstring).
 
@@ -105,7 +99,6 @@ class RuntimeLearner:
         self.config = config.validate()
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.device = _device(config.loop.device)
         torch.manual_seed(config.seed)
         np.random.seed(config.seed)
         random.seed(config.seed)

@@ -33,7 +33,7 @@ def test_yaml_round_trip(tmp_path):
     ({"replay": {"rational_share": 2.0}}, "ReplayConfig.rational_share"),
     ({"replay": {"sampler": "prioritised"}}, "ReplayConfig.sampler"),
     ({"loop": {"episodes": 0}}, "LoopConfig.episodes"),
-    ({"loop": {"device": "tpu"}}, "LoopConfig.device"),
+    ({"loop": {"learner": "process"}}, "LoopConfig.learner"),
     ({"seed": -1}, "RunConfig.seed"),
     ({"env": "forest"}, "must be a mapping"),
 ])
