@@ -1,4 +1,5 @@
-"""Runtime learning end to end: the config, crash-safe checkpoints (and, next, the loop)."""
+"""Runtime learning end to end: the config, the loop (``cogrun.runtime.loop``), crash-safe
+checkpoints and the rerun episode recorder."""
 
 from cogrun.runtime.checkpoint import (
     CheckpointError,
@@ -7,11 +8,13 @@ from cogrun.runtime.checkpoint import (
     write_checkpoint,
 )
 from cogrun.runtime.config import AgentConfig, EnvConfig, LoopConfig, ReplayConfig, RunConfig
+from cogrun.runtime.recording import EpisodeRecorder
 
 __all__ = [
     "AgentConfig",
     "CheckpointError",
     "EnvConfig",
+    "EpisodeRecorder",
     "LoopConfig",
     "ReplayConfig",
     "RunConfig",

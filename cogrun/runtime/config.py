@@ -143,6 +143,7 @@ class LoopConfig:
     warmup_steps: int = 256  # transitions stored before the first update
     checkpoint_every: int = 1  # trips between checkpoints (and one at the end)
     learner: str = "thread"  # updates beside the acting loop; "sync": after each step
+    record: bool = True  # trips to episodes.rrd in the run folder (rerun)
 
     def validate(self) -> None:
         _integer(self, "episodes", 1)

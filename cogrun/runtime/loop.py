@@ -52,6 +52,7 @@ from cogrun.modules import BlendedActor, make_ddpg_actor_critic
 from cogrun.replay import CognitiveSampler, DualReplayBuffer
 from cogrun.runtime.checkpoint import latest_checkpoint, read_checkpoint, write_checkpoint
 from cogrun.runtime.config import RunConfig
+from cogrun.runtime.recording import EpisodeRecorder
 
 __all__ = ["RuntimeLearner", "make_env"]
 
@@ -140,6 +141,7 @@ class RuntimeLearner:
         self.updates = 0
         self._params_lock = threading.Lock()
         self.history: list[dict[str, Any]] = []
+        self.recorder: EpisodeRecorder | None = None
         if resume:
             self.resume()  # raises before anything is written when the config is not the run's
         elif latest_checkpoint(self.run_dir) is not None:
@@ -147,6 +149,9 @@ class RuntimeLearner:
                                   f"(resume=True, `cogrun train --resume`) or pick another "
                                   f"folder")
         config.save(self.run_dir / "config.yaml")  # (a resumed life may be longer now)
+        if config.loop.record:  # a resumed life records its further trips in a file of its own
+            name = "episodes.rrd" if self.trips == 0 else f"episodes-from-trip{self.trips + 1}.rrd"
+            self.recorder = EpisodeRecorder(self.run_dir / name)
 
     # ------------------------------------------------------------------ learning
     def update(self) -> dict[str, float]:
@@ -187,6 +192,9 @@ class RuntimeLearner:
         learner = _LearnerThread(self) if cfg.learner == "thread" else None
         if learner is not None:
             learner.start()
+        if self.recorder is not None:
+            self.recorder.start_trip(self.trips + 1, getattr(self.base, "world", None),
+                                     getattr(self.base, "_origin", None))
         try:
             while True:
                 t0 = time.perf_counter()
@@ -205,6 +213,8 @@ class RuntimeLearner:
                         self.update()
                 # the time from this decision to the next one: what the robot waited
                 latencies.append(time.perf_counter() - t0)
+                if self.recorder is not None:
+                    self.recorder.log_step(steps - 1, td)
                 if bool(nxt["done"]):
                     break
                 td = step_mdp(td)
@@ -212,6 +222,8 @@ class RuntimeLearner:
             if learner is not None:
                 learner.stop()  # no update in flight while the trip is recorded and saved
         self.trips += 1
+        if self.recorder is not None:
+            self.recorder.end_trip()
         wall = time.perf_counter() - start
         summary = self.base.summary() if hasattr(self.base, "summary") else {}
         lat = np.asarray(latencies)
@@ -268,6 +280,8 @@ class RuntimeLearner:
         while self.trips < target:
             self.trip()
         self.checkpoint()
+        if self.recorder is not None:
+            self.recorder.rec.flush()
         (self.run_dir / "summary.json").write_text(json.dumps(
             {"trips": self.trips, "steps": self.steps, "updates": self.updates,
              "history": self.history}, indent=1, default=str))

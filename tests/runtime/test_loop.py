@@ -83,3 +83,20 @@ def test_threaded_learner_learns_beside_the_acting_loop_and_never_runs_ahead(tmp
     for row in history:
         assert row["control_hz"] > 0 and row["deadline_misses"] >= 0
         assert row["step_ms_p99"] > 0
+
+
+def test_trips_are_recorded_for_rerun_and_read_back(tmp_path):
+    from rerun.chunk import RrdReader
+
+    learner = RuntimeLearner(tiny(env="forest-nav", episodes=2), tmp_path / "run")
+    history = learner.run()
+    learner.recorder.close()
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(tmp_path / "run" / "episodes.rrd").stream().to_chunks():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    for trip, row in enumerate(history, 1):
+        t = f"/trip{trip:03d}"
+        assert rows[f"{t}/robot/position"] == row["steps"]
+        assert rows[f"{t}/rational"] == rows[f"{t}/eta"] == row["steps"]
+        assert rows[f"{t}/reward/sta"] == rows[f"{t}/action/applied/0"] == row["steps"]
+        assert rows[f"{t}/world/trees"] == 1 and rows[f"{t}/robot/path"] == 1
