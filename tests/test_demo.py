@@ -30,3 +30,15 @@ def test_demo_routes_by_the_safety_set_and_stores_applied_actions(capsys):
     assert bool((learning["observation"][:, 1].abs() <= 0.05).all())
     for stored in (rational, learning):
         assert torch.allclose(stored["action"], stored["next", "action_applied"])
+
+
+def test_forest_runtime_learning_example_runs_safely(capsys):
+    path = DEMO.parent / "forest_nav_runtime_learning.py"
+    spec = importlib.util.spec_from_file_location("forest_example", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    trips = module.main(["--trips", "2", "--steps", "60", "--hidden", "32", "32",
+                         "--batch", "16", "--warmup", "16"])
+    assert len(trips) == 2 and all(t["collisions"] == 0 for t in trips)
+    assert all(0.0 <= t["rational"] <= 1.0 for t in trips)
+    assert "trip 2:" in capsys.readouterr().out

@@ -27,8 +27,9 @@ Keys (odometry frame: the home base is the origin, x towards the goal):
   weighted sum in ``reward`` (the rational-activation term, ξ₄ = ``env.activation_weight``,
   comes from the ``SafetyCoordinator``);
 * ``("events", name)`` for collision, loss_of_balance, dead_zone, goal_reached during the
-  step; ``("metrics", "obstacle_distance")`` (true distance from the body centre to the
-  nearest tree surface, minimum over the step) and ``("metrics", "time")``.
+  step (a collision is a contact with a tree or with the fence around the world);
+  ``("metrics", "obstacle_distance")`` (true distance from the body centre to the nearest tree
+  surface or the fence, minimum over the step) and ``("metrics", "time")``.
 
 A loss of balance (tilt beyond ``tip_angle`` or the body down at ``fall_height``) or reaching
 the goal (within 1 m) ends the episode; ``env.summary()`` reports the episode.
@@ -294,8 +295,9 @@ class ForestNav(EnvBase):
             raise ValueError(f"goal {goal.tolist()} is outside the world [0, {w}] x [0, {h}]")
         if world.clearance(goal) < self.robot.footprint:
             raise ValueError(
-                f"goal {goal.tolist()} is inside a tree (or closer to one than the robot's "
-                f"footprint {self.robot.footprint} m): the robot could never reach it")
+                f"goal {goal.tolist()} is inside a tree (or closer to a tree or the fence "
+                f"than the robot's footprint {self.robot.footprint} m): the robot could never "
+                f"reach it")
 
     # ------------------------------------------------------------------ perception protocol
     def obstacles(self) -> np.ndarray:
@@ -340,7 +342,9 @@ class ForestNav(EnvBase):
                                         for i in range(len(self.robot.supports)))
         self._contact_force = np.zeros(6)
         self._tree_geoms = np.array([self.model.geom(f"tree{i}").id
-                                     for i in range(len(world.trees))], dtype=np.int64)
+                                     for i in range(len(world.trees))]
+                                    + [self.model.geom(f"wall{i}").id for i in range(4)],
+                                    dtype=np.int64)  # what a contact with is a collision
         self._origin = np.array([*world.home, home_z])
         self._goal_odom = world.goal - world.home
         self._renderers: dict = {}
@@ -402,22 +406,20 @@ class ForestNav(EnvBase):
         return self._depth_feature()
 
     def _depth_feature(self) -> np.ndarray:
-        """The fixed encoder: the depth camera's central band, column minimum, pooled into
-        ``features`` sectors, divided by the range."""
+        """The fixed encoder: the depth camera's rows at and just above the horizon, column
+        minimum, pooled into ``features`` sectors, divided by the range (camera depth, not
+        Euclidean range: off-axis obstacles read nearer than they are)."""
         depth = self.render_depth()
         h = depth.shape[0]
-        band = depth[h // 2 - 2: h // 2 + 2]
+        band = depth[h // 2 - 3: h // 2]  # at and just above the horizon: obstacles, no ground
         cols = band.min(0)
         w = (len(cols) // self.features) * self.features
         sectors = cols[:w].reshape(self.features, -1).min(1)
         return np.clip(sectors, 0.0, self.ray_range) / self.ray_range
 
     def _true_clearance(self, s: np.ndarray) -> float:
-        trees = self.world.trees
-        if len(trees) == 0:
-            return math.inf
-        x, y = s[0] + self._origin[0], s[1] + self._origin[1]
-        return float((np.hypot(trees[:, 0] - x, trees[:, 1] - y) - trees[:, 2]).min())
+        """True distance from the body centre to the nearest tree surface or the fence."""
+        return self.world.clearance((s[0] + self._origin[0], s[1] + self._origin[1]))
 
     def _touching_tree(self) -> bool:
         d = self.data
@@ -559,7 +561,8 @@ class ForestNav(EnvBase):
         clearance = math.inf
         s = self._state_vector()
         for _ in range(self.substeps):
-            if run.fast_count and run.fast_count % self.fast_per_scan == 0:
+            # a scan per perception period (the one at a step boundary is made at step end)
+            if run.fast_count % self.fast_per_scan == 0 and run.fast_count % self.substeps:
                 self._scan()
             run.fast_count += 1
             if self.supervisor is not None:

@@ -91,11 +91,15 @@ class World:
     heights: np.ndarray = field(repr=False)
 
     def clearance(self, point) -> float:
-        """Distance from ``point`` (xy) to the nearest tree surface (inf without trees)."""
+        """Distance from ``point`` (xy) to the nearest obstacle: a tree surface or the fence
+        around the world (negative outside it)."""
+        x, y = float(point[0]), float(point[1])
+        w, h = self.config.size
+        fence = min(x, w - x, y, h - y)
         if len(self.trees) == 0:
-            return math.inf
-        d = np.linalg.norm(self.trees[:, :2] - np.asarray(point, dtype=float), axis=1)
-        return float((d - self.trees[:, 2]).min())
+            return fence
+        d = np.hypot(self.trees[:, 0] - x, self.trees[:, 1] - y)
+        return min(float((d - self.trees[:, 2]).min()), fence)
 
     def height_at(self, x: float, y: float) -> float:
         """Terrain height at ``(x, y)`` (bilinear, as MuJoCo's heightfield triangles are close
@@ -216,8 +220,9 @@ def world_mjcf(world: World, robot_xml: str = "", timestep: float = 0.002) -> st
     """MJCF of the world (terrain heightfield, tree cylinders, goal marker) around
     ``robot_xml`` (a ``<body>`` string).
 
-    Trees are the only geoms in group 1 (what a rangefinder restricted to that group sees) and
-    collide through contype/conaffinity bit 2; the terrain uses bit 1. The leaf covers of the
+    Trees and the fence around the world are the only geoms in group 1 (what a rangefinder
+    restricted to that group sees) and collide through contype/conaffinity bit 2; the terrain
+    uses bit 1. The leaf covers of the
     holes and the dead zones are drawn (group 2) but never collide and are never seen."""
     w, h = world.config.size
     ny, nx = world.heights.shape
@@ -238,6 +243,15 @@ def world_mjcf(world: World, robot_xml: str = "", timestep: float = 0.002) -> st
                                   ("deadzone", world.dead_zones, "0.25 0.15 0.05 0.5"))
         for i, (x, y, r) in enumerate(discs)
     )
+    # the fence around the world: seen by the rangefinder and solid, like the trees (the
+    # heightfield ends at the edge: without it a robot could drive off the world)
+    fence = "\n".join(
+        f'    <geom name="wall{i}" type="box" pos="{x:.3f} {y:.3f} 1.5" size="{sx:.3f} '
+        f'{sy:.3f} 1.5" rgba="0.4 0.4 0.45 0.3" group="1" contype="2" conaffinity="2"/>'
+        for i, (x, y, sx, sy) in enumerate(((w / 2, -0.05, w / 2 + 0.1, 0.05),
+                                            (w / 2, h + 0.05, w / 2 + 0.1, 0.05),
+                                            (-0.05, h / 2, 0.05, h / 2),
+                                            (w + 0.05, h / 2, 0.05, h / 2))))
     gx, gy = world.goal
     return f"""<mujoco model="forest_{world.seed}">
   <option timestep="{timestep}"/>
@@ -252,6 +266,7 @@ def world_mjcf(world: World, robot_xml: str = "", timestep: float = 0.002) -> st
           friction="{world.config.friction} 0.005 0.0001" rgba="0.3 0.4 0.2 1"
           contype="1" conaffinity="1"/>
 {trees}
+{fence}
 {covers}
     <site name="goal" pos="{gx:.3f} {gy:.3f} {world.height_at(gx, gy) + 0.05:.3f}" size="0.3"
           rgba="0 1 0 0.5"/>

@@ -21,7 +21,9 @@ from cogrun.envs.forest import EVENTS, REWARD_TERMS, ForestNav
 from cogrun.envs.forest_robots import ROBOTS
 from cogrun.envs.forest_world import WorldConfig, generate_world
 
-FLAT = WorldConfig(tree_density=0.0, roughness=0.0, swales=0, holes=0, dead_zones=0)
+# big enough that the fence around the world is out of the rangefinder's reach from home
+FLAT = WorldConfig(size=(60.0, 40.0), tree_density=0.0, roughness=0.0, swales=0, holes=0,
+                   dead_zones=0)
 
 
 def _flat_world(trees=(), holes=(), dead_zones=()):
@@ -304,7 +306,7 @@ def test_bad_world_and_goal_inside_a_tree_are_named():
     with pytest.raises(ValueError, match="inside a tree"):
         ForestNav(world=w, goal=(10.1, 8.0))
     with pytest.raises(ValueError, match="outside the world"):
-        ForestNav(world=w, goal=(60.0, 8.0))
+        ForestNav(world=w, goal=(70.0, 8.0))
     # a goal override on drawn worlds is checked against each world as it is drawn
     env = ForestNav(world=WorldConfig(tree_density=0.0), goal=(10.1, 8.0))
     env.reset()
@@ -325,3 +327,21 @@ def test_cbf_navigator_alone_never_collides_or_falls(robot, preset, seed):
     assert summary["min_obstacle_distance"] > ROBOTS[robot].half_size[0]
     travelled = float(steps[-1]["state"][0])
     assert travelled > 10.0  # it makes progress towards the goal, 30 m ahead
+
+
+def test_the_fence_around_the_world_is_seen_solid_and_kept_off():
+    small = WorldConfig(size=(34.0, 8.0), tree_density=0.0, roughness=0.0, swales=0, holes=0,
+                        dead_zones=0)
+    w = generate_world(small, seed=0)  # home 2 m from the fence behind it (x = 0)
+    env = ForestNav(robot="vehicle", world=w)
+    td = env.reset()
+    assert float(td["safety_state"][0]) == pytest.approx(
+        float(td["metrics", "obstacle_distance"]), abs=0.02)
+    assert float(td["metrics", "obstacle_distance"]) == pytest.approx(w.home[0], abs=0.05)
+    steps = _drive(env, [-1.0, 0.0, 0.0], 80, td)  # reversing into it
+    assert any(bool(t["events", "collision"]) for t in steps)
+    base = ForestNav(robot="vehicle", world=w)
+    safe = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.safety_set))
+    steps = _drive(safe, [-1.0, 0.0, 0.0], 80)
+    assert not any(bool(t["events", "collision"]) for t in steps)
+    assert not any(bool(t["events", "loss_of_balance"]) for t in steps)
