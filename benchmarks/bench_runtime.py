@@ -33,23 +33,24 @@ parser.add_argument("--hidden", type=int, nargs="+", default=[512, 256, 128])
 parser.add_argument("--batch", type=int, default=256)
 
 
-def learner(args, mode: str, updates_per_step: int) -> RuntimeLearner:
+def learner(args, mode: str, updates_per_step: int, folder: str) -> RuntimeLearner:
     cfg = RunConfig.from_dict({
         "env": {"name": "forest-nav", "robot": "vehicle", "max_steps": args.steps},
         "agent": {"hidden": args.hidden},
         "replay": {"capacity": 100_000, "batch_size": args.batch},
         "loop": {"episodes": 1, "warmup_steps": args.warmup, "learner": mode,
                  "updates_per_step": updates_per_step}})
-    return RuntimeLearner(cfg, tempfile.mkdtemp(prefix="cogrun-bench-"))
+    return RuntimeLearner(cfg, tempfile.mkdtemp(prefix="run-", dir=folder))
 
 
 def main(argv=None) -> dict[str, dict]:
     args = parser.parse_args(argv)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     rows = {}
+    scratch = tempfile.TemporaryDirectory(prefix="cogrun-bench-")  # run folders, removed after
     for name, mode, ups in (("acting alone", "sync", 0), ("learner thread", "thread", 1),
                             ("updates in the acting thread", "sync", 1)):
-        life = learner(args, mode, ups)
+        life = learner(args, mode, ups, scratch.name)
         row = life.trip()
         rows[name] = row
         if name == "learner thread":
@@ -68,6 +69,7 @@ def main(argv=None) -> dict[str, dict]:
                 step_ms.append(1e3 * (time.perf_counter() - t1))
             rows["update split"] = {"sample_ms": statistics.median(sample_ms),
                                     "gradient_ms": statistics.median(step_ms)}
+    scratch.cleanup()
     alone = rows["acting alone"]["control_hz"]
     print(f"ForestNav vehicle, {args.steps} learning steps per trip, MLP {args.hidden}, batch "
           f"{args.batch}, torch threads {torch.get_num_threads()}")
