@@ -536,8 +536,9 @@ class ForestNav(EnvBase):
                 return name
         return "custom"
 
-    def _safety_state(self, s: np.ndarray) -> np.ndarray:
-        return np.array([self._d_min(s), self._height(s), s[10], s[9]])
+    def _safety_state(self, s: np.ndarray, height: float | None = None) -> np.ndarray:
+        h = self._height(s) if height is None else height
+        return np.array([self._d_min(s), h, s[10], s[9]])
 
     def _observe(self, s: np.ndarray) -> TensorDict:
         z = self._feature()
@@ -560,13 +561,15 @@ class ForestNav(EnvBase):
         events = dict.fromkeys(EVENTS, False)
         clearance = math.inf
         s = self._state_vector()
+        height = None  # of s, once the fall check has computed it
         for _ in range(self.substeps):
             # a scan per perception period (the one at a step boundary is made at step end)
             if run.fast_count % self.fast_per_scan == 0 and run.fast_count % self.substeps:
                 self._scan()
             run.fast_count += 1
             if self.supervisor is not None:
-                a = self.supervisor(torch.from_numpy(self._safety_state(s)), torch.from_numpy(s),
+                a = self.supervisor(torch.from_numpy(self._safety_state(s, height)),
+                                    torch.from_numpy(s),
                                     a_learn)
                 a = np.asarray(a, dtype=np.float64).reshape(-1)
             else:
@@ -592,7 +595,8 @@ class ForestNav(EnvBase):
                 run.dead_zones_met.add(zone)
                 run.summary["dead_zone_encounters"] += 1
             events["dead_zone"] |= soft
-            if math.cos(s[3]) * math.cos(s[4]) < self._cos_tip or self._height(s) < r.fall_height:
+            height = self._height(s)
+            if math.cos(s[3]) * math.cos(s[4]) < self._cos_tip or height < r.fall_height:
                 events["loss_of_balance"] = True
                 break
             g = self._goal_odom - s[:2]
