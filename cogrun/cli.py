@@ -48,6 +48,8 @@ def _parser() -> argparse.ArgumentParser:
                        help="continue the life in --run-dir from its checkpoint")
     train.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                        help="override one config field (YAML value), repeatable")
+    train.add_argument("--no-progress", action="store_true",
+                       help="no progress bar (one line per trip only)")
     evaluate = sub.add_parser("eval", help="drive a trained run's policy without learning")
     evaluate.add_argument("--run", type=Path, required=True, help="the run folder")
     evaluate.add_argument("--episodes", type=int, default=3, help="trips to drive")
@@ -83,10 +85,47 @@ def _config(args) -> RunConfig:
     return RunConfig.from_dict(data)
 
 
+def _seconds(value) -> str:
+    return "-" if value in (None, "") else f"{float(value):.1f} s"
+
+
+def _trip_line(row: dict) -> str:
+    return (f"trip {row['trip']:3d}: return {row['return']:10.1f}  rational "
+            f"{100 * row['rational_fraction']:5.1f}%  collisions {row['collisions']}  fell "
+            f"{int(row['loss_of_balance'])}  goal {int(row['goal_reached'])}  time to goal "
+            f"{_seconds(row['time_to_goal']):>8}  updates {row['updates']}  "
+            f"{row['wall_seconds']:.0f} s")
+
+
+def report(summary: dict, run_dir: Path) -> str:
+    """The end-of-life summary: per trip, then totals against the Rational-Agent alone."""
+    t, ref = summary["totals"], summary["reference"]
+    lines = ["", f"{summary['trips']} trips, {summary['steps']} steps, {summary['updates']} "
+             f"updates (learner on {summary['device']})",
+             "trip  collisions  fell  rational  goal  time to goal   return"]
+    for row in summary["history"]:
+        lines.append(f"{row['trip']:4d}  {row['collisions']:10d}  {int(row['loss_of_balance']):4d}"
+                     f"  {100 * row['rational_fraction']:7.1f}%  {int(row['goal_reached']):4d}"
+                     f"  {_seconds(row['time_to_goal']):>12}  {row['return']:8.1f}")
+    lines += [f"Rational-Agent alone: time to goal {_seconds(ref['time_to_goal'])}, return "
+              f"{ref['return']:.1f}",
+              f"totals: {t['collisions']} collisions, {t['loss_of_balance']} losses of "
+              f"balance, {t['goals']}/{summary['trips']} goals; first {t['first_trips']} trips: "
+              f"return {t['first_return']:.1f}, time to goal {_seconds(t['first_time_to_goal'])}"
+              f"; last {t['last_trips']}: return {t['last_return']:.1f}, time to goal "
+              f"{_seconds(t['last_time_to_goal'])}",
+              f"files: {run_dir / 'metrics.csv'}, {run_dir / 'summary.json'}, "
+              f"{run_dir / 'meanreward.png'}"
+              + (f", {run_dir / 'episodes.rrd'} (open with `rerun {run_dir / 'episodes.rrd'}`)"
+                 if (run_dir / "episodes.rrd").exists() else "")]
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
     from cogrun.runtime.loop import RuntimeLearner
+
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # (after torchrl set its own)
 
     try:
         if args.command == "train":
@@ -94,18 +133,17 @@ def main(argv: list[str] | None = None) -> int:
             run_dir = args.run_dir or Path("runs") / (
                 f"{config.env.name}-{config.env.robot}-{config.seed}-"
                 f"{time.strftime('%Y%m%d-%H%M%S')}")
-            learner = RuntimeLearner(config, run_dir, resume=args.resume)
-            print(f"run folder: {run_dir} (trip {learner.trips} of {config.loop.episodes})")
+            learner = RuntimeLearner(config, run_dir, resume=args.resume,
+                                     progress=not args.no_progress)
+            ref = learner.reference
+            print(f"run folder: {run_dir} (trip {learner.trips} of {config.loop.episodes}); "
+                  f"the Rational-Agent alone: return {ref['return']:.1f}, goal "
+                  f"{int(ref['goal_reached'])}, time to goal {_seconds(ref['time_to_goal'])}",
+                  flush=True)
             while learner.trips < config.loop.episodes:
-                row = learner.trip()
-                print(f"trip {row['trip']:3d}: return {row['return']:10.2f}  rational "
-                      f"{100 * row['rational_fraction']:5.1f}%  collisions "
-                      f"{row['collisions']}  fell {int(row['loss_of_balance'])}  goal "
-                      f"{int(row['goal_reached'])}  updates {row['updates']}  "
-                      f"{row['wall_seconds']:.1f} s", flush=True)
-            learner.run()  # the final checkpoint and summary.json
-            print(f"done: {learner.trips} trips, {learner.steps} steps, {learner.updates} "
-                  f"updates; {run_dir / 'metrics.csv'}, {run_dir / 'summary.json'}")
+                print(_trip_line(learner.trip()), flush=True)
+            learner.run()  # the final checkpoint, summary.json and the plots
+            print(report(learner.summary(), run_dir))
         else:
             config = RunConfig.load(args.run / "config.yaml")
             learner = RuntimeLearner(config, args.run, resume=True)

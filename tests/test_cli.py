@@ -24,7 +24,7 @@ def test_help_names_every_command_and_option():
     assert "train" in top and "eval" in top
     train = cogrun("train", "--help").stdout
     for option in ("--config", "--env", "--robot", "--world", "--episodes", "--seed",
-                   "--run-dir", "--resume", "--set"):
+                   "--run-dir", "--resume", "--set", "--no-progress"):
         assert option in train
 
 
@@ -32,6 +32,9 @@ def test_train_resume_and_eval(tmp_path):
     run = tmp_path / "life"
     first = cogrun("train", *TINY, "--episodes", "1", "--run-dir", str(run))
     assert "trip   1" in first.stdout
+    assert "Rational-Agent alone: time to goal" in first.stdout and "totals: 0 collisions" \
+        in first.stdout and "meanreward.png" in first.stdout
+    assert "trip 1/1" in first.stderr  # the progress bar
     # the same life, one trip longer: resume reads the run's own config
     resumed = cogrun("train", "--run-dir", str(run), "--resume", "--episodes", "2")
     assert "trip 1 of 2" in resumed.stdout and "trip   2" in resumed.stdout

@@ -89,6 +89,7 @@ class AgentConfig:
     noise_sigma: float = 0.1  # exploration, as a share of each action's half-range
     blend: bool = True  # safety-aware RL–IBL blending (BlendedActor)
     blend_k: int = 64  # K_R instances blended
+    device: str = "auto"  # the learner's: "auto" (CUDA when present), "cpu", "cuda", "cuda:1"
 
     def validate(self) -> None:
         if not self.hidden or not all(isinstance(h, int) and h > 0 for h in self.hidden):
@@ -102,6 +103,10 @@ class AgentConfig:
         if not self.noise_sigma >= 0:
             raise ValueError(f"AgentConfig.noise_sigma must be >= 0, got {self.noise_sigma!r}")
         _integer(self, "blend_k", 1)
+        if not isinstance(self.device, str) or not (
+                self.device in ("auto", "cpu") or self.device.split(":")[0] == "cuda"):
+            raise ValueError(f"AgentConfig.device must be 'auto', 'cpu' or 'cuda[:N]', got "
+                             f"{self.device!r}")
 
 
 @dataclass
@@ -144,6 +149,7 @@ class LoopConfig:
     checkpoint_every: int = 1  # trips between checkpoints (and one at the end)
     learner: str = "thread"  # updates beside the acting loop; "sync": after each step
     record: bool = True  # trips to episodes.rrd in the run folder (rerun)
+    camera_every: int = 0  # with record: a chase-camera frame every N steps (0: none)
 
     def validate(self) -> None:
         _integer(self, "episodes", 1)
@@ -151,6 +157,7 @@ class LoopConfig:
         _integer(self, "warmup_steps", 1)
         _integer(self, "checkpoint_every", 1)
         _choice(self, "learner", ("thread", "sync"))
+        _integer(self, "camera_every", 0)
 
 
 @dataclass

@@ -14,6 +14,15 @@ the 99th-percentile step time and the control-deadline misses. It checkpoints at
 every ``checkpoint_every`` trips (:mod:`cogrun.runtime.checkpoint`): a killed process resumes
 from the last checkpointed trip and loses the experience since.
 
+The learner's networks live on ``agent.device`` (CUDA when present with ``"auto"``); the robot
+acts with a CPU copy of the actor, refreshed after every update (the paper's decoupled CPU-GPU
+execution), so a gradient step never holds the acting thread for longer than that copy.
+
+A run folder holds ``config.yaml``, ``metrics.csv`` (one row per trip), ``steps.csv`` (one row
+per learning step), ``reference.json`` (the same trip driven by the Rational-Agent alone: the
+reference line), ``summary.json``, ``meanreward.png`` (:mod:`cogrun.runtime.plots`),
+``episodes.rrd`` (trips and per-trip metrics, for the rerun viewer) and the checkpoints.
+
 Examples:
     >>> import tempfile
     >>> from cogrun.runtime import RunConfig
@@ -30,9 +39,11 @@ Examples:
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import random
+import sys
 import threading
 import time
 from pathlib import Path
@@ -40,25 +51,86 @@ from typing import Any
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import step_mdp
 from torchrl.modules import AdditiveGaussianModule
-from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from cogrun.envs import SafetyCoordinator
 from cogrun.modules import BlendedActor, make_ddpg_actor_critic
-from cogrun.replay import CognitiveSampler, DualReplayBuffer
 from cogrun.runtime.checkpoint import latest_checkpoint, read_checkpoint, write_checkpoint
 from cogrun.runtime.config import RunConfig
-from cogrun.runtime.recording import EpisodeRecorder
+from cogrun.runtime.learner import DDPGLearner, make_replay
+from cogrun.runtime.recording import EpisodeRecorder, RerunLogger
 
-__all__ = ["RuntimeLearner", "make_env"]
+__all__ = ["RuntimeLearner", "TripStats", "make_env", "rational_reference", "resolve_device",
+           "summarize"]
 
 TRIP_FIELDS = ["trip", "steps", "return", "rational_fraction", "collisions", "loss_of_balance",
                "dead_zone_encounters", "goal_reached", "time_to_goal", "mean_eta", "updates",
                "control_hz", "step_ms_p99", "deadline_misses", "updates_per_s", "wall_seconds"]
+STEP_FIELDS = ["trip", "step", "reward", "rational_fraction", "eta", "obstacle_distance"]
+
+
+def resolve_device(name: str) -> torch.device:
+    """``agent.device`` as a ``torch.device``: ``"auto"`` is CUDA when present, else CPU; a
+    CUDA device asked for on a machine without one is an error, never a silent CPU run."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"agent.device is {name!r} but this machine has no CUDA device "
+                         f"(torch.cuda.is_available() is False); use 'auto' or 'cpu'")
+    return device
+
+
+class TripStats:
+    """Sums over one trip's steps: return, rational fraction, η, each reward term (under
+    ``mean_<term>`` in :meth:`row`), and the env's own episode summary at the end."""
+
+    def __init__(self) -> None:
+        self.steps = 0
+        self.total = 0.0
+        self.rational = 0.0
+        self.eta = 0.0
+        self.terms: dict[str, float] = {}
+        self.last: dict[str, float] = {}
+
+    def add(self, td: TensorDictBase) -> None:
+        """One ``env.step`` output (root and ``next``)."""
+        nxt = td.get("next")
+        reward = float(nxt.get("reward").reshape(-1)[0])
+        rational = float(nxt.get("rational_fraction", torch.zeros(1)).reshape(-1)[0])
+        eta = float(td.get("eta", torch.zeros(1)).reshape(-1)[0])
+        self.steps += 1
+        self.total += reward
+        self.rational += rational
+        self.eta += eta
+        terms = nxt.get("reward_terms", None)
+        if terms is not None:
+            for name, value in terms.items(True, True):
+                label = name if isinstance(name, str) else "/".join(name)
+                self.terms[label] = self.terms.get(label, 0.0) + float(value.reshape(-1)[0])
+        distance = nxt.get(("metrics", "obstacle_distance"), None)
+        self.last = {"reward": reward, "rational_fraction": rational, "eta": eta,
+                     "obstacle_distance": None if distance is None else float(distance)}
+
+    def row(self, base, nxt: TensorDictBase) -> dict[str, Any]:
+        """The trip's row (``base``: the bare env, for its ``summary()``)."""
+        summary = base.summary() if hasattr(base, "summary") else {}
+        n = max(self.steps, 1)
+        row = {"steps": self.steps, "return": self.total,
+               "rational_fraction": self.rational / n,
+               "collisions": summary.get("collisions", 0),
+               "loss_of_balance": bool(summary.get("loss_of_balance",
+                                                   bool(nxt.get("failure", False)))),
+               "dead_zone_encounters": summary.get("dead_zone_encounters", 0),
+               "goal_reached": bool(summary.get("goal_reached", False)),
+               "time_to_goal": summary.get("time_to_goal"),
+               "mean_eta": self.eta / n}
+        row.update({f"mean_{k}": v / n for k, v in sorted(self.terms.items())})
+        return row
 
 
 def make_env(config: RunConfig):
@@ -84,6 +156,31 @@ def make_env(config: RunConfig):
     return base, TransformedEnv(base, coordinator), envelope
 
 
+def rational_reference(config: RunConfig) -> dict[str, Any]:
+    """The life's first trip driven by the Rational-Agent alone (no learning, no switching:
+    the verified controller at every fast step), in the same world: the reference line of the
+    paper's Fig. meanreward. Returns its :class:`TripStats` row (``rational_fraction`` 1)."""
+    base, _, _ = make_env(config)
+    agent = base.rational_agent()
+    base.set_supervisor(lambda safety_state, state, action: agent.control(state))
+    stats = TripStats()
+    td = base.reset()
+    if hasattr(agent, "activate"):
+        agent.activate(td["state"])
+    start = time.perf_counter()
+    while True:
+        td.set("action", torch.zeros(base.action_spec.shape))
+        td = base.step(td)
+        stats.add(td)
+        if bool(td["next", "done"]):
+            break
+        td = step_mdp(td)
+    row = stats.row(base, td["next"])
+    row.update(rational_fraction=1.0, wall_seconds=time.perf_counter() - start)
+    base.close(raise_if_closed=False)
+    return row
+
+
 class RuntimeLearner:
     """One robot's runtime-learning life in ``run_dir`` (see the module docstring).
 
@@ -93,30 +190,26 @@ class RuntimeLearner:
         run_dir: the run folder: ``config.yaml``, ``metrics.csv`` (one row per trip),
             ``summary.json`` and the checkpoints.
         resume: continue the life from the folder's checkpoint (its config must be this one).
+        progress: a progress bar per trip (on stderr) with live return, rational fraction,
+            collisions, η and updates/s.
     """
 
-    def __init__(self, config: RunConfig, run_dir: str | Path, *, resume: bool = False
-                 ) -> None:
+    def __init__(self, config: RunConfig, run_dir: str | Path, *, resume: bool = False,
+                 progress: bool = False) -> None:
         self.config = config.validate()
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(config.seed)
         np.random.seed(config.seed)
         random.seed(config.seed)
+        self.device = resolve_device(config.agent.device)
+        self.progress = progress
         self.base, self.env, self.envelope = make_env(config)
         spec = self.env.action_spec
-        self.actor, self.critic = make_ddpg_actor_critic(
+        # the robot acts with `actor` (CPU); the learner trains its own copy on `device`
+        self.actor, critic = make_ddpg_actor_critic(
             self.env.observation_spec, spec, hidden=config.agent.hidden)
-        k_l, k_r = config.replay.split()
-        r = config.replay
-        sampler = None
-        if r.sampler == "cognitive":
-            def sampler():
-                return CognitiveSampler(num_families=r.num_families,
-                                        family_criterion=r.family_criterion, decay=r.decay)
-        self.replay = DualReplayBuffer(
-            capacity=r.capacity, k_learning=k_l, k_rational=k_r, sampler=sampler,
-            storage=r.storage, scratch_dir=self.run_dir / "replay-storage")
+        self.replay = make_replay(config, self.run_dir / "replay-storage")
         half_range = (spec.space.high - spec.space.low) / 2
         modules = []
         if config.agent.blend:
@@ -129,19 +222,21 @@ class RuntimeLearner:
                                             mean=0.0,
                                             std=(config.agent.noise_sigma * half_range).tolist())
         self.policy = TensorDictSequential(*modules, self.noise)
-        self.loss = DDPGLoss(actor_network=self.actor, value_network=self.critic)
-        self.loss.make_value_estimator(ValueEstimators.TD0, gamma=config.agent.gamma)
-        self.target_updater = SoftUpdate(self.loss, tau=config.agent.tau)
-        self.optim_actor = torch.optim.Adam(self.loss.actor_network_params.values(True, True),
-                                            lr=config.agent.actor_lr)
-        self.optim_critic = torch.optim.Adam(self.loss.value_network_params.values(True, True),
-                                             lr=config.agent.critic_lr)
+        self.learning = DDPGLearner(copy.deepcopy(self.actor), critic, config.agent,
+                                    self.device)
+        self.loss, self.target_updater = self.learning.loss, self.learning.target_updater
+        self.optim_actor, self.optim_critic = (self.learning.optim_actor,
+                                               self.learning.optim_critic)
         self.trips = 0
         self.steps = 0
         self.updates = 0
         self._params_lock = threading.Lock()
+        self._acting_params = TensorDict.from_module(self.actor)
+        self._sync_acting()
         self.history: list[dict[str, Any]] = []
         self.recorder: EpisodeRecorder | None = None
+        self.logger: RerunLogger | None = None
+        self._train_logger: RerunLogger | None = None
         if resume:
             self.resume()  # raises before anything is written when the config is not the run's
         elif latest_checkpoint(self.run_dir) is not None:
@@ -152,23 +247,34 @@ class RuntimeLearner:
         if config.loop.record:  # a resumed life records its further trips in a file of its own
             name = "episodes.rrd" if self.trips == 0 else f"episodes-from-trip{self.trips + 1}.rrd"
             self.recorder = EpisodeRecorder(self.run_dir / name)
+            self.logger = RerunLogger("trips", self.run_dir, recording=self.recorder.rec,
+                                      timeline="trip")
+            self._train_logger = RerunLogger("learner", self.run_dir,
+                                             recording=self.recorder.rec, timeline="update")
+            if self.trips == 0:
+                self.logger.log_hparams(config.to_dict())
+        reference = self.run_dir / "reference.json"
+        if reference.exists():
+            self.reference = json.loads(reference.read_text())
+        else:  # the Rational-Agent alone on the life's first trip: the reference line
+            self.reference = rational_reference(config)
+            reference.write_text(json.dumps(self.reference, indent=1, default=str))
 
     # ------------------------------------------------------------------ learning
     def update(self) -> dict[str, float]:
         """One DDPG update on a dual-buffer batch (cognitive ranks against the newest)."""
-        batch = self.replay.sample()
-        out = self.loss(batch)
-        self.optim_actor.zero_grad()
-        self.optim_critic.zero_grad()
-        # the actor loss reads the critic (detached): both backward before either step
-        (out["loss_actor"] + out["loss_value"]).backward()
-        with self._params_lock:  # the acting thread never sees a half-written step
-            self.optim_critic.step()
-            self.optim_actor.step()
-            self.target_updater.step()
+        losses = self.learning.update(self.replay)
+        self._sync_acting()
         self.updates += 1
-        return {"loss_actor": float(out["loss_actor"].detach()),
-                "loss_value": float(out["loss_value"].detach())}
+        if self._train_logger is not None and self.updates % 50 == 0:
+            self._train_logger.log_metrics(losses, step=self.updates)
+        return losses
+
+    def _sync_acting(self) -> None:
+        """The acting actor takes the learned weights (the acting thread never sees a
+        half-written copy)."""
+        with self._params_lock, torch.no_grad():
+            self._acting_params.update_(self.loss.actor_network_params.data)
 
     def trip(self, *, learn: bool = True) -> dict[str, Any]:
         """One trip: act (the coordinator guarding every fast step), store, learn. With
@@ -184,11 +290,13 @@ class RuntimeLearner:
             return self._evaluate_trip()
         start = time.perf_counter()
         td = self.env.reset()
-        total, rational, eta, steps = 0.0, 0.0, 0.0, 0
+        stats = TripStats()
         updates_before = self.updates
         cfg = self.config.loop
         period = 1.0 / float(getattr(self.base, "frequency", 20.0))
         latencies: list[float] = []
+        step_rows: list[dict[str, Any]] = []
+        bar = self._progress_bar()
         learner = _LearnerThread(self) if cfg.learner == "thread" else None
         if learner is not None:
             learner.start()
@@ -203,40 +311,39 @@ class RuntimeLearner:
                 td = self.env.step(td)
                 self.replay.extend(_transition(td))
                 nxt = td["next"]
-                total += float(nxt["reward"])
-                rational += float(nxt["rational_fraction"])
-                eta += float(td.get("eta", torch.zeros(1)).mean())
-                steps += 1
+                stats.add(td)
                 self.steps += 1
                 if learner is None and len(self.replay) >= cfg.warmup_steps:
                     for _ in range(cfg.updates_per_step):
                         self.update()
                 # the time from this decision to the next one: what the robot waited
                 latencies.append(time.perf_counter() - t0)
+                step_rows.append({"trip": self.trips + 1, "step": stats.steps, **stats.last})
                 if self.recorder is not None:
-                    self.recorder.log_step(steps - 1, td)
+                    frame = None
+                    if cfg.camera_every and (stats.steps - 1) % cfg.camera_every == 0:
+                        frame = self.base.render()
+                    self.recorder.log_step(stats.steps - 1, td, frame=frame)
+                if bar is not None:
+                    bar.update(1)
+                    if stats.steps % 20 == 0:
+                        bar.set_postfix(self._live(stats, updates_before, start), refresh=False)
                 if bool(nxt["done"]):
                     break
                 td = step_mdp(td)
         finally:
             if learner is not None:
                 learner.stop()  # no update in flight while the trip is recorded and saved
+            if bar is not None:
+                bar.close()
         self.trips += 1
         if self.recorder is not None:
             self.recorder.end_trip()
         wall = time.perf_counter() - start
-        summary = self.base.summary() if hasattr(self.base, "summary") else {}
         lat = np.asarray(latencies)
-        row = {"trip": self.trips, "steps": steps, "return": total,
-               "rational_fraction": rational / steps,
-               "collisions": summary.get("collisions", 0),
-               "loss_of_balance": bool(summary.get("loss_of_balance",
-                                                   bool(nxt.get("failure", False)))),
-               "dead_zone_encounters": summary.get("dead_zone_encounters", 0),
-               "goal_reached": bool(summary.get("goal_reached", False)),
-               "time_to_goal": summary.get("time_to_goal"),
-               "mean_eta": eta / steps, "updates": self.updates - updates_before,
-               "control_hz": steps / float(lat.sum()),
+        row = {"trip": self.trips, **stats.row(self.base, nxt),
+               "updates": self.updates - updates_before,
+               "control_hz": stats.steps / float(lat.sum()),
                "step_ms_p99": 1e3 * float(np.percentile(lat, 99)),
                "deadline_misses": int((lat > period).sum()),
                "updates_per_s": (self.updates - updates_before) / wall,
@@ -244,34 +351,46 @@ class RuntimeLearner:
                "wall_seconds": wall}
         self.history.append(row)
         self._write_metrics(row)
+        _append_csv(self.run_dir / "steps.csv", STEP_FIELDS, step_rows)
+        if self.logger is not None:
+            self.logger.log_metrics({k: float(v) for k, v in row.items()
+                                     if isinstance(v, (int, float)) and k != "trip"},
+                                    step=self.trips)
         if self.trips % cfg.checkpoint_every == 0:
             self.checkpoint()
         return row
+
+    def _progress_bar(self):
+        if not self.progress:
+            return None
+        from tqdm import tqdm
+
+        return tqdm(total=int(getattr(self.base, "max_steps", 0)) or None,
+                    desc=f"trip {self.trips + 1}/{self.config.loop.episodes}", unit="step",
+                    file=sys.stderr, dynamic_ncols=True, leave=True)
+
+    def _live(self, stats: TripStats, updates_before: int, start: float) -> dict[str, str]:
+        summary = self.base.summary() if hasattr(self.base, "summary") else {}
+        return {"return": f"{stats.total:.0f}",
+                "rational": f"{100 * stats.rational / stats.steps:.0f}%",
+                "collisions": str(summary.get("collisions", 0)),
+                "eta": f"{stats.eta / stats.steps:.2f}",
+                "upd/s": f"{(self.updates - updates_before) / (time.perf_counter() - start):.0f}"}
 
     def _evaluate_trip(self) -> dict[str, Any]:
         start = time.perf_counter()
         policy = self.policy[0]  # the (blended) actor, without the exploration noise
         td = self.env.reset()
-        total, rational, steps = 0.0, 0.0, 0
+        stats = TripStats()
         while True:
             with torch.no_grad():
                 td = policy(td)
             td = self.env.step(td)
-            nxt = td["next"]
-            total += float(nxt["reward"])
-            rational += float(nxt["rational_fraction"])
-            steps += 1
-            if bool(nxt["done"]):
+            stats.add(td)
+            if bool(td["next", "done"]):
                 break
             td = step_mdp(td)
-        summary = self.base.summary() if hasattr(self.base, "summary") else {}
-        return {"steps": steps, "return": total, "rational_fraction": rational / steps,
-                "collisions": summary.get("collisions", 0),
-                "loss_of_balance": bool(summary.get("loss_of_balance",
-                                                    bool(nxt.get("failure", False)))),
-                "goal_reached": bool(summary.get("goal_reached", False)),
-                "time_to_goal": summary.get("time_to_goal"),
-                "wall_seconds": time.perf_counter() - start}
+        return {**stats.row(self.base, td["next"]), "wall_seconds": time.perf_counter() - start}
 
     def run(self, episodes: int | None = None) -> list[dict[str, Any]]:
         """Trips until the life has ``episodes`` of them (the config's by default), then a
@@ -282,19 +401,23 @@ class RuntimeLearner:
         self.checkpoint()
         if self.recorder is not None:
             self.recorder.rec.flush()
-        (self.run_dir / "summary.json").write_text(json.dumps(
-            {"trips": self.trips, "steps": self.steps, "updates": self.updates,
-             "history": self.history}, indent=1, default=str))
+        (self.run_dir / "summary.json").write_text(json.dumps(self.summary(), indent=1,
+                                                              default=str))
+        from cogrun.runtime.plots import plot_run
+
+        plot_run(self.run_dir)
         return self.history
 
+    def summary(self) -> dict[str, Any]:
+        """The life so far: counters, the first and last trips against the reference, and
+        every trip's row."""
+        return {"trips": self.trips, "steps": self.steps, "updates": self.updates,
+                "device": str(self.device), "reference": self.reference,
+                "totals": summarize(self.history), "history": self.history}
+
     def _write_metrics(self, row: dict[str, Any]) -> None:
-        path = self.run_dir / "metrics.csv"
-        new = not path.exists()
-        with path.open("a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=TRIP_FIELDS, extrasaction="ignore")
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
+        terms = sorted(k for k in row if k.startswith("mean_") and k != "mean_eta")
+        _append_csv(self.run_dir / "metrics.csv", TRIP_FIELDS + terms, [row])
 
     # ------------------------------------------------------------------ nothing is lost
     def state_dict(self) -> dict[str, Any]:
@@ -334,15 +457,23 @@ class RuntimeLearner:
         np.random.set_state(rng["numpy"])
         random.setstate(rng["python"])
         _set_env_rng(self.base, rng["env"])
+        self._sync_acting()
         self._rewrite_metrics()
 
     def _rewrite_metrics(self) -> None:
-        """metrics.csv as of the checkpoint (rows of trips lost in a crash are dropped)."""
+        """metrics.csv and steps.csv as of the checkpoint (rows of trips lost in a crash are
+        dropped)."""
         path = self.run_dir / "metrics.csv"
         if path.exists():
             path.unlink()
         for row in self.history:
             self._write_metrics(row)
+        steps = self.run_dir / "steps.csv"
+        if steps.exists():
+            with steps.open(newline="") as f:
+                kept = [r for r in csv.DictReader(f) if int(r["trip"]) <= self.trips]
+            steps.unlink()
+            _append_csv(steps, STEP_FIELDS, kept)
 
 
 class _LearnerThread(threading.Thread):
@@ -373,6 +504,42 @@ class _LearnerThread(threading.Thread):
         self.join()
         if self.error is not None:
             raise RuntimeError("the learner thread failed") from self.error
+
+
+def summarize(history: list[dict[str, Any]]) -> dict[str, Any]:
+    """Totals over trips: safety events, goals, and the first and last thirds' mean return
+    and time to goal (the improvement a runtime-learning life should show)."""
+    if not history:
+        return {}
+    third = max(1, len(history) // 3)
+
+    def mean(rows, key):
+        values = [float(r[key]) for r in rows if r.get(key) not in (None, "")]
+        return float(np.mean(values)) if values else None
+
+    first, last = history[:third], history[-third:]
+    return {"collisions": int(sum(int(r["collisions"]) for r in history)),
+            "loss_of_balance": int(sum(bool(r["loss_of_balance"]) for r in history)),
+            "dead_zone_encounters": int(sum(int(r.get("dead_zone_encounters", 0))
+                                            for r in history)),
+            "goals": int(sum(bool(r["goal_reached"]) for r in history)),
+            "first_trips": len(first), "last_trips": len(last),
+            "first_return": mean(first, "return"), "last_return": mean(last, "return"),
+            "first_time_to_goal": mean(first, "time_to_goal"),
+            "last_time_to_goal": mean(last, "time_to_goal"),
+            "best_time_to_goal": min((float(r["time_to_goal"]) for r in history
+                                      if r.get("time_to_goal") not in (None, "")),
+                                     default=None),
+            "mean_rational_fraction": mean(history, "rational_fraction")}
+
+
+def _append_csv(path: Path, fields: list[str], rows: list[dict[str, Any]]) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        if new:
+            writer.writeheader()
+        writer.writerows(rows)
 
 
 def _transition(td: TensorDictBase) -> TensorDictBase:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 
 import pytest
 import torch
@@ -100,3 +101,85 @@ def test_trips_are_recorded_for_rerun_and_read_back(tmp_path):
         assert rows[f"{t}/rational"] == rows[f"{t}/eta"] == row["steps"]
         assert rows[f"{t}/reward/sta"] == rows[f"{t}/action/applied/0"] == row["steps"]
         assert rows[f"{t}/world/trees"] == 1 and rows[f"{t}/robot/path"] == 1
+
+
+def test_run_folder_holds_steps_reference_summary_and_plot(tmp_path):
+    learner = RuntimeLearner(tiny(env="forest-nav", episodes=2), tmp_path / "run")
+    history = learner.run()
+    run = tmp_path / "run"
+    with (run / "steps.csv").open() as f:
+        steps = list(csv.DictReader(f))
+    assert len(steps) == sum(r["steps"] for r in history) == learner.steps
+    assert [int(r["trip"]) for r in steps] == [t for r in history for t in [r["trip"]] *
+                                               r["steps"]]
+    # the per-step rewards add up to each trip's return
+    for row in history:
+        total = sum(float(s["reward"]) for s in steps if int(s["trip"]) == row["trip"])
+        assert total == pytest.approx(row["return"], rel=1e-6)
+    reference = json.loads((run / "reference.json").read_text())
+    assert reference["rational_fraction"] == 1.0 and reference["collisions"] == 0
+    assert reference["steps"] == 15  # the Rational-Agent alone, on the life's first trip
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["totals"]["collisions"] == sum(r["collisions"] for r in history)
+    assert summary["reference"] == reference and summary["device"] == "cpu"
+    assert (run / "meanreward.png").stat().st_size > 10_000
+    assert {"mean_sta", "mean_pathsafety", "mean_goaldistance", "mean_velocity"} <= set(
+        history[0])
+
+
+def test_the_robot_acts_with_the_learned_weights(tmp_path):
+    learner = RuntimeLearner(tiny(), tmp_path / "run")
+    learner.run(episodes=1)
+    assert learner.updates > 0
+    learned = torch.cat([p.reshape(-1) for p in learner.loss.actor_network_params.values(
+        True, True)])
+    acting = torch.cat([p.detach().reshape(-1) for p in learner.actor.parameters()] +
+                       [b.reshape(-1) for b in learner.actor.buffers()])
+    assert torch.equal(acting.sort().values, learned.detach().sort().values)
+    assert acting.data_ptr() != learned.data_ptr()
+
+
+def test_resume_drops_the_steps_of_trips_lost_in_a_crash(tmp_path):
+    learner = RuntimeLearner(tiny(checkpoint_every=2), tmp_path / "run")
+    learner.run(episodes=2)  # checkpointed after trip 2
+    learner.trip()  # trip 3: written to the csv files, not checkpointed ... and a crash
+    with (tmp_path / "run" / "steps.csv").open() as f:
+        assert {int(r["trip"]) for r in csv.DictReader(f)} == {1, 2, 3}
+    del learner
+    resumed = RuntimeLearner(tiny(checkpoint_every=2), tmp_path / "run", resume=True)
+    assert resumed.trips == 2
+    with (tmp_path / "run" / "steps.csv").open() as f:
+        assert {int(r["trip"]) for r in csv.DictReader(f)} == {1, 2}
+    with (tmp_path / "run" / "metrics.csv").open() as f:
+        assert [int(r["trip"]) for r in csv.DictReader(f)] == [1, 2]
+
+
+def test_progress_bar_and_camera_frames(tmp_path, capsys):
+    learner = RuntimeLearner(tiny(env="forest-nav", episodes=1, camera_every=5),
+                             tmp_path / "run", progress=True)
+    row = learner.trip()
+    learner.recorder.close()
+    err = capsys.readouterr().err
+    assert "trip 1/1" in err and "step" in err
+    from rerun.chunk import RrdReader
+
+    frames = sum(c.num_rows for c in RrdReader(tmp_path / "run" / "episodes.rrd").stream()
+                 .to_chunks() if c.entity_path == "/trip001/camera")
+    assert frames == -(-row["steps"] // 5)
+
+
+def test_a_cuda_device_that_is_not_there_is_an_error(tmp_path):
+    from cogrun.runtime.loop import resolve_device
+
+    assert resolve_device("cpu") == torch.device("cpu")
+    if not torch.cuda.is_available():
+        assert resolve_device("auto") == torch.device("cpu")
+        cfg = tiny()
+        cfg.agent.device = "cuda"
+        with pytest.raises(ValueError, match="no CUDA device"):
+            RuntimeLearner(cfg, tmp_path / "run")
+        assert not (tmp_path / "run" / "config.yaml").exists()
+    cfg = tiny()
+    cfg.agent.device = "gpu"
+    with pytest.raises(ValueError, match=r"AgentConfig\.device"):
+        cfg.validate()
