@@ -18,7 +18,7 @@ Examples:
     >>> replay = make_replay(cfg)
     >>> td = env.rollout(12)
     >>> _ = td.set(("next", "rational"), td["next", "terminated"].clone())
-    >>> replay.extend(td)
+    >>> _ = replay.extend(td)
     >>> sorted(learner.update(replay))
     ['loss_actor', 'loss_value']
 """
