@@ -17,8 +17,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# runtime learning on forest-nav/vehicle (configs/demo.yaml): about 6 minutes on 2 cores; the
+# run folder (metrics, plots, episodes.rrd) is runs/demo-<date>-<time>
 demo: $(STAMP)
-	$(BIN)/python examples/replay_demo.py
+	$(BIN)/cogrun train --config configs/demo.yaml --run-dir runs/demo-$$(date +%Y%m%d-%H%M%S)
 
 lint: $(STAMP)
 	$(BIN)/ruff check cogrun tests examples benchmarks

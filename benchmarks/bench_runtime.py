@@ -6,11 +6,12 @@ One run prints, for ForestNav's vehicle with the paper's networks (MLP [512, 256
 * acting alone (no learning): env steps/s, p99 step time, control-deadline misses (a learning
   step slower than its 50 ms period);
 * the same with the learner thread beside it (``loop.learner="thread"``, at most one update
-  per step) and with the updates in the acting thread (``"sync"``): the ratio of steps/s to
-  acting alone, the deadline misses, updates/s;
+  per step), with the learner in a worker process (``"process"``, its own core) and with the
+  updates in the acting thread (``"sync"``): the ratio of steps/s to acting alone, the
+  deadline misses, updates/s;
 * one update split into drawing the dual-buffer batch and the gradient step.
 
-    python benchmarks/bench_runtime.py --steps 400
+    python benchmarks/bench_runtime.py --steps 1200
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from cogrun.runtime import RunConfig
 from cogrun.runtime.loop import RuntimeLearner
 
 parser = argparse.ArgumentParser(description="runtime learning benchmark")
-parser.add_argument("--steps", type=int, default=400, help="learning steps per trip")
+parser.add_argument("--steps", type=int, default=1200, help="learning steps per trip")
 parser.add_argument("--warmup", type=int, default=256, help="transitions before updates")
 parser.add_argument("--hidden", type=int, nargs="+", default=[512, 256, 128])
 parser.add_argument("--batch", type=int, default=256)
@@ -39,8 +40,12 @@ def learner(args, mode: str, updates_per_step: int, folder: str) -> RuntimeLearn
         "agent": {"hidden": args.hidden},
         "replay": {"capacity": 100_000, "batch_size": args.batch},
         "loop": {"episodes": 1, "warmup_steps": args.warmup, "learner": mode,
-                 "updates_per_step": updates_per_step}})
+                 "updates_per_step": updates_per_step, "record": False}})
     return RuntimeLearner(cfg, tempfile.mkdtemp(prefix="run-", dir=folder))
+
+
+MODES = (("acting alone", "sync", 0), ("learner thread", "thread", 1),
+         ("learner process", "process", 1), ("updates in the acting thread", "sync", 1))
 
 
 def main(argv=None) -> dict[str, dict]:
@@ -48,10 +53,12 @@ def main(argv=None) -> dict[str, dict]:
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     rows = {}
     scratch = tempfile.TemporaryDirectory(prefix="cogrun-bench-")  # run folders, removed after
-    for name, mode, ups in (("acting alone", "sync", 0), ("learner thread", "thread", 1),
-                            ("updates in the acting thread", "sync", 1)):
+    for name, mode, ups in MODES:
         life = learner(args, mode, ups, scratch.name)
+        if mode == "process":
+            life._learner_process()  # its start-up (a spawned interpreter) is not the trip's
         row = life.trip()
+        life.close()
         rows[name] = row
         if name == "learner thread":
             sample_ms, step_ms = [], []
@@ -73,7 +80,7 @@ def main(argv=None) -> dict[str, dict]:
     alone = rows["acting alone"]["control_hz"]
     print(f"ForestNav vehicle, {args.steps} learning steps per trip, MLP {args.hidden}, batch "
           f"{args.batch}, torch threads {torch.get_num_threads()}")
-    for name in ("acting alone", "learner thread", "updates in the acting thread"):
+    for name, _, _ in MODES:
         r = rows[name]
         print(f"{name:30s} {r['control_hz']:7.1f} steps/s ({r['control_hz'] / alone:4.2f}x "
               f"alone)  p99 step {r['step_ms_p99']:6.1f} ms  deadline misses "
@@ -85,5 +92,5 @@ def main(argv=None) -> dict[str, dict]:
     return rows
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # (the learner process is spawned: it re-imports this file)
     main()

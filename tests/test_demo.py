@@ -1,4 +1,4 @@
-"""The `make demo` script runs end to end: coordinator, blended policy, dual cognitive replay."""
+"""The example scripts run end to end, and `make demo`'s config is the forest runtime life."""
 
 from __future__ import annotations
 
@@ -42,3 +42,26 @@ def test_forest_runtime_learning_example_runs_safely(capsys):
     assert len(trips) == 2 and all(t["collisions"] == 0 for t in trips)
     assert all(0.0 <= t["rational"] <= 1.0 for t in trips)
     assert "trip 2:" in capsys.readouterr().out
+
+
+def test_cartpole_runtime_learning_example_runs_safely(capsys):
+    path = DEMO.parent / "cartpole_runtime_learning.py"
+    spec = importlib.util.spec_from_file_location("cartpole_example", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    episodes = module.main(["--episodes", "2", "--steps", "60", "--hidden", "32", "32",
+                            "--batch", "16", "--warmup", "16", "--frames-per-batch", "20"])
+    assert len(episodes) == 2 and not any(e["failure"] for e in episodes)
+    assert all(e["steps"] == 60 and 0.0 <= e["rational"] <= 1.0 for e in episodes)
+    out = capsys.readouterr().out
+    assert "episode 2:" in out and "0 failures" in out
+
+
+def test_make_demo_config_is_forest_nav_vehicle_with_rangefinder():
+    from cogrun.runtime import RunConfig
+
+    cfg = RunConfig.load(DEMO.parents[1] / "configs" / "demo.yaml")
+    assert (cfg.env.name, cfg.env.robot, cfg.env.perception) == ("forest-nav", "vehicle",
+                                                                  "rangefinder")
+    assert cfg.agent.hidden == [512, 256, 128] and cfg.replay.batch_size == 256
+    assert cfg.loop.episodes * cfg.env.max_steps <= 6 * 2400  # fits the 10-minute budget

@@ -66,6 +66,7 @@ __all__ = ["EVENTS", "REWARD_TERMS", "ForestNav", "ForestNavGym"]
 EVENTS = ("collision", "loss_of_balance", "dead_zone", "goal_reached")
 REWARD_TERMS = ("sta", "pathsafety", "goaldistance", "velocity", "jerk")
 GOAL_RADIUS = 1.0
+RETURN_MARGIN = 0.1  # m restored beyond the safety set's d_min bound (rational_agent)
 _EPS = 0.1  # ε of R_ps and R_vel
 
 
@@ -283,9 +284,17 @@ class ForestNav(EnvBase):
 
     def rational_agent(self, **kwargs):
         """The forest's Rational-Agent: a :class:`~cogrun.modules.CBFNavigator` with this
-        robot's parameters, reading this env's perception (``obstacles()``, ``goal()``)."""
+        robot's parameters, reading this env's perception (``obstacles()``, ``goal()``). Once
+        a coordinator hands it control, it restores ``RETURN_MARGIN`` beyond the safety set's
+        ``d_min`` bound (its ``return_clearance``), so control comes back to the
+        Learning-Agent."""
         from cogrun.modules import CBFNavigator
 
+        S = self.safety_set
+        if "d_min" in S.names and "return_clearance" not in kwargs:
+            bound = float(S.lower[S.names.index("d_min")])
+            clearance = kwargs.get("clearance", self.robot.navigator_clearance)
+            kwargs["return_clearance"] = max(clearance, bound + RETURN_MARGIN)
         return CBFNavigator.from_robot(self.robot, self, action_mode=self.action_mode, **kwargs)
 
     def _check_goal(self, world: World) -> None:

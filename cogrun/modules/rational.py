@@ -319,11 +319,19 @@ class CBFNavigator(TensorDictModuleBase):
     body tilted beyond ``hazard_tilt`` (an unseen hole under a foot or wheel) adds a point
     ``hazard_offset`` under its low side to the obstacles for the rest of the trip.
 
+    Handed control by a coordinator (:meth:`activate`), the barrier keeps
+    ``return_clearance`` instead of ``clearance`` when one is given: the safety set's own
+    ``d_min`` bound plus a margin, so the navigator drives the robot back into the set, where
+    control returns to the Learning-Agent (with ``clearance`` below that bound it would hold the
+    robot just outside it, and the Learning-Agent would never get control back). Where the
+    larger barrier cannot be met, it falls back to ``clearance``, which is never given up.
+
     Args:
         perception: the robot's onboard perception: an object with ``obstacles()`` (``[N, 2]``
             points, odometry frame) and ``goal()`` (``[2]``, odometry frame), e.g. a
             :class:`~cogrun.envs.ForestNav` env.
         speed: cruise speed (m/s); clearance: robot centre to obstacle surface kept (m);
+        return_clearance: the clearance restored once activated (None: ``clearance``);
         gamma: the barrier's class-K gain (1/s); twist_limit: ``|v_x|, |v_y|, |ω_z|``.
         action_mode: ``"twist"`` (``[v_x, v_y, ω_z]``, body frame) or ``"acceleration"``
             (``[a_x, a_y, a_z, α_x, α_y, α_z]`` from the low-level tracking law with
@@ -346,6 +354,7 @@ class CBFNavigator(TensorDictModuleBase):
         *,
         speed: float,
         clearance: float,
+        return_clearance: float | None = None,
         gamma: float = 1.0,
         twist_limit=(1.0, 1.0, 1.0),
         heading_gain: float = 1.5,
@@ -369,10 +378,16 @@ class CBFNavigator(TensorDictModuleBase):
                              f"{action_mode!r}")
         self.perception = perception
         self.speed, self.clearance, self.gamma = float(speed), float(clearance), float(gamma)
+        if return_clearance is not None and not return_clearance >= clearance:
+            raise ValueError(f"return_clearance must be >= clearance ({clearance}), got "
+                             f"{return_clearance}")
+        self.return_clearance = None if return_clearance is None else float(return_clearance)
+        self._returning = False  # activated by a coordinator: keep return_clearance
         self.twist_limit = np.asarray(twist_limit, dtype=np.float64)
         self._limits = tuple(float(v) for v in self.twist_limit)
         # beyond r_max no velocity within ``speed`` can violate a barrier (see velocity)
-        r_max = (self.speed + math.sqrt(self.speed**2 + (self.gamma * self.clearance) ** 2)) \
+        widest = self.clearance if self.return_clearance is None else self.return_clearance
+        r_max = (self.speed + math.sqrt(self.speed**2 + (self.gamma * widest) ** 2)) \
             / self.gamma
         self._r_max2 = r_max * r_max
         self.heading_gain, self.balance_gain = float(heading_gain), float(balance_gain)
@@ -416,12 +431,16 @@ class CBFNavigator(TensorDictModuleBase):
             self._hazards.append(point)
 
     def activate(self, state=None, mask=None) -> None:
-        """Starts afresh on hand-over: no detour side remembered from an earlier spell."""
+        """Starts afresh on hand-over: no detour side remembered from an earlier spell; the
+        barrier keeps ``return_clearance`` from now on (until :meth:`deactivate`)."""
         self._detour, self._blocked_for = 0, 0
+        self._returning = True
 
     def deactivate(self, mask=None) -> None:
-        """Forgets the detour side and the hazards felt (a new episode)."""
+        """Forgets the detour side and the hazards felt, and keeps ``clearance`` (a new
+        episode)."""
         self._detour, self._blocked_for = 0, 0
+        self._returning = False
         self._hazards = []
 
     def velocity(self, state: np.ndarray, goal: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -450,8 +469,13 @@ class CBFNavigator(TensorDictModuleBase):
             self._update_detour(u_nom, u_nom, dx, dy, None, None, dist)
             return u_nom
         A = 2.0 * diff[live]
-        b = -self.gamma * (r2[live] - self.clearance * self.clearance)
-        u = cbf_qp_2d(u_nom, A, b)
+        u = None
+        if self._returning and self.return_clearance is not None:
+            b = -self.gamma * (r2[live] - self.return_clearance ** 2)
+            u = cbf_qp_2d(u_nom, A, b)
+        if u is None:
+            b = -self.gamma * (r2[live] - self.clearance * self.clearance)
+            u = cbf_qp_2d(u_nom, A, b)
         if u is None:  # inside the clearance of several points: back away, slowly
             k = int(r2.argmin())
             away = diff[k] / max(math.sqrt(float(r2[k])), 1e-9)

@@ -147,7 +147,7 @@ class LoopConfig:
     updates_per_step: int = 1  # gradient updates per learning step
     warmup_steps: int = 256  # transitions stored before the first update
     checkpoint_every: int = 1  # trips between checkpoints (and one at the end)
-    learner: str = "thread"  # updates beside the acting loop; "sync": after each step
+    learner: str = "thread"  # beside the acting loop; "process": own core; "sync": in line
     record: bool = True  # trips to episodes.rrd in the run folder (rerun)
     camera_every: int = 0  # with record: a chase-camera frame every N steps (0: none)
 
@@ -156,7 +156,7 @@ class LoopConfig:
         _integer(self, "updates_per_step", 0)
         _integer(self, "warmup_steps", 1)
         _integer(self, "checkpoint_every", 1)
-        _choice(self, "learner", ("thread", "sync"))
+        _choice(self, "learner", ("thread", "process", "sync"))
         _integer(self, "camera_every", 0)
 
 

@@ -164,9 +164,7 @@ def rational_reference(config: RunConfig) -> dict[str, Any]:
     agent = base.rational_agent()
     base.set_supervisor(lambda safety_state, state, action: agent.control(state))
     stats = TripStats()
-    td = base.reset()
-    if hasattr(agent, "activate"):
-        agent.activate(td["state"])
+    td = base.reset()  # (never activate()d: no hand-over happens, the agent drives alone)
     start = time.perf_counter()
     while True:
         td.set("action", torch.zeros(base.action_spec.shape))
@@ -203,6 +201,8 @@ class RuntimeLearner:
         np.random.seed(config.seed)
         random.seed(config.seed)
         self.device = resolve_device(config.agent.device)
+        if config.loop.learner == "process":
+            torch.set_num_threads(1)  # the robot's forward pass; the worker has the other cores
         self.progress = progress
         self.base, self.env, self.envelope = make_env(config)
         spec = self.env.action_spec
@@ -237,6 +237,8 @@ class RuntimeLearner:
         self.recorder: EpisodeRecorder | None = None
         self.logger: RerunLogger | None = None
         self._train_logger: RerunLogger | None = None
+        self._worker = None  # loop.learner="process": started at the first trip
+        self._replay_from: Path | None = None
         if resume:
             self.resume()  # raises before anything is written when the config is not the run's
         elif latest_checkpoint(self.run_dir) is not None:
@@ -300,20 +302,28 @@ class RuntimeLearner:
         learner = _LearnerThread(self) if cfg.learner == "thread" else None
         if learner is not None:
             learner.start()
+        worker = self._learner_process() if cfg.learner == "process" else None
+        if worker is not None:
+            worker.go()
         if self.recorder is not None:
             self.recorder.start_trip(self.trips + 1, getattr(self.base, "world", None),
                                      getattr(self.base, "_origin", None))
         try:
             while True:
                 t0 = time.perf_counter()
+                if worker is not None:
+                    worker.pull(self._acting_params)  # the newest learned weights
                 with self._params_lock, torch.no_grad():
                     td = self.policy(td)
                 td = self.env.step(td)
-                self.replay.extend(_transition(td))
+                transition = _transition(td)
+                self.replay.extend(transition)
                 nxt = td["next"]
                 stats.add(td)
                 self.steps += 1
-                if learner is None and len(self.replay) >= cfg.warmup_steps:
+                if worker is not None:
+                    worker.send(transition)
+                elif learner is None and len(self.replay) >= cfg.warmup_steps:
                     for _ in range(cfg.updates_per_step):
                         self.update()
                 # the time from this decision to the next one: what the robot waited
@@ -334,6 +344,10 @@ class RuntimeLearner:
         finally:
             if learner is not None:
                 learner.stop()  # no update in flight while the trip is recorded and saved
+            if worker is not None:
+                worker.pause()
+                worker.pull(self._acting_params)
+                self.updates = worker.updates
             if bar is not None:
                 bar.close()
         self.trips += 1
@@ -367,15 +381,37 @@ class RuntimeLearner:
 
         return tqdm(total=int(getattr(self.base, "max_steps", 0)) or None,
                     desc=f"trip {self.trips + 1}/{self.config.loop.episodes}", unit="step",
-                    file=sys.stderr, dynamic_ncols=True, leave=True)
+                    file=sys.stderr, dynamic_ncols=True, leave=True, mininterval=0.5)
 
     def _live(self, stats: TripStats, updates_before: int, start: float) -> dict[str, str]:
+        elapsed = time.perf_counter() - start
         summary = self.base.summary() if hasattr(self.base, "summary") else {}
         return {"return": f"{stats.total:.0f}",
                 "rational": f"{100 * stats.rational / stats.steps:.0f}%",
                 "collisions": str(summary.get("collisions", 0)),
                 "eta": f"{stats.eta / stats.steps:.2f}",
-                "upd/s": f"{(self.updates - updates_before) / (time.perf_counter() - start):.0f}"}
+                "upd/s": f"{(self._updates_now() - updates_before) / elapsed:.0f}"}
+
+    def _updates_now(self) -> int:
+        return self._worker.updates if self._worker is not None else self.updates
+
+    def _learner_process(self):
+        """The worker process of ``loop.learner="process"``, started on first use (a resumed
+        life's from the checkpoint's buffers)."""
+        if self._worker is None:
+            from cogrun.runtime.worker import LearnerProcess
+
+            self._worker = LearnerProcess(self, replay_from=self._replay_from)
+        return self._worker
+
+    def close(self) -> None:
+        """Stops the learner process (if any) and closes the recording."""
+        if self._worker is not None:
+            self._worker.close()
+            self._worker = None
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
 
     def _evaluate_trip(self) -> dict[str, Any]:
         start = time.perf_counter()
@@ -436,13 +472,24 @@ class RuntimeLearner:
     def checkpoint(self) -> Path:
         """Writes the whole life (networks, optimisers, targets, both buffers with their
         samplers, RNG states, counters, config) atomically."""
-        return write_checkpoint(self.run_dir, self.state_dict(),
-                                lambda folder: self.replay.dumps(folder / "replay"))
+        if self._worker is not None:  # its networks, paused; its buffers dumped below
+            self.learning.load_state_dict(self._worker.learning_state())
+            self.updates = self._worker.updates
+            self._sync_acting()
+
+        def extra(folder: Path) -> None:
+            self.replay.dumps(folder / "replay")
+            if self._worker is not None:
+                self._worker.dump(folder / "replay-learner")
+
+        return write_checkpoint(self.run_dir, self.state_dict(), extra)
 
     def resume(self) -> None:
         """Continues from the run folder's checkpoint (refusing another config's)."""
         ckpt = read_checkpoint(self.run_dir, config=self.config.identity())
         state, path = ckpt["state"], ckpt["path"]
+        learner_replay = path / "replay-learner"
+        self._replay_from = learner_replay if learner_replay.exists() else path / "replay"
         self.loss.load_state_dict(state["loss"])
         self.optim_actor.load_state_dict(state["optim_actor"])
         self.optim_critic.load_state_dict(state["optim_critic"])

@@ -183,3 +183,49 @@ def test_a_cuda_device_that_is_not_there_is_an_error(tmp_path):
     cfg.agent.device = "gpu"
     with pytest.raises(ValueError, match=r"AgentConfig\.device"):
         cfg.validate()
+
+
+def test_learner_process_learns_checkpoints_and_resumes(tmp_path):
+    learner = RuntimeLearner(tiny(learner="process", episodes=2, record=False),
+                             tmp_path / "run")
+    try:
+        before = _params(learner).clone()
+        history = learner.run()
+        # never ahead of the data: at most one update per stored step after the warm-up
+        assert 0 < learner.updates <= learner.steps - 8 + 1
+        assert sum(r["updates"] for r in history) == learner.updates
+        # the checkpoint holds the worker's networks (moved) and its buffers
+        assert not torch.equal(before, _params(learner))
+        acting = torch.cat([p.detach().reshape(-1) for p in learner.actor.parameters()])
+        worker = learner._worker.weights
+        assert torch.equal(acting, worker[:acting.numel()])  # the robot acts with them
+        latest = tmp_path / "run" / (tmp_path / "run" / "LATEST").read_text().strip()
+        assert (latest / "replay-learner").is_dir() and (latest / "replay").is_dir()
+        trained = _params(learner).clone()
+    finally:
+        learner.close()
+    resumed = RuntimeLearner(tiny(learner="process", episodes=3, record=False),
+                             tmp_path / "run", resume=True)
+    try:
+        assert resumed.trips == 2 and torch.equal(_params(resumed), trained)
+        updates = resumed.updates
+        resumed.run()
+        assert resumed.trips == 3 and resumed.updates > updates
+        assert resumed.updates <= resumed.steps
+    finally:
+        resumed.close()
+
+
+def test_a_failure_in_the_learner_process_is_raised_with_its_traceback(tmp_path):
+    import numpy as np
+
+    learner = RuntimeLearner(tiny(learner="process", episodes=1, record=False),
+                             tmp_path / "run")
+    try:
+        worker = learner._learner_process()
+        worker._inbox.put(("data", {("bogus",): np.zeros((1, 2), dtype=np.float32)}))
+        with pytest.raises(RuntimeError, match="learner process failed") as err:
+            worker.pause()
+        assert "Traceback" in str(err.value)
+    finally:
+        learner.close()
