@@ -186,6 +186,10 @@ class SafetyEnvelope:
     ``F`` (``[m, n]``) is the gain that keeps it invariant when the envelope was solved with
     dynamics; ``None`` otherwise. ``P`` is positive semi-definite: directions the safety set does
     not constrain get ``P = 0`` there.
+
+    ``one_sided`` (a boolean ``[n]`` mask, optional) marks coordinates bounded on one side only
+    (a distance ``d_min ≥ d₀``): beyond the centre they count as the centre, so moving farther
+    from the bound never raises the energy (see ``ForestNav.blending_envelope``).
     """
 
     P: torch.Tensor
@@ -197,11 +201,16 @@ class SafetyEnvelope:
     status: str = ""
     solve_time_s: float = 0.0
     info: dict = field(default_factory=dict)
+    one_sided: torch.Tensor | None = None
 
     def energy(self, y: torch.Tensor) -> torch.Tensor:
-        """``(y − center)ᵀ P (y − center)`` for a batch ``[..., n]``."""
+        """``(y − center)ᵀ P (y − center)`` for a batch ``[..., n]`` (``one_sided``
+        coordinates above the centre taken at the centre)."""
         y = torch.as_tensor(y)
         d = y.to(torch.float64) - self.center.to(y.device)
+        if self.one_sided is not None:
+            mask = self.one_sided.to(y.device)
+            d = torch.where(mask, d.clamp(max=0.0), d)
         return ((d @ self.P.to(y.device)) * d).sum(-1)
 
     def eta(self, y: torch.Tensor) -> torch.Tensor:

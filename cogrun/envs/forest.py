@@ -67,6 +67,7 @@ EVENTS = ("collision", "loss_of_balance", "dead_zone", "goal_reached")
 REWARD_TERMS = ("sta", "pathsafety", "goaldistance", "velocity", "jerk")
 GOAL_RADIUS = 1.0
 RETURN_MARGIN = 0.1  # m restored beyond the safety set's d_min bound (rational_agent)
+BLEND_BAND = 1.0  # m beyond the d_min bound within which η rises (blending_envelope)
 _EPS = 0.1  # ε of R_ps and R_vel
 
 
@@ -271,16 +272,33 @@ class ForestNav(EnvBase):
         self.done_spec = Composite(
             done=flag.clone(), terminated=flag.clone(), truncated=flag.clone())
 
-    def blending_envelope(self) -> SafetyEnvelope:
+    def blending_envelope(self, band: float = BLEND_BAND) -> SafetyEnvelope:
         """The envelope whose ``η(y) = min(yᵀPy, 1)`` weights the experience action
         (BlendedActor): the safety set's ellipsoid, with the one-sided ``d_min ≥ d₀`` row
-        written as the box ``[d₀, 2R − d₀]`` (``R`` the range, which ``d_min`` never exceeds),
-        so η grows as an obstacle nears and is 0 with nothing in range."""
+        written as the box ``[d₀, d₀ + 2·band]`` and marked one-sided, so the ``d_min`` term is
+        ``((d₀ + band − d_min) / band)²`` within ``band`` of the bound and 0 farther out: the
+        Rational-Agent's experience weighs in as an obstacle nears, the actor drives alone in
+        the open (the rate rows are two-sided as in the safety set).
+
+        Examples:
+            >>> env = ForestNav(robot="vehicle", max_steps=5, seed=0)
+            >>> envelope = env.blending_envelope()
+            >>> y = torch.tensor([[0.55, 0.0, 0.0, 0.0], [1.05, 0.0, 0.0, 0.0],
+            ...                   [5.0, 0.0, 0.0, 0.0]])
+            >>> [round(float(e), 3) for e in envelope.eta(y)]
+            [1.0, 0.25, 0.0]
+        """
+        if not band > 0:
+            raise ValueError(f"band must be > 0, got {band}")
         S = self.safety_set
         lower, upper = S.lower.clone(), S.upper.clone()
         d_row = S.names.index("d_min")
-        upper[d_row] = 2 * self.ray_range - lower[d_row]
-        return safety_envelope(SafetySet(S.C, lower, upper, names=S.names))
+        if not (S.C[d_row] != 0).sum() == 1:
+            raise ValueError("the d_min row of the safety set must read one coordinate")
+        upper[d_row] = lower[d_row] + 2 * band
+        envelope = safety_envelope(SafetySet(S.C, lower, upper, names=S.names))
+        envelope.one_sided = S.C[d_row] != 0
+        return envelope
 
     def rational_agent(self, **kwargs):
         """The forest's Rational-Agent: a :class:`~cogrun.modules.CBFNavigator` with this

@@ -58,7 +58,9 @@ class BlendedActor(TensorDictModuleBase):
     Args:
         actor: the deterministic actor (reads its in_keys, writes ``action_key``).
         memory: a :class:`~cogrun.replay.DualReplayBuffer` (its rational buffer is used, ranked
-            against its newest transition) or a TensorDictReplayBuffer of rational experience.
+            against its ``query``: the newest transition written, or the one given to
+            ``set_query``, e.g. by an evaluation that stores nothing) or a
+            TensorDictReplayBuffer of rational experience.
         envelope: the :class:`~cogrun.safety.SafetyEnvelope` giving ``P``.
         k: ``K_R``, the number of rational instances blended.
         action_spec: a bounded spec to clip to (default: none).
@@ -118,8 +120,8 @@ class BlendedActor(TensorDictModuleBase):
             return None
         if isinstance(self.memory, DualReplayBuffer):
             set_query = getattr(rb.sampler, "set_query", None)
-            if set_query is not None:
-                set_query(self.memory.latest)
+            if set_query is not None:  # the robot's newest experience (or set_query's)
+                set_query(self.memory.query)
         batch = rb.sample(self.k)
         ranks = batch.get("rank", None)
         if ranks is None:

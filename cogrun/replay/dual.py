@@ -252,6 +252,12 @@ class DualReplayBuffer:
         """The newest transition written to either buffer (the default query ``I_t``)."""
         return self._latest
 
+    @property
+    def query(self) -> TensorDictBase | None:
+        """The instance both buffers are ranked against: the :meth:`set_query` one, else the
+        newest transition written."""
+        return self._query if self._query is not None else self._latest
+
     def split_sizes(self, batch_size: int | None = None) -> tuple[int, int]:
         """``(K_L, K_R)`` for a batch of ``batch_size`` before filling from the other buffer."""
         default = self.k_learning + self.k_rational
@@ -279,7 +285,7 @@ class DualReplayBuffer:
             take_r = min(k_r, n_r)
             take_l = min(size - take_r, n_l)
             take_r = min(size - take_l, n_r)
-            query = self._query if self._query is not None else self._latest
+            query = self.query
             parts = []
             for rb, take, source in ((self.learning, take_l, LEARNING),
                                      (self.rational, take_r, RATIONAL)):

@@ -418,14 +418,20 @@ class RuntimeLearner:
         policy = self.policy[0]  # the (blended) actor, without the exploration noise
         td = self.env.reset()
         stats = TripStats()
-        while True:
-            with torch.no_grad():
-                td = policy(td)
-            td = self.env.step(td)
-            stats.add(td)
-            if bool(td["next", "done"]):
-                break
-            td = step_mdp(td)
+        try:
+            while True:
+                with torch.no_grad():
+                    td = policy(td)
+                td = self.env.step(td)
+                stats.add(td)
+                # nothing is stored, but the experience action is ranked against the newest
+                # transition, as in a learning trip
+                self.replay.set_query(_transition(td)[0])
+                if bool(td["next", "done"]):
+                    break
+                td = step_mdp(td)
+        finally:
+            self.replay.set_query(None)
         return {**stats.row(self.base, td["next"]), "wall_seconds": time.perf_counter() - start}
 
     def run(self, episodes: int | None = None) -> list[dict[str, Any]]:

@@ -73,6 +73,32 @@ def test_eta_zero_gives_the_actor_and_eta_one_the_experience():
     assert float(half["action"]) == pytest.approx(0.5 * 0.7 + 0.5 * want, rel=1e-5)
 
 
+def test_experience_is_ranked_against_the_buffers_query():
+    # an evaluation stores nothing: it sets the newest transition as the query instead, and the
+    # experience action follows it (never a stale ranking against the last stored transition)
+    rb = filled_buffer()
+    policy = BlendedActor(constant_actor(0.0), memory=rb, envelope=ENVELOPE, k=4)
+    stored = rb.rational.storage.get(slice(0, len(rb.rational)))
+    far = query([3.0, 0.0])
+    seen = set()
+    for i in (0, 10, 20):
+        instance = stored[i].clone()
+        rb.set_query(instance)
+        assert rb.query is not None and torch.equal(rb.query["observation"],
+                                                    instance["observation"])
+        a = float(policy(far.clone())["action_experience"])
+        rb.rational.sampler.set_query(instance)
+        top = rb.rational.sample(4)
+        want = float((torch.softmax(top["rank"].double(), 0) *
+                      top["action"].double().reshape(-1)).sum())
+        assert a == pytest.approx(want, rel=1e-5)
+        assert i in top["index"].tolist()  # the instance itself is the most similar
+        seen.add(round(a, 6))
+    assert len(seen) == 3
+    rb.set_query(None)
+    assert rb.query is rb.latest
+
+
 def test_empty_rational_memory_means_eta_zero():
     rb = DualReplayBuffer(capacity=10, k_learning=2, k_rational=2,
                           sampler=lambda: CognitiveSampler(10, 1.0, 0.5))

@@ -164,3 +164,42 @@ def test_a_felt_tilt_becomes_an_obstacle_the_navigator_backs_away_from():
     assert u[1] > 0
     nav.deactivate()  # a new trip: hazards forgotten
     assert not nav._hazards
+
+
+def test_handed_control_the_navigator_drives_back_into_the_safety_set():
+    # a wall 0.52 m ahead (inside the navigator's 0.5 m clearance margin, outside a safety set
+    # d_min >= 0.55), the goal straight through it
+    pts = np.column_stack([np.full(41, 0.52), np.linspace(-2, 2, 41)])
+    nav = CBFNavigator(_Scene(pts, [10.0, 0.0]), speed=0.5, clearance=0.5,
+                       return_clearance=0.65)
+    alone = nav.velocity(_state(), nav.perception.goal(), pts)
+    assert alone[0] >= -1e-9  # alone it may creep closer: 0.52 m is inside its own barrier
+    nav.activate()
+    back = nav.velocity(_state(), nav.perception.goal(), pts)
+    # d/dt r ≥ γ (0.65² − 0.52²) / (2 · 0.52) > 0 away from the nearest point
+    assert -back[0] >= nav.gamma * (0.65**2 - 0.52**2) / (2 * 0.52) - 1e-9
+    nav.deactivate()  # a new episode: its own clearance again
+    assert np.allclose(nav.velocity(_state(), nav.perception.goal(), pts), alone)
+
+
+def test_return_clearance_falls_back_to_the_clearance_where_it_cannot_be_met():
+    # boxed in at 0.6 m on four sides: no velocity restores 0.65 m from all, 0.5 m holds
+    pts = np.array([[0.6, 0.0], [-0.6, 0.0], [0.0, 0.6], [0.0, -0.6]])
+    nav = CBFNavigator(_Scene(pts, [10.0, 0.0]), speed=0.5, clearance=0.5,
+                       return_clearance=0.65)
+    nav.activate()
+    u = nav.velocity(_state(), nav.perception.goal(), pts)
+    A, b = cbf_constraints(np.zeros(2), pts, 0.5, nav.gamma)
+    assert (A @ u >= b - 1e-7).all()
+    with pytest.raises(ValueError, match="return_clearance"):
+        CBFNavigator(_Scene(pts, [1.0, 0.0]), speed=0.5, clearance=0.5, return_clearance=0.4)
+
+
+def test_forest_rational_agent_returns_beyond_the_safety_set_bound():
+    from cogrun.envs.forest import RETURN_MARGIN, ForestNav
+
+    env = ForestNav(robot="vehicle", world="stones", seed=0, max_steps=10)
+    agent = env.rational_agent()
+    assert agent.clearance == env.robot.navigator_clearance
+    assert agent.return_clearance == pytest.approx(0.55 + RETURN_MARGIN)
+    env.close()
