@@ -140,9 +140,12 @@ def main(argv: list[str] | None = None) -> int:
                   f"the Rational-Agent alone: return {ref['return']:.1f}, goal "
                   f"{int(ref['goal_reached'])}, time to goal {_seconds(ref['time_to_goal'])}",
                   flush=True)
-            while learner.trips < config.loop.episodes:
-                print(_trip_line(learner.trip()), flush=True)
-            learner.run()  # the final checkpoint, summary.json and the plots
+            try:
+                while learner.trips < config.loop.episodes:
+                    print(_trip_line(learner.trip()), flush=True)
+                learner.run()  # the final checkpoint, summary.json and the plots
+            finally:
+                learner.close()  # the learner process, the recording
             print(report(learner.summary(), run_dir))
         else:
             config = RunConfig.load(args.run / "config.yaml")

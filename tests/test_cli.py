@@ -52,3 +52,14 @@ def test_bad_input_is_a_clear_error(tmp_path):
     assert out.returncode != 0 and "SECTION.KEY=VALUE" in out.stderr
     out = cogrun("eval", "--run", str(tmp_path / "missing"), check=False)
     assert out.returncode == 2 and "config.yaml" in out.stderr
+
+
+def test_train_with_the_learner_process(tmp_path):
+    run = tmp_path / "life"
+    out = cogrun("train", *TINY, "--set", "env.max_steps=40", "--set", "loop.learner=process",
+                 "--episodes", "1", "--no-progress", "--run-dir", str(run))
+    assert "trip   1" in out.stdout and "totals: 0 collisions" in out.stdout
+    with (run / "metrics.csv").open() as f:
+        row = next(csv.DictReader(f))
+    assert 0 < int(row["updates"]) <= 40  # never ahead of the data: one per stored step
+    assert "trip 1/1" not in out.stderr  # --no-progress

@@ -82,7 +82,7 @@ class SafetyCoordinator(Transform):
         >>> _ = env.append_transform(RenameTransform(["observation"], ["safety_state"],
         ...                                          create_copy=True))
         >>> _ = env.append_transform(SafetyCoordinator(rational, S))
-        >>> td = env.rollout(5)
+        >>> td = env.rollout(5, break_when_any_done=False)
         >>> td["next", "rational"].shape
         torch.Size([5, 1])
     """

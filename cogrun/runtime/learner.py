@@ -37,8 +37,10 @@ from cogrun.runtime.config import AgentConfig, RunConfig
 __all__ = ["DDPGLearner", "make_replay"]
 
 
-def make_replay(config: RunConfig, scratch_dir: str | Path | None = None) -> DualReplayBuffer:
-    """The dual buffers of ``config.replay`` (memmap storage under ``scratch_dir``)."""
+def make_replay(config: RunConfig, scratch_dir: str | Path | None = None,
+                device: torch.device | str | None = None) -> DualReplayBuffer:
+    """The dual buffers of ``config.replay`` (memmap storage under ``scratch_dir``; memory
+    storage on ``device``, where the samplers then run)."""
     r = config.replay
     k_l, k_r = r.split()
     sampler = None
@@ -46,8 +48,10 @@ def make_replay(config: RunConfig, scratch_dir: str | Path | None = None) -> Dua
         def sampler():
             return CognitiveSampler(num_families=r.num_families,
                                     family_criterion=r.family_criterion, decay=r.decay)
+    kwargs = {} if device is None or r.storage == "memmap" else {"device": device}
     return DualReplayBuffer(capacity=r.capacity, k_learning=k_l, k_rational=k_r,
-                            sampler=sampler, storage=r.storage, scratch_dir=scratch_dir)
+                            sampler=sampler, storage=r.storage, scratch_dir=scratch_dir,
+                            **kwargs)
 
 
 class DDPGLearner:

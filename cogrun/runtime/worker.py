@@ -4,7 +4,8 @@ core and their own interpreter, so neither the GIL nor a gradient step ever hold
 The acting process keeps the env, the coordinator, the blended policy and its dual buffers
 (the rational memory feeds the experience action; the checkpoint saves them). Each stored
 transition also goes, as numpy arrays, over a queue to the worker, which keeps a replica of the
-dual buffers, a :class:`~cogrun.runtime.learner.DDPGLearner`, and makes at most
+dual buffers (on ``agent.device``, so the cognitive samplers run on CUDA when the learner
+does), a :class:`~cogrun.runtime.learner.DDPGLearner`, and makes at most
 ``updates_per_step`` updates per transition received (never ahead of the data). After each
 update it publishes the actor's weights to a shared-memory vector; the acting process copies
 them into its actor between two steps (:meth:`LearnerProcess.pull`, about 0.1 ms).
@@ -188,7 +189,7 @@ def _serve(init, weights, version, updates, lock, inbox, outbox) -> None:
                                            hidden=config.agent.hidden)
     learner = DDPGLearner(actor, critic, config.agent, init["device"])
     learner.load_state_dict(init["learning"])
-    replay = make_replay(config, init["scratch"])
+    replay = make_replay(config, init["scratch"], device=init["device"])  # samplers there too
     if init["replay_from"] is not None:
         replay.loads(init["replay_from"])
     loop = config.loop

@@ -33,7 +33,9 @@ def test_yaml_round_trip(tmp_path):
     ({"replay": {"rational_share": 2.0}}, "ReplayConfig.rational_share"),
     ({"replay": {"sampler": "prioritised"}}, "ReplayConfig.sampler"),
     ({"loop": {"episodes": 0}}, "LoopConfig.episodes"),
-    ({"loop": {"learner": "process"}}, "LoopConfig.learner"),
+    ({"loop": {"learner": "fork"}}, "LoopConfig.learner"),
+    ({"agent": {"device": "gpu"}}, "AgentConfig.device"),
+    ({"loop": {"camera_every": -1}}, "LoopConfig.camera_every"),
     ({"seed": -1}, "RunConfig.seed"),
     ({"env": "forest"}, "must be a mapping"),
 ])

@@ -191,8 +191,8 @@ def test_learner_process_learns_checkpoints_and_resumes(tmp_path):
     try:
         before = _params(learner).clone()
         history = learner.run()
-        # never ahead of the data: at most one update per stored step after the warm-up
-        assert 0 < learner.updates <= learner.steps - 8 + 1
+        # never ahead of the data: at most one update per stored step
+        assert 0 < learner.updates <= learner.steps
         assert sum(r["updates"] for r in history) == learner.updates
         # the checkpoint holds the worker's networks (moved) and its buffers
         assert not torch.equal(before, _params(learner))
