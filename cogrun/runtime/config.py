@@ -88,7 +88,7 @@ class AgentConfig:
     tau: float = 0.005  # target networks: θ' ← (1 − τ) θ' + τ θ
     noise_sigma: float = 0.1  # exploration, as a share of each action's half-range
     blend: bool = True  # safety-aware RL–IBL blending (BlendedActor)
-    blend_k: int = 64  # K_R instances blended
+    blend_k: int = 8  # rational instances blended (64 averages the situation away: measured)
     device: str = "auto"  # the learner's: "auto" (CUDA when present), "cpu", "cuda", "cuda:1"
 
     def validate(self) -> None:
