@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                            hidden=args.hidden)
     half_range = (env.action_spec.space.high - env.action_spec.space.low) / 2
     policy = TensorDictSequential(
-        BlendedActor(actor, memory=rb, envelope=base.envelope, k=64,
+        BlendedActor(actor, memory=rb, envelope=base.envelope, k=8,
                      action_spec=env.action_spec),
         AdditiveGaussianModule(spec=env.action_spec, sigma_init=1.0, sigma_end=1.0,
                                std=(0.1 * half_range).tolist()),

@@ -165,3 +165,33 @@ def test_infeasible_program_carries_the_solver_status():
         safety_envelope(S, A=[[1.5, 0.0], [0.0, 0.5]], B=[[0.0], [1.0]], alpha=0.9)
     assert info.value.status is not None
 
+
+
+def test_a_one_sided_coordinate_counts_as_the_centre_beyond_it():
+    envelope = safety_envelope(SafetySet(torch.eye(2), [0.5, -1.0], [2.5, 1.0]))
+    plain = envelope.energy(torch.tensor([[3.0, 0.5], [1.0, 0.5]]))
+    envelope.one_sided = torch.tensor([True, False])
+    sided = envelope.energy(torch.tensor([[3.0, 0.5], [1.0, 0.5], [40.0, 0.0]]))
+    # above the centre (1.5) the first coordinate adds nothing; below it, the closed form
+    assert float(sided[0]) == pytest.approx(0.25)
+    assert float(sided[1]) == pytest.approx(float(plain[1])) == pytest.approx(0.25 + 0.25)
+    assert float(sided[2]) == 0.0 and float(plain[0]) > 1.0
+
+
+def test_forest_eta_rises_within_the_band_of_the_distance_bound():
+    from cogrun.envs import ForestNav
+
+    env = ForestNav(robot="vehicle", max_steps=5, seed=0)
+    for band in (0.5, 1.0):
+        envelope = env.blending_envelope(band)
+        d = torch.tensor([0.55, 0.55 + band / 2, 0.55 + band, 4.0, 8.0])
+        y = torch.zeros(5, 4)
+        y[:, 0] = d
+        want = ((0.55 + band - d).clamp(min=0) / band) ** 2
+        assert torch.allclose(envelope.eta(y), want.double(), atol=1e-6)
+        y[:, 2] = 0.5  # a pitch rate of half its bound adds 0.25
+        assert torch.allclose(envelope.eta(y), (want.double() + 0.25).clamp(max=1.0),
+                              atol=1e-6)
+    with pytest.raises(ValueError, match="band"):
+        env.blending_envelope(0.0)
+    env.close()
