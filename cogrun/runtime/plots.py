@@ -56,6 +56,7 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     run_dir = Path(run_dir)
     rows = read_metrics(run_dir / "metrics.csv")
@@ -72,12 +73,18 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
         points = [(t, r[key]) for t, r in zip(trips, rows, strict=True) if r[key] is not None]
         if points:
             ax.plot(*zip(*points, strict=True), marker="o", markersize=3,
-                    label="Learning-Agent (CogRun)")
+                    label="Learning-Agent")
+        missing = [t for t, r in zip(trips, rows, strict=True) if r[key] is None]
+        if key == "time_to_goal" and missing:  # trips that never reached it, on the top edge
+            top = max([v for _, v in points] + [float(reference.get(key) or 0.0)] or [1.0])
+            ax.scatter(missing, [top] * len(missing), marker="x", color="tab:red",
+                       label="goal not reached", zorder=3)
         if reference.get(key) is not None:
             ax.axhline(float(reference[key]), color="k", linestyle="--", linewidth=1,
                        label="Rational-Agent alone")
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("trip")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
