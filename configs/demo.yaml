@@ -1,8 +1,8 @@
 # `make demo`: runtime learning on forest-nav / vehicle with rangefinder perception.
 # Six trips of one life in one unknown forest (stones), each at most 120 s of robot time; the
-# learner updates once per learning step in the acting thread ("sync": the same numbers on
-# every run on the same machine). About 6 minutes on 2 cores. The paper's networks and replay
-# (RunConfig defaults) otherwise.
+# learner updates once per learning step in the acting thread ("sync") on one torch thread:
+# the same numbers on every run, on any machine with this CPU architecture. About 6 minutes
+# on 2 cores. The paper's networks and replay (RunConfig defaults) otherwise.
 env:
   name: forest-nav
   robot: vehicle
@@ -14,4 +14,5 @@ loop:
   learner: sync
   updates_per_step: 1
   warmup_steps: 256
+  torch_threads: 1
 seed: 0

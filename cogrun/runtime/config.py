@@ -150,6 +150,7 @@ class LoopConfig:
     learner: str = "thread"  # beside the acting loop; "process": own core; "sync": in line
     record: bool = True  # trips to episodes.rrd in the run folder (rerun)
     camera_every: int = 0  # with record: a chase-camera frame every N steps (0: none)
+    torch_threads: int = 0  # torch's intra-op threads in the acting process (0: torch's choice)
 
     def validate(self) -> None:
         _integer(self, "episodes", 1)
@@ -158,6 +159,7 @@ class LoopConfig:
         _integer(self, "checkpoint_every", 1)
         _choice(self, "learner", ("thread", "process", "sync"))
         _integer(self, "camera_every", 0)
+        _integer(self, "torch_threads", 0)
 
 
 @dataclass

@@ -201,7 +201,9 @@ class RuntimeLearner:
         np.random.seed(config.seed)
         random.seed(config.seed)
         self.device = resolve_device(config.agent.device)
-        if config.loop.learner == "process":
+        if config.loop.torch_threads:  # (one thread: the same numbers on any machine)
+            torch.set_num_threads(config.loop.torch_threads)
+        elif config.loop.learner == "process":
             torch.set_num_threads(1)  # the robot's forward pass; the worker has the other cores
         self.progress = progress
         self.base, self.env, self.envelope = make_env(config)
