@@ -22,7 +22,11 @@ Keys (odometry frame: the home base is the origin, x towards the goal):
 * ``perception`` z ∈ R²⁴: the rangefinder fan min-pooled into sectors, divided by the range
   (``perception="depth"``: the forward depth camera through a fixed column-min encoder);
 * ``observation`` o = [s, z, goal in the body frame (2)];
-* ``safety_state`` = [d_min, h, pitch rate, roll rate] (robot's ``safety_set()`` uses some);
+* ``safety_state`` = [d_min, h, pitch rate, roll rate] (robot's ``safety_set()`` uses some),
+  where ``d_min`` is the braking-aware distance to the perceived obstacle points: each point's
+  distance less the stopping distance ``v_c² / (2 a)`` at the speed ``v_c`` closing on it
+  (``a`` the robot's commanded-acceleration limit), so a robot closing fast leaves the safety
+  set early enough for the Rational-Agent to stop it (a fixed 0.55 m is not enough at 1.4 m/s);
 * ``("reward_terms", name)`` for sta, pathsafety, goaldistance, velocity, jerk and their
   weighted sum in ``reward`` (the rational-activation term, ξ₄ = ``env.activation_weight``,
   comes from the ``SafetyCoordinator``);
@@ -181,6 +185,7 @@ class ForestNav(EnvBase):
         self.fast_per_scan = _ratio(fast_hz, perception_hz, "fast_hz / perception_hz")
         _ratio(perception_hz, learning_hz, "perception_hz / learning_hz")
         self.robot, self.action_mode, self.perception_mode = robot, action_mode, perception
+        self._brake = float(robot.accel_limit[0])  # m/s², the braking of d_min (safety state)
         self.physics_hz, self.fast_hz = float(physics_hz), float(fast_hz)
         self.frequency = float(learning_hz)
         self.rays, self.ray_range, self.features = rays, float(ray_range), features
@@ -565,7 +570,18 @@ class ForestNav(EnvBase):
 
     def _safety_state(self, s: np.ndarray, height: float | None = None) -> np.ndarray:
         h = self._height(s) if height is None else height
-        return np.array([self._d_min(s), h, s[10], s[9]])
+        return np.array([self._braking_distance(s), h, s[10], s[9]])
+
+    def _braking_distance(self, s: np.ndarray) -> float:
+        """``min_i (r_i − max(0, v·(o_i − p)/r_i)² / (2 a))`` over the perceived points: the
+        room left after braking at ``a`` from the speed closing on each point."""
+        pts = self._run.points
+        if len(pts) == 0:
+            return self.ray_range
+        diff = pts - s[:2]
+        r = np.sqrt((diff * diff).sum(1))
+        closing = np.maximum((diff @ s[6:8]) / np.maximum(r, 1e-9), 0.0)
+        return float((r - closing * closing / (2.0 * self._brake)).min())
 
     def _observe(self, s: np.ndarray) -> TensorDict:
         z = self._feature()

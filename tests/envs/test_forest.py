@@ -125,9 +125,14 @@ def test_rangefinder_distance_is_the_closed_form_and_follows_odometry():
     bearing = math.atan2(0.5, 3.0)  # sectors tile [-π, π) from the robot's heading
     assert sector == int((bearing + math.pi) / (2 * math.pi / 24))
     for t in _drive(env, [0.6, 0.0, 0.0], 40, td):
-        # d_min (perceived, propagated by odometry between scans) vs the true clearance
+        # d_min (perceived, propagated by odometry between scans) vs the true clearance less
+        # the stopping distance at the speed closing on the tree
+        s = t["state"].numpy().astype(np.float64)
+        towards = w.trees[0, :2] - (s[:2] + w.home)
+        closing = max(float(towards @ s[6:8]) / float(np.hypot(*towards)), 0.0)
+        braking = closing**2 / (2 * ROBOTS["vehicle"].accel_limit[0])
         assert float(t["safety_state"][0]) == pytest.approx(
-            float(t["metrics", "obstacle_distance"]), abs=0.02)
+            float(t["metrics", "obstacle_distance"]) - braking, abs=0.02)
 
 
 def test_collision_is_seen_and_the_navigator_avoids_it():
@@ -151,6 +156,26 @@ def test_collision_is_seen_and_the_navigator_avoids_it():
     # handed over at d_min < 0.55 at 1 m/s, it brakes inside the footprint's margin
     closest = min(float(t["metrics", "obstacle_distance"]) for t in steps)
     assert closest > ROBOTS["vehicle"].half_size[0] + 0.05
+
+
+@pytest.mark.parametrize("braking", [True, False])
+def test_closing_fast_the_coordinator_hands_over_in_time_to_stop(braking):
+    # full twist forward and sideways (1.41 m/s) at a tree: with d_min ≥ 0.55 m alone the
+    # Rational-Agent gets the robot too late to stop; the braking-aware d_min hands it over early
+    w = _flat_world(trees=[[0.0, 0.0, 0.25]])
+    w.trees[0, :2] = w.home + np.array([3.0, 3.0])
+    base = ForestNav(robot="vehicle", world=w)
+    if not braking:
+        base._brake = math.inf  # the plain distance
+    safe = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.safety_set))
+    steps = _drive(safe, [1.0, 1.0, 0.0], 200)
+    assert any(bool(t["rational"]) for t in steps)
+    closest = min(float(t["metrics", "obstacle_distance"]) for t in steps)
+    if braking:
+        assert not any(bool(t["events", "collision"]) for t in steps)
+        assert closest > float(np.hypot(*ROBOTS["vehicle"].half_size[:2])) + 0.05
+    else:  # what the plain 0.55 m did in a learning run: closer than the footprint allows
+        assert closest < float(np.hypot(*ROBOTS["vehicle"].half_size[:2])) + 0.05
 
 
 def test_a_deep_hole_is_a_loss_of_balance_that_ends_the_episode():
@@ -224,7 +249,10 @@ def test_reward_terms_are_the_papers_formulas(action_mode):
         terms = {k: float(td["reward_terms", k]) for k in REWARD_TERMS}
         goal = env.goal()
         assert terms["goaldistance"] == pytest.approx(-((s[:2] - goal) ** 2).sum(), rel=1e-4)
-        assert terms["pathsafety"] == pytest.approx(-1 / (y[0] + 0.1), rel=1e-4)
+        # R_ps reads the plain perceived distance; the safety state's d_min less braking
+        d_min = env._d_min(s)
+        assert y[0] <= d_min + 1e-5
+        assert terms["pathsafety"] == pytest.approx(-1 / (d_min + 0.1), rel=1e-4)
         assert terms["jerk"] == pytest.approx(-((a - prev) ** 2).sum(), rel=1e-4)
         dev = np.array([y[1] - r.nominal_height, s[3], s[4], s[8], s[9], s[10]])
         assert terms["sta"] == pytest.approx(-(np.array(r.stability_weights) * dev**2).sum(),
