@@ -53,11 +53,14 @@ def main(argv=None) -> dict[str, dict]:
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     rows = {}
     scratch = tempfile.TemporaryDirectory(prefix="cogrun-bench-")  # run folders, removed after
+    threads = torch.get_num_threads()
     for name, mode, ups in MODES:
+        torch.set_num_threads(threads)  # (the process learner's acting side takes one)
         life = learner(args, mode, ups, scratch.name)
         if mode == "process":
             life._learner_process()  # its start-up (a spawned interpreter) is not the trip's
         row = life.trip()
+        row["torch_threads"] = torch.get_num_threads()
         life.close()
         rows[name] = row
         if name == "learner thread":
@@ -79,13 +82,13 @@ def main(argv=None) -> dict[str, dict]:
     scratch.cleanup()
     alone = rows["acting alone"]["control_hz"]
     print(f"ForestNav vehicle, {args.steps} learning steps per trip, MLP {args.hidden}, batch "
-          f"{args.batch}, torch threads {torch.get_num_threads()}")
+          f"{args.batch}; torch threads of the acting process per row")
     for name, _, _ in MODES:
         r = rows[name]
         print(f"{name:30s} {r['control_hz']:7.1f} steps/s ({r['control_hz'] / alone:4.2f}x "
               f"alone)  p99 step {r['step_ms_p99']:6.1f} ms  deadline misses "
               f"{r['deadline_misses']:4d}/{r['steps']}  updates {r['updates']:4d} "
-              f"({r['updates_per_s']:.1f}/s)")
+              f"({r['updates_per_s']:.1f}/s)  threads {r['torch_threads']}")
     split = rows["update split"]
     print(f"one update: draw the batch {split['sample_ms']:.1f} ms + gradient step "
           f"{split['gradient_ms']:.1f} ms")
