@@ -111,8 +111,9 @@ def report(summary: dict, run_dir: Path) -> str:
               f"{ref['return']:.1f}",
               f"totals: {t['collisions']} collisions, {t['loss_of_balance']} losses of "
               f"balance, {t['goals']}/{summary['trips']} goals; first {t['first_trips']} trips: "
-              f"return {t['first_return']:.1f}, time to goal {_seconds(t['first_time_to_goal'])}"
-              f"; last {t['last_trips']}: return {t['last_return']:.1f}, time to goal "
+              f"return {t['first_return']:.1f}, {t['first_goals']} goals, time to goal "
+              f"{_seconds(t['first_time_to_goal'])}; last {t['last_trips']}: return "
+              f"{t['last_return']:.1f}, {t['last_goals']} goals, time to goal "
               f"{_seconds(t['last_time_to_goal'])}",
               f"files: {run_dir / 'metrics.csv'}, {run_dir / 'summary.json'}, "
               f"{run_dir / 'meanreward.png'}"

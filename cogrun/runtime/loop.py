@@ -562,8 +562,9 @@ class _LearnerThread(threading.Thread):
 
 
 def summarize(history: list[dict[str, Any]]) -> dict[str, Any]:
-    """Totals over trips: safety events, goals, and the first and last thirds' mean return
-    and time to goal (the improvement a runtime-learning life should show)."""
+    """Totals over trips: safety events, goals, and the first and last thirds' goals, mean
+    return and mean time to goal over the trips that reached it (the improvement a
+    runtime-learning life should show)."""
     if not history:
         return {}
     third = max(1, len(history) // 3)
@@ -579,6 +580,8 @@ def summarize(history: list[dict[str, Any]]) -> dict[str, Any]:
                                             for r in history)),
             "goals": int(sum(bool(r["goal_reached"]) for r in history)),
             "first_trips": len(first), "last_trips": len(last),
+            "first_goals": int(sum(bool(r["goal_reached"]) for r in first)),
+            "last_goals": int(sum(bool(r["goal_reached"]) for r in last)),
             "first_return": mean(first, "return"), "last_return": mean(last, "return"),
             "first_time_to_goal": mean(first, "time_to_goal"),
             "last_time_to_goal": mean(last, "time_to_goal"),
