@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
             print(report(learner.summary(), run_dir))
         else:
             config = RunConfig.load(args.run / "config.yaml")
-            learner = RuntimeLearner(config, args.run, resume=True)
+            learner = RuntimeLearner(config, args.run, resume=True, record=False)
             rows = [learner.trip(learn=False) for _ in range(args.episodes)]
             for i, row in enumerate(rows, 1):
                 print(f"eval trip {i}: return {row['return']:.2f}, rational "

@@ -40,8 +40,11 @@ def test_train_resume_and_eval(tmp_path):
     assert "trip 1 of 2" in resumed.stdout and "trip   2" in resumed.stdout
     with (run / "metrics.csv").open() as f:
         assert [r["trip"] for r in csv.DictReader(f)] == ["1", "2"]
+    recordings = sorted(run.glob("*.rrd"))
+    assert [p.name for p in recordings] == ["episodes-from-trip2.rrd", "episodes.rrd"]
     evaluated = cogrun("eval", "--run", str(run), "--episodes", "1")
     assert "eval trip 1" in evaluated.stdout and (run / "eval.json").exists()
+    assert sorted(run.glob("*.rrd")) == recordings  # an evaluation records nothing
 
 
 def test_bad_input_is_a_clear_error(tmp_path):

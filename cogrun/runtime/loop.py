@@ -190,10 +190,11 @@ class RuntimeLearner:
         resume: continue the life from the folder's checkpoint (its config must be this one).
         progress: a progress bar per trip (on stderr) with live return, rational fraction,
             collisions, η and updates/s.
+        record: override ``loop.record`` for this process (``cogrun eval`` records nothing).
     """
 
     def __init__(self, config: RunConfig, run_dir: str | Path, *, resume: bool = False,
-                 progress: bool = False) -> None:
+                 progress: bool = False, record: bool | None = None) -> None:
         self.config = config.validate()
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -248,7 +249,8 @@ class RuntimeLearner:
                                   f"(resume=True, `cogrun train --resume`) or pick another "
                                   f"folder")
         config.save(self.run_dir / "config.yaml")  # (a resumed life may be longer now)
-        if config.loop.record:  # a resumed life records its further trips in a file of its own
+        if config.loop.record if record is None else record:
+            # (a resumed life records its further trips in a file of its own)
             name = "episodes.rrd" if self.trips == 0 else f"episodes-from-trip{self.trips + 1}.rrd"
             self.recorder = EpisodeRecorder(self.run_dir / name)
             self.logger = RerunLogger("trips", self.run_dir, recording=self.recorder.rec,
