@@ -66,3 +66,38 @@ def test_train_with_the_learner_process(tmp_path):
         row = next(csv.DictReader(f))
     assert 0 < int(row["updates"]) <= 40  # never ahead of the data: one per stored step
     assert "trip 1/1" not in out.stderr  # --no-progress
+
+
+def test_a_life_killed_with_sigkill_resumes_to_the_uninterrupted_one(tmp_path):
+    import os
+    import signal
+    import time
+
+    life = [*TINY, "--set", "env.max_steps=150", "--set", "loop.learner=sync",
+            "--set", "loop.record=false", "--episodes", "3", "--no-progress"]
+    cogrun("train", *life, "--run-dir", str(tmp_path / "whole"))
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "cogrun.cli", "train", *life, "--run-dir",
+                             str(killed)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        latest = killed / "LATEST"
+        if latest.exists() and latest.read_text().strip() == "ckpt-000001":
+            break  # trip 1 is checkpointed: trip 2 is under way
+        time.sleep(0.02)
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL  # it died mid-life, not at its end
+    cogrun("train", "--run-dir", str(killed), "--resume")
+
+    def rows(run):
+        with (run / "metrics.csv").open() as f:
+            return [{k: v for k, v in r.items() if k not in (
+                "wall_seconds", "control_hz", "step_ms_p99", "deadline_misses",
+                "updates_per_s")} for r in csv.DictReader(f)]
+
+    assert [r["trip"] for r in rows(killed)] == ["1", "2", "3"]
+    assert rows(killed) == rows(tmp_path / "whole")
+    with (killed / "steps.csv").open() as f, (tmp_path / "whole" / "steps.csv").open() as g:
+        assert f.read() == g.read()
