@@ -7,18 +7,20 @@ from pathlib import Path
 
 import torch
 
-DEMO = Path(__file__).resolve().parents[1] / "examples" / "replay_demo.py"
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
-def load_demo():
-    spec = importlib.util.spec_from_file_location("replay_demo", DEMO)
+def load_example(name: str):
+    """``examples/<name>.py`` as a module (its ``main(argv)`` runs it)."""
+    spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
 def test_demo_routes_by_the_safety_set_and_stores_applied_actions(capsys):
-    rb = load_demo().main(["--frames", "600", "--frames-per-batch", "200", "--batches", "2"])
+    rb = load_example("replay_demo").main(["--frames", "600", "--frames-per-batch", "200",
+                                           "--batches", "2"])
     assert len(rb) == 600
     assert len(rb.learning) > 0 and len(rb.rational) > 0
     out = capsys.readouterr().out
@@ -33,24 +35,18 @@ def test_demo_routes_by_the_safety_set_and_stores_applied_actions(capsys):
 
 
 def test_forest_runtime_learning_example_runs_safely(capsys):
-    path = DEMO.parent / "forest_nav_runtime_learning.py"
-    spec = importlib.util.spec_from_file_location("forest_example", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    trips = module.main(["--trips", "2", "--steps", "60", "--hidden", "32", "32",
-                         "--batch", "16", "--warmup", "16"])
+    trips = load_example("forest_nav_runtime_learning").main(
+        ["--trips", "2", "--steps", "60", "--hidden", "32", "32", "--batch", "16",
+         "--warmup", "16"])
     assert len(trips) == 2 and all(t["collisions"] == 0 for t in trips)
     assert all(0.0 <= t["rational"] <= 1.0 for t in trips)
     assert "trip 2:" in capsys.readouterr().out
 
 
 def test_cartpole_runtime_learning_example_runs_safely(capsys):
-    path = DEMO.parent / "cartpole_runtime_learning.py"
-    spec = importlib.util.spec_from_file_location("cartpole_example", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    episodes = module.main(["--episodes", "2", "--steps", "60", "--hidden", "32", "32",
-                            "--batch", "16", "--warmup", "16", "--frames-per-batch", "20"])
+    episodes = load_example("cartpole_runtime_learning").main(
+        ["--episodes", "2", "--steps", "60", "--hidden", "32", "32", "--batch", "16",
+         "--warmup", "16", "--frames-per-batch", "20"])
     assert len(episodes) == 2 and not any(e["failure"] for e in episodes)
     assert all(e["steps"] == 60 and 0.0 <= e["rational"] <= 1.0 for e in episodes)
     out = capsys.readouterr().out
@@ -60,7 +56,7 @@ def test_cartpole_runtime_learning_example_runs_safely(capsys):
 def test_make_demo_config_is_forest_nav_vehicle_with_rangefinder():
     from cogrun.runtime import RunConfig
 
-    cfg = RunConfig.load(DEMO.parents[1] / "configs" / "demo.yaml")
+    cfg = RunConfig.load(EXAMPLES.parent / "configs" / "demo.yaml")
     assert (cfg.env.name, cfg.env.robot, cfg.env.perception) == ("forest-nav", "vehicle",
                                                                   "rangefinder")
     assert cfg.agent.hidden == [512, 256, 128] and cfg.replay.batch_size == 256
