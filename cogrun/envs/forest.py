@@ -409,12 +409,17 @@ class ForestNav(EnvBase):
         wx, wy = s[0] + self._origin[0], s[1] + self._origin[1]
         return float(s[2] + self._origin[2] - self.world.height_at(wx, wy))
 
-    def _d_min(self, s: np.ndarray) -> float:
+    def _offsets(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The perceived points relative to the body and their distances (None: no points)."""
         pts = self._run.points
         if len(pts) == 0:
-            return self.ray_range
+            return None
         diff = pts - s[:2]
-        return float(math.sqrt(float((diff * diff).sum(1).min())))
+        return diff, np.sqrt((diff * diff).sum(1))
+
+    def _d_min(self, s: np.ndarray) -> float:
+        offsets = self._offsets(s)
+        return self.ray_range if offsets is None else float(offsets[1].min())
 
     def _scan(self) -> None:
         d = self.data
@@ -575,11 +580,10 @@ class ForestNav(EnvBase):
     def _braking_distance(self, s: np.ndarray) -> float:
         """``min_i (r_i − max(0, v·(o_i − p)/r_i)² / (2 a))`` over the perceived points: the
         room left after braking at ``a`` from the speed closing on each point."""
-        pts = self._run.points
-        if len(pts) == 0:
+        offsets = self._offsets(s)
+        if offsets is None:
             return self.ray_range
-        diff = pts - s[:2]
-        r = np.sqrt((diff * diff).sum(1))
+        diff, r = offsets
         closing = np.maximum((diff @ s[6:8]) / np.maximum(r, 1e-9), 0.0)
         return float((r - closing * closing / (2.0 * self._brake)).min())
 

@@ -430,7 +430,7 @@ class RuntimeLearner:
                 stats.add(td)
                 # nothing is stored, but the experience action is ranked against the newest
                 # transition, as in a learning trip
-                self.replay.set_query(_transition(td)[0])
+                self.replay.set_query(td.exclude("collector"))
                 if bool(td["next", "done"]):
                     break
                 td = step_mdp(td)
