@@ -1,10 +1,15 @@
-"""The ``cogrun`` command: ``cogrun train`` (a runtime-learning life) and ``cogrun eval``.
+"""The ``cogrun`` command: ``cogrun train`` (a runtime-learning life), ``cogrun eval``, and the
+paper's experiments (``cogrun ablate``, ``compare``, ``transfer``, ``cartpole``, ``results``).
 
     cogrun train --env forest-nav --robot vehicle --episodes 60 --seed 0 --run-dir runs/NAME
+    cogrun train --preset real-drl --robot quadruped  # a baseline (see cogrun.runtime.presets)
     cogrun train --run-dir runs/NAME --resume        # continue the same life after a crash
     cogrun train --run-dir runs/NAME --resume --episodes 80   # ... and make it longer
     cogrun train --config my.yaml --set agent.actor_lr=3e-4 --set replay.sampler=random
     cogrun eval --run runs/NAME --episodes 5          # the learned policy, no noise, no learning
+    cogrun ablate --jobs 2                            # results/ablation (resumable)
+    cogrun compare --quick --out /tmp/compare         # a smoke-test size
+    cogrun results                                    # docs/RESULTS.md from results/
 """
 
 from __future__ import annotations
@@ -12,16 +17,25 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
 
 import yaml
 
+# headless by default (depth perception renders offscreen): before anything imports mujoco
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from cogrun.experiments import EXPERIMENTS
 from cogrun.runtime.checkpoint import CheckpointError
 from cogrun.runtime.config import ENVS, RunConfig
+from cogrun.runtime.presets import PRESETS, apply_preset
 
-__all__ = ["main"]
+__all__ = ["main", "report", "trip_line"]
+
+COMMANDS = {"ablate": "ablation", "compare": "comparison", "transfer": "transfer",
+            "cartpole": "cartpole"}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -37,6 +51,8 @@ def _parser() -> argparse.ArgumentParser:
                                        "trip (config.yaml, metrics.csv, summary.json and the "
                                        "checkpoint in the run folder).")
     train.add_argument("--config", type=Path, help="a YAML RunConfig (defaults: the paper's)")
+    train.add_argument("--preset", help="a method over the config: " + ", ".join(
+        sorted(PRESETS)) + " (or a YAML file of overrides)")
     train.add_argument("--env", choices=ENVS, help="environment (env.name)")
     train.add_argument("--robot", help="forest-nav robot: vehicle or quadruped (env.robot)")
     train.add_argument("--world", help="forest-nav world preset (env.world)")
@@ -53,6 +69,24 @@ def _parser() -> argparse.ArgumentParser:
     evaluate = sub.add_parser("eval", help="drive a trained run's policy without learning")
     evaluate.add_argument("--run", type=Path, required=True, help="the run folder")
     evaluate.add_argument("--episodes", type=int, default=3, help="trips to drive")
+    for command, name in COMMANDS.items():
+        module = EXPERIMENTS[name]
+        full, quick = module.FULL_SIZE, module.QUICK_SIZE
+        exp = sub.add_parser(command, help=(module.__doc__ or "").splitlines()[0],
+                             description=(module.__doc__ or "").split("\n\n")[1],
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+        exp.add_argument("--out", type=Path, default=Path("results") / name,
+                         help=f"the experiment's folder (default results/{name})")
+        exp.add_argument("--quick", action="store_true",
+                         help=f"the smoke-test size ({quick['seeds']} seeds x "
+                              f"{quick['trips']} trips, small networks, short trips)")
+        exp.add_argument("--jobs", type=int, default=1, help="lives run at a time (processes)")
+        exp.add_argument("--seeds", type=int, help=f"seeds per method (default {full['seeds']})")
+        exp.add_argument("--trips", type=int, help=f"trips per life (default {full['trips']})")
+    results = sub.add_parser("results", help="write docs/RESULTS.md from the result files")
+    results.add_argument("--results", type=Path, default=Path("results"),
+                         help="the experiments' folders (default results/)")
+    results.add_argument("--out", type=Path, default=Path("docs/RESULTS.md"))
     return parser
 
 
@@ -61,7 +95,7 @@ def _config(args) -> RunConfig:
         if args.run_dir is None:
             raise SystemExit("cogrun train --resume needs --run-dir (the life to continue)")
         if args.config or args.set or any(getattr(args, f) is not None for f in (
-                "env", "robot", "world", "seed")):
+                "env", "robot", "world", "seed", "preset")):
             raise SystemExit("cogrun train --resume continues a life with its own config: "
                              "only --episodes may change")
         config = RunConfig.load(args.run_dir / "config.yaml")
@@ -69,27 +103,32 @@ def _config(args) -> RunConfig:
             config.loop.episodes = args.episodes
         return config.validate()
     data = {} if args.config is None else (yaml.safe_load(args.config.read_text()) or {})
+    config = RunConfig.from_dict(data)
+    if args.preset is not None:  # the method over the file; the flags over both
+        config = apply_preset(config, args.preset)
+    flags: dict = {}
     for flag, section, key in (("env", "env", "name"), ("robot", "env", "robot"),
                                ("world", "env", "world"), ("episodes", "loop", "episodes")):
         value = getattr(args, flag)
         if value is not None:
-            data.setdefault(section, {})[key] = value
+            flags.setdefault(section, {})[key] = value
     if args.seed is not None:
-        data["seed"] = args.seed
+        flags["seed"] = args.seed
     for item in args.set:
         if "=" not in item or "." not in item.split("=", 1)[0]:
             raise SystemExit(f"--set expects SECTION.KEY=VALUE, got {item!r}")
         path, value = item.split("=", 1)
         section, key = path.split(".", 1)
-        data.setdefault(section, {})[key] = yaml.safe_load(value)
-    return RunConfig.from_dict(data)
+        flags.setdefault(section, {})[key] = yaml.safe_load(value)
+    return config.merged(flags) if flags else config
 
 
 def _seconds(value) -> str:
     return "-" if value in (None, "") else f"{float(value):.1f} s"
 
 
-def _trip_line(row: dict) -> str:
+def trip_line(row: dict) -> str:
+    """One trip's line of `cogrun train` output."""
     return (f"trip {row['trip']:3d}: return {row['return']:10.1f}  rational "
             f"{100 * row['rational_fraction']:5.1f}%  collisions {row['collisions']}  fell "
             f"{int(row['loss_of_balance'])}  goal {int(row['goal_reached'])}  time to goal "
@@ -143,11 +182,21 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
             try:
                 while learner.trips < config.loop.episodes:
-                    print(_trip_line(learner.trip()), flush=True)
+                    print(trip_line(learner.trip()), flush=True)
                 learner.run()  # the final checkpoint, summary.json and the plots
             finally:
                 learner.close()  # the learner process, the recording
             print(report(learner.summary(), run_dir))
+        elif args.command in COMMANDS:
+            from cogrun.experiments import run_experiment
+
+            print(run_experiment(COMMANDS[args.command], args.out, quick=args.quick,
+                                 jobs=args.jobs, seeds=args.seeds, trips=args.trips))
+            print(f"report: {args.out / 'report.md'}; `cogrun results` writes docs/RESULTS.md")
+        elif args.command == "results":
+            from cogrun.experiments.results import write_results
+
+            print(f"wrote {write_results(args.results, args.out)}")
         else:
             config = RunConfig.load(args.run / "config.yaml")
             learner = RuntimeLearner(config, args.run, resume=True, record=False)

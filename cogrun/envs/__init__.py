@@ -4,7 +4,7 @@ MuJoCo robots (SafeCartPole, ForestNav)."""
 from cogrun.envs.cartpole import SafeCartPole
 from cogrun.envs.coordinator import REWARD_TERM, SafetyCoordinator
 from cogrun.envs.forest import ForestNav
-from cogrun.envs.triggers import EnergyTrigger, SetTrigger, ShieldTrigger, Trigger
+from cogrun.envs.triggers import EnergyTrigger, NeverTrigger, SetTrigger, ShieldTrigger, Trigger
 
 
 def _register() -> None:
@@ -26,5 +26,5 @@ def _register() -> None:
 
 _register()
 
-__all__ = ["REWARD_TERM", "EnergyTrigger", "ForestNav", "SafeCartPole", "SafetyCoordinator",
-           "SetTrigger", "ShieldTrigger", "Trigger"]
+__all__ = ["REWARD_TERM", "EnergyTrigger", "ForestNav", "NeverTrigger", "SafeCartPole",
+           "SafetyCoordinator", "SetTrigger", "ShieldTrigger", "Trigger"]

@@ -12,7 +12,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from cogrun.envs.triggers import EnergyTrigger, SetTrigger, ShieldTrigger, Trigger
+from cogrun.envs.triggers import EnergyTrigger, NeverTrigger, SetTrigger, ShieldTrigger, Trigger
 from cogrun.safety import SafetyEnvelope, SafetySet
 
 __all__ = ["REWARD_TERM", "SafetyCoordinator"]
@@ -54,7 +54,8 @@ class SafetyCoordinator(Transform):
     Keyword Args:
         trigger: ``"set"`` (the paper), ``"energy"`` (Runtime Learning Machine: needs
             ``envelope``, with ``epsilon`` and ``dwell``), ``"shield"`` (Model Predictive
-            Shielding: needs ``model`` and ``envelope``, with ``horizon``), or a
+            Shielding: needs ``model`` and ``envelope``, with ``horizon``), ``"none"`` (the
+            unsafe baseline: the Learning-Agent always acts), or a
             :class:`~cogrun.envs.triggers.Trigger`. The shield's ``model(state, action)``
             predicts one decision step: a fast sub-step when the env sub-steps.
         safety_key, state_key, action_key: the keys read (and written, for the action).
@@ -136,7 +137,10 @@ class SafetyCoordinator(Transform):
                 raise ValueError("trigger='shield' needs model= and envelope=")
             return ShieldTrigger(model, self._rational_control, self.safety_set, envelope,
                                  horizon=horizon, safety_fn=safety_fn)
-        raise ValueError(f"trigger must be 'set', 'energy', 'shield' or a Trigger, got {trigger!r}")
+        if trigger == "none":
+            return NeverTrigger()
+        raise ValueError(f"trigger must be 'set', 'energy', 'shield', 'none' or a Trigger, got "
+                         f"{trigger!r}")
 
     def _base_env(self):
         parent = self.parent

@@ -50,7 +50,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import replace
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import mujoco
 import numpy as np
@@ -293,6 +293,11 @@ class ForestNav(EnvBase):
             >>> [round(float(e), 3) for e in envelope.eta(y)]
             [1.0, 0.25, 0.0]
         """
+        return self._one_sided_envelope(band, shift=0.0)
+
+    def _one_sided_envelope(self, band: float, shift: float) -> SafetyEnvelope:
+        """The safety set's ellipsoid with ``d_min ≥ d₀ + shift`` as the one-sided box
+        ``[d₀ + shift, d₀ + shift + 2·band]`` (see :meth:`blending_envelope`)."""
         if not band > 0:
             raise ValueError(f"band must be > 0, got {band}")
         S = self.safety_set
@@ -300,10 +305,78 @@ class ForestNav(EnvBase):
         d_row = S.names.index("d_min")
         if not (S.C[d_row] != 0).sum() == 1:
             raise ValueError("the d_min row of the safety set must read one coordinate")
+        lower[d_row] = lower[d_row] + shift
         upper[d_row] = lower[d_row] + 2 * band
         envelope = safety_envelope(SafetySet(S.C, lower, upper, names=S.names))
         envelope.one_sided = S.C[d_row] != 0
         return envelope
+
+    def shield_model(self, dt: float | None = None, margin: float = RETURN_MARGIN
+                     ) -> dict[str, Any]:
+        """What a Model Predictive Shielding coordinator needs here (``SafetyCoordinator(
+        ..., trigger="shield", **env.shield_model())``): ``model``, ``safety_fn`` and
+        ``envelope``.
+
+        ``model(state, action)`` predicts the 12-entry ``state`` one decision (``dt``, the
+        learning period by default) ahead: planar motion under this robot's low-level
+        controller (twist: velocity and yaw-rate tracking at the tracking gains; acceleration:
+        the body acceleration turned to the world frame), the horizontal acceleration limited
+        to the traction ``μ·g``; height, attitude and their rates held. ``safety_fn(state)`` is
+        the safety state of a predicted state against the obstacles perceived now (the
+        braking-aware ``d_min``, the height above the terrain there, the rates). ``envelope``
+        is the invariant set the backup must reach: the safety set with ``margin`` more
+        ``d_min`` (the clearance the Rational-Agent restores).
+
+        Examples:
+            >>> env = ForestNav(robot="vehicle", max_steps=5, seed=0)
+            >>> td = env.reset()
+            >>> shield = env.shield_model()
+            >>> s = td["state"].double()
+            >>> s1 = shield["model"](s, torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64))
+            >>> round(float(s1[6] - s[6]), 3)  # 4 /s · 1 m/s · 0.05 s (below the traction)
+            0.2
+            >>> bool(shield["envelope"].contains(shield["safety_fn"](s)))
+            True
+        """
+        dt = 1.0 / self.frequency if dt is None else float(dt)
+        if not dt > 0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        r = self.robot
+        kv, kw = r.tracking_gain
+        twist = self.action_mode == "twist"
+        low, high = self._low, self._high
+
+        def model(state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+            s = state.detach().cpu().numpy().astype(np.float64).copy()
+            a = np.clip(action.detach().cpu().numpy().astype(np.float64).reshape(-1),
+                        low, high)
+            yaw = s[5]
+            c, sn = math.cos(yaw), math.sin(yaw)
+            if twist:
+                vx, vy, wz = a
+                ax = kv * (c * vx - sn * vy - s[6])
+                ay = kv * (sn * vx + c * vy - s[7])
+                alpha = kw * (wz - s[11])
+            else:
+                ax, ay, alpha = c * a[0] - sn * a[1], sn * a[0] + c * a[1], a[5]
+            limit = self._world_config.friction * 9.81
+            norm = math.hypot(ax, ay)
+            if norm > limit:
+                ax, ay = ax * limit / norm, ay * limit / norm
+            v0 = s[6:8].copy()
+            s[6:8] = v0 + dt * np.array([ax, ay])
+            s[0:2] += 0.5 * dt * (v0 + s[6:8])
+            w0 = s[11]
+            s[11] = w0 + dt * alpha
+            s[5] += 0.5 * dt * (w0 + s[11])
+            return torch.from_numpy(s).to(state.dtype)
+
+        def safety_fn(state: torch.Tensor) -> torch.Tensor:
+            s = state.detach().cpu().numpy().astype(np.float64)
+            return torch.from_numpy(self._safety_state(s)).to(state.dtype)
+
+        return {"model": model, "safety_fn": safety_fn,
+                "envelope": self._one_sided_envelope(BLEND_BAND, shift=margin)}
 
     def rational_agent(self, **kwargs):
         """The forest's Rational-Agent: a :class:`~cogrun.modules.CBFNavigator` with this
@@ -579,13 +652,17 @@ class ForestNav(EnvBase):
 
     def _braking_distance(self, s: np.ndarray) -> float:
         """``min_i (r_i − max(0, v·(o_i − p)/r_i)² / (2 a))`` over the perceived points: the
-        room left after braking at ``a`` from the speed closing on each point."""
+        room left after braking at ``a`` from the speed closing on each point; and never more
+        than ``R − |v|²/(2a)``, the room left inside the sensor's range ``R`` (what lies beyond
+        it is unknown: faster than it can stop within what it sees, a robot has left S)."""
+        v = s[6:8]
+        horizon = self.ray_range - float(v @ v) / (2.0 * self._brake)
         offsets = self._offsets(s)
         if offsets is None:
-            return self.ray_range
+            return horizon
         diff, r = offsets
-        closing = np.maximum((diff @ s[6:8]) / np.maximum(r, 1e-9), 0.0)
-        return float((r - closing * closing / (2.0 * self._brake)).min())
+        closing = np.maximum((diff @ v) / np.maximum(r, 1e-9), 0.0)
+        return float(min((r - closing * closing / (2.0 * self._brake)).min(), horizon))
 
     def _observe(self, s: np.ndarray) -> TensorDict:
         z = self._feature()

@@ -11,6 +11,8 @@ clears the elements whose episode restarted. The ``SafetyCoordinator`` picks one
 * :class:`ShieldTrigger` (``"shield"``, Model Predictive Shielding): keep the learning action
   only if, after one model step with it, the backup policy rolled out with the model stays in S
   and reaches the envelope within ``horizon`` steps.
+* :class:`NeverTrigger` (``"none"``, the unsafe DRL baseline): the Learning-Agent always acts
+  (a non-finite or out-of-spec action is still a fault the coordinator does not apply).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import torch
 
 from cogrun.safety import SafetyEnvelope, SafetySet
 
-__all__ = ["EnergyTrigger", "SetTrigger", "ShieldTrigger", "Trigger"]
+__all__ = ["EnergyTrigger", "NeverTrigger", "SetTrigger", "ShieldTrigger", "Trigger"]
 
 
 class Trigger:
@@ -79,6 +81,24 @@ class SetTrigger(Trigger):
         if self.active is None or was != now or self.active.ndim:
             self.active = torch.tensor(now)
         return now
+
+
+class NeverTrigger(Trigger):
+    """Never hands over: the unsafe baseline (DDPG with no safety layer), composed from the
+    same coordinator so its transitions carry the same keys.
+
+    Examples:
+        >>> import torch
+        >>> NeverTrigger().step(torch.tensor([[5.0], [0.0]])).tolist()
+        [False, False]
+    """
+
+    def step(self, y: torch.Tensor, **_: object) -> torch.Tensor:
+        self.active = torch.zeros(y.shape[:-1], dtype=torch.bool, device=y.device)
+        return self.active
+
+    def step_single(self, y) -> bool:
+        return False
 
 
 class EnergyTrigger(Trigger):

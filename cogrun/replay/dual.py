@@ -15,6 +15,8 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayB
 from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
 from torchrl.data.replay_buffers.storages import Storage
 
+from cogrun.safety import SafetyEnvelope
+
 __all__ = ["DualReplayBuffer", "EnergySplit"]
 
 LEARNING, RATIONAL = 0, 1
@@ -28,8 +30,9 @@ class EnergySplit:
 
     ``n_R = clip(⌊L · (ρ₁ · sᵀPs + ρ₂)⌋, 1, L − 1)``, with ``s`` read from the newest transition
     written (``state_key``, the robot's current operating point) and ``P`` a positive
-    semi-definite matrix (the learning-space or safety envelope). Use it as
-    ``DualReplayBuffer(split=EnergySplit(P))``.
+    semi-definite matrix (the learning-space or safety envelope), or a
+    :class:`~cogrun.safety.SafetyEnvelope` whose ``energy`` is used (its centre and one-sided
+    rows included). Use it as ``DualReplayBuffer(split=EnergySplit(P))``.
 
     Examples:
         >>> import torch
@@ -41,11 +44,14 @@ class EnergySplit:
 
     def __init__(
         self,
-        P: torch.Tensor,
+        P: torch.Tensor | SafetyEnvelope,
         rho1: float = 10.0,
         rho2: float = 0.1,
         state_key: NestedKey = "state",
     ) -> None:
+        self.envelope = P if isinstance(P, SafetyEnvelope) else None
+        if self.envelope is not None:
+            P = self.envelope.P
         P = torch.as_tensor(P, dtype=torch.float64)
         if P.ndim != 2 or P.shape[0] != P.shape[1]:
             raise ValueError(f"P must be a square matrix, got shape {list(P.shape)}")
@@ -64,6 +70,8 @@ class EnergySplit:
                 f"state {self.state_key!r} has {s.numel()} entries, P is {self.P.shape[0]}x"
                 f"{self.P.shape[0]}"
             )
+        if self.envelope is not None:
+            return float(self.envelope.energy(s))
         return float(s @ self.P @ s)
 
     def __call__(self, batch_size: int, latest: TensorDictBase | None) -> int:
@@ -101,7 +109,10 @@ class DualReplayBuffer:
         scratch_dir: folder of the memory-mapped storages (``learning/`` and ``rational/``).
         rational_capacity: capacity of B_R, if it differs from ``capacity``.
         routing_key: the boolean key that routes a transition. Defaults to
-            ``("next", "rational")``.
+            ``("next", "rational")``. ``None``: one buffer, every transition in B_L (the
+            single-buffer baselines; B_R stays empty).
+        draw_rational: ``False`` keeps the rational transitions in B_R but never draws them
+            (Simplex: the learner learns from its own actions only); ``K_R`` is then 0.
         applied_action_key: where the applied action is (``SafetyCoordinator`` writes
             ``("next", "action_applied")``). When the data has it, the stored ``action`` is the
             applied action and the policy's proposal is kept as ``action_learning`` (DESIGN.md,
@@ -155,6 +166,7 @@ class DualReplayBuffer:
         routing_key: NestedKey = ("next", "rational"),
         applied_action_key: NestedKey | None = ("next", "action_applied"),
         split: SplitRule | None = None,
+        draw_rational: bool = True,
         device: torch.device | str | None = None,
     ) -> None:
         if rational_capacity is None:
@@ -173,8 +185,12 @@ class DualReplayBuffer:
             )
         if split is not None and not callable(split):
             raise TypeError(f"split must be callable (batch_size, newest) -> K_R, got {split!r}")
+        if not draw_rational and (k_rational or split is not None):
+            raise ValueError("draw_rational=False draws no rational items: k_rational must be 0 "
+                             "and no split rule given")
         self.k_learning = k_learning
         self.k_rational = k_rational
+        self.draw_rational = bool(draw_rational)
         self.routing_key = routing_key
         self.applied_action_key = applied_action_key
         self.split = split
@@ -205,7 +221,10 @@ class DualReplayBuffer:
             raise TypeError(f"DualReplayBuffer.extend expects a TensorDict, got {type(data)}")
         data = data.reshape(-1)
         n = data.shape[0]
-        flag = data.get(self.routing_key, None)
+        if self.routing_key is None:  # one buffer
+            flag = torch.zeros(n, dtype=torch.bool, device=data.device)
+        else:
+            flag = data.get(self.routing_key, None)
         if flag is None:
             raise KeyError(
                 f"routing key {self.routing_key!r} is missing: DualReplayBuffer routes each "
@@ -264,7 +283,9 @@ class DualReplayBuffer:
         size = default if batch_size is None else int(batch_size)
         if size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        if self.split is not None:
+        if not self.draw_rational:
+            k_r = 0
+        elif self.split is not None:
             k_r = self.split(size, self._latest)
             if isinstance(k_r, bool) or not isinstance(k_r, int) or not 0 <= k_r <= size:
                 raise ValueError(f"split rule returned {k_r!r}, expected an int in [0, {size}]")
@@ -277,9 +298,12 @@ class DualReplayBuffer:
     def sample(self, batch_size: int | None = None) -> TensorDictBase:
         """``K_L`` items of B_L then ``K_R`` of B_R, with ``"source"`` (see the class notes)."""
         with self._lock:
-            n_l, n_r = len(self.learning), len(self.rational)
+            n_l = len(self.learning)
+            n_r = len(self.rational) if self.draw_rational else 0
             if n_l + n_r == 0:
-                raise RuntimeError("cannot sample from an empty DualReplayBuffer")
+                raise RuntimeError("cannot sample from an empty DualReplayBuffer" + (
+                    "" if self.draw_rational else
+                    " (draw_rational=False: B_R is never drawn from, B_L is empty)"))
             k_l, k_r = self.split_sizes(batch_size)
             size = k_l + k_r
             take_r = min(k_r, n_r)

@@ -7,18 +7,30 @@ from cogrun.runtime.checkpoint import (
     read_checkpoint,
     write_checkpoint,
 )
-from cogrun.runtime.config import AgentConfig, EnvConfig, LoopConfig, ReplayConfig, RunConfig
+from cogrun.runtime.config import (
+    AgentConfig,
+    CoordinatorConfig,
+    EnvConfig,
+    LoopConfig,
+    ReplayConfig,
+    RunConfig,
+)
+from cogrun.runtime.presets import PRESETS, apply_preset, register_preset
 from cogrun.runtime.recording import EpisodeRecorder
 
 __all__ = [
+    "PRESETS",
     "AgentConfig",
     "CheckpointError",
+    "CoordinatorConfig",
     "EnvConfig",
     "EpisodeRecorder",
     "LoopConfig",
     "ReplayConfig",
     "RunConfig",
+    "apply_preset",
     "latest_checkpoint",
     "read_checkpoint",
+    "register_preset",
     "write_checkpoint",
 ]

@@ -25,7 +25,8 @@ from typing import Any
 
 import yaml
 
-__all__ = ["AgentConfig", "EnvConfig", "LoopConfig", "ReplayConfig", "RunConfig"]
+__all__ = ["AgentConfig", "CoordinatorConfig", "EnvConfig", "LoopConfig", "ReplayConfig",
+           "RunConfig"]
 
 ENVS = ("forest-nav", "cartpole")
 
@@ -62,17 +63,37 @@ class EnvConfig:
     perception: str = "rangefinder"
     max_steps: int = 2400  # learning steps per trip (20 Hz: 120 s)
     world_per_episode: bool = False  # False: one forest for the whole life
+    # the non-stationary life: [[world, trips], ...] in order (the last world stays); a new
+    # forest of each preset, the learner kept (empty: `world` for the whole life)
+    world_schedule: list = field(default_factory=list)
     unknown_unknowns: bool = True  # cartpole: friction shift, actuator noise, disturbance
+    reset_mode: str = "random"  # cartpole: "random" or "unsafe" (the fixed unsafe conditions)
 
     def validate(self) -> None:
         _choice(self, "name", ENVS)
         _integer(self, "max_steps", 1)
+        _choice(self, "reset_mode", ("random", "unsafe"))
+        if not isinstance(self.world_schedule, list):
+            raise ValueError(f"EnvConfig.world_schedule must be a list of [world, trips], got "
+                             f"{self.world_schedule!r}")
+        for item in self.world_schedule:
+            if (not isinstance(item, (list, tuple)) or len(item) != 2
+                    or isinstance(item[1], bool) or not isinstance(item[1], int)
+                    or item[1] < 1):
+                raise ValueError(f"EnvConfig.world_schedule entries must be [world, trips >= "
+                                 f"1], got {item!r}")
+        if self.world_schedule and self.name != "forest-nav":
+            raise ValueError("EnvConfig.world_schedule needs env.name 'forest-nav'")
         if self.name == "forest-nav":
             from cogrun.envs.forest_robots import ROBOTS
             from cogrun.envs.forest_world import PRESETS
 
             _choice(self, "robot", sorted(ROBOTS))
             _choice(self, "world", sorted(PRESETS))
+            for world, _ in self.world_schedule:
+                if world not in PRESETS:
+                    raise ValueError(f"EnvConfig.world_schedule: unknown world {world!r}; "
+                                     f"worlds: {sorted(PRESETS)}")
             _choice(self, "action_mode", ("twist", "acceleration"))
             _choice(self, "perception", ("rangefinder", "depth"))
 
@@ -121,6 +142,11 @@ class ReplayConfig:
     family_criterion: float = 1.0  # c
     decay: float = 0.5  # λ
     storage: str = "memory"  # or "memmap" (under the run folder)
+    buffers: str = "dual"  # "single": one buffer holds every transition (the baselines)
+    learn_rational: bool = True  # False: rational transitions kept in B_R, never drawn (Simplex)
+    split_rule: str = "fixed"  # "energy": Real-DRL K_R = clip(⌊L(ρ₁ sᵀPs + ρ₂)⌋, 1, L − 1)
+    rho1: float = 10.0
+    rho2: float = 0.1
 
     def validate(self) -> None:
         _integer(self, "capacity", 1)
@@ -132,11 +158,50 @@ class ReplayConfig:
         _integer(self, "num_families", 1)
         _positive(self, "family_criterion", "decay")
         _choice(self, "storage", ("memory", "memmap"))
+        _choice(self, "buffers", ("dual", "single"))
+        _choice(self, "split_rule", ("fixed", "energy"))
+        _positive(self, "rho1")
+        if not self.rho2 >= 0:
+            raise ValueError(f"ReplayConfig.rho2 must be >= 0, got {self.rho2!r}")
+        if not isinstance(self.learn_rational, bool):
+            raise ValueError(f"ReplayConfig.learn_rational must be true or false, got "
+                             f"{self.learn_rational!r}")
+        if self.buffers == "single" and (self.split_rule != "fixed"
+                                         or not self.learn_rational):
+            raise ValueError("ReplayConfig: one buffer (buffers='single') holds every "
+                             "transition: split_rule='energy' and learn_rational=false need "
+                             "buffers='dual'")
+        if not self.learn_rational and self.split_rule != "fixed":
+            raise ValueError("ReplayConfig: learn_rational=false draws no rational items, "
+                             "split_rule='energy' would draw them")
 
     def split(self) -> tuple[int, int]:
-        """``(K_L, K_R)``."""
+        """``(K_L, K_R)`` (``K_R = 0`` with one buffer or when rational transitions are not
+        learned from; the energy split replaces ``K_R`` per draw)."""
+        if self.buffers == "single" or not self.learn_rational:
+            return self.batch_size, 0
         k_r = round(self.batch_size * self.rational_share)
         return self.batch_size - k_r, k_r
+
+
+@dataclass
+class CoordinatorConfig:
+    """When the Rational-Agent takes over (``SafetyCoordinator``'s trigger)."""
+
+    trigger: str = "set"  # the paper; "energy" (RLM), "shield" (MPS), "none" (unsafe DRL)
+    epsilon: float = 1.0  # energy: rational once yᵀPy >= epsilon
+    dwell: int = 10  # energy: for at least this many fast steps
+    horizon: int = 20  # shield: model steps the backup has to reach the invariant set
+    hysteresis: float = 0.0  # set: margin S is re-entered by before control is handed back
+
+    def validate(self) -> None:
+        _choice(self, "trigger", ("set", "energy", "shield", "none"))
+        _positive(self, "epsilon")
+        _integer(self, "dwell", 1)
+        _integer(self, "horizon", 1)
+        if not self.hysteresis >= 0:
+            raise ValueError(f"CoordinatorConfig.hysteresis must be >= 0, got "
+                             f"{self.hysteresis!r}")
 
 
 @dataclass
@@ -167,6 +232,7 @@ class RunConfig:
     """One runtime-learning life."""
 
     env: EnvConfig = field(default_factory=EnvConfig)
+    coordinator: CoordinatorConfig = field(default_factory=CoordinatorConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
@@ -174,9 +240,15 @@ class RunConfig:
 
     def validate(self) -> RunConfig:
         """Raises ``ValueError`` naming the first bad field; returns ``self``."""
-        for part in (self.env, self.agent, self.replay, self.loop):
+        for part in (self.env, self.coordinator, self.agent, self.replay, self.loop):
             part.validate()
         _integer(self, "seed", 0)
+        if self.agent.blend and self.replay.buffers != "dual":
+            raise ValueError("agent.blend needs replay.buffers='dual': the experience action "
+                             "is drawn from the rational buffer")
+        if self.coordinator.trigger == "shield" and self.env.name != "forest-nav":
+            raise ValueError("coordinator.trigger='shield' needs a model of the env: "
+                             "forest-nav has one (ForestNav.shield_model), cartpole not yet")
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -199,8 +271,7 @@ class RunConfig:
             if f.name not in data:
                 continue
             value = data[f.name]
-            sub = {"env": EnvConfig, "agent": AgentConfig, "replay": ReplayConfig,
-                   "loop": LoopConfig}.get(f.name)
+            sub = SECTIONS.get(f.name)
             if sub is None:
                 kwargs[f.name] = value
                 continue
@@ -214,9 +285,14 @@ class RunConfig:
             kwargs[f.name] = sub(**value)
         unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
-            raise ValueError(f"unknown config section(s) {sorted(unknown)}; sections: env, "
-                             f"agent, replay, loop, seed")
+            raise ValueError(f"unknown config section(s) {sorted(unknown)}; sections: "
+                             f"{', '.join(SECTIONS)}, seed")
         return cls(**kwargs).validate()
+
+    def merged(self, overrides: dict[str, Any]) -> RunConfig:
+        """A new validated config: this one with ``overrides`` (nested dicts, as in a YAML
+        file) written over it."""
+        return RunConfig.from_dict(merge(self.to_dict(), overrides))
 
     def save(self, path: str | Path) -> None:
         """Writes the resolved config as YAML."""
@@ -230,3 +306,20 @@ class RunConfig:
         except yaml.YAMLError as err:
             raise ValueError(f"{path} is not valid YAML: {err}") from err
         return cls.from_dict(data)
+
+
+SECTIONS = {"env": EnvConfig, "coordinator": CoordinatorConfig, "agent": AgentConfig,
+            "replay": ReplayConfig, "loop": LoopConfig}
+
+
+def merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``overrides`` written over it, section by section (a copy)."""
+    if not isinstance(overrides, dict):
+        raise ValueError(f"config overrides must be a mapping, got {overrides!r}")
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = {**out[key], **value}
+        else:
+            out[key] = value
+    return out

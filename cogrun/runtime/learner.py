@@ -31,26 +31,39 @@ from typing import Any
 import torch
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
-from cogrun.replay import CognitiveSampler, DualReplayBuffer
+from cogrun.replay import CognitiveSampler, DualReplayBuffer, EnergySplit
 from cogrun.runtime.config import AgentConfig, RunConfig
+from cogrun.safety import SafetyEnvelope
 
 __all__ = ["DDPGLearner", "make_replay"]
 
 
 def make_replay(config: RunConfig, scratch_dir: str | Path | None = None,
-                device: torch.device | str | None = None) -> DualReplayBuffer:
-    """The dual buffers of ``config.replay`` (memmap storage under ``scratch_dir``; memory
-    storage on ``device``, where the samplers then run)."""
+                device: torch.device | str | None = None,
+                envelope: SafetyEnvelope | None = None) -> DualReplayBuffer:
+    """The buffers of ``config.replay`` (memmap storage under ``scratch_dir``; memory storage
+    on ``device``, where the samplers then run): dual, or one buffer holding every transition
+    (``buffers="single"``); rational transitions drawn or only kept (``learn_rational``); a
+    fixed split or Real-DRL's energy split on ``envelope`` (the env's safety envelope, read on
+    ``safety_state``)."""
     r = config.replay
     k_l, k_r = r.split()
+    split = None
+    if r.split_rule == "energy":
+        if envelope is None:
+            raise ValueError("replay.split_rule='energy' needs the env's envelope (make_replay("
+                             "..., envelope=))")
+        split = EnergySplit(envelope, rho1=r.rho1, rho2=r.rho2, state_key="safety_state")
     sampler = None
     if r.sampler == "cognitive":
         def sampler():
             return CognitiveSampler(num_families=r.num_families,
                                     family_criterion=r.family_criterion, decay=r.decay)
     kwargs = {} if device is None or r.storage == "memmap" else {"device": device}
+    routing = None if r.buffers == "single" else ("next", "rational")
     return DualReplayBuffer(capacity=r.capacity, k_learning=k_l, k_rational=k_r,
                             sampler=sampler, storage=r.storage, scratch_dir=scratch_dir,
+                            routing_key=routing, draw_rational=r.learn_rational, split=split,
                             **kwargs)
 
 

@@ -65,10 +65,11 @@ from cogrun.runtime.learner import DDPGLearner, make_replay
 from cogrun.runtime.recording import EpisodeRecorder, RerunLogger
 
 __all__ = ["RuntimeLearner", "TripStats", "make_env", "rational_reference", "resolve_device",
-           "summarize"]
+           "summarize", "world_for_trip"]
 
-TRIP_FIELDS = ["trip", "steps", "return", "rational_fraction", "collisions", "loss_of_balance",
-               "dead_zone_encounters", "goal_reached", "time_to_goal", "mean_eta", "updates",
+TRIP_FIELDS = ["trip", "world", "steps", "return", "rational_fraction", "collisions",
+               "loss_of_balance", "dead_zone_encounters", "goal_reached", "time_to_goal",
+               "mean_eta", "updates",
                "control_hz", "step_ms_p99", "deadline_misses", "updates_per_s", "wall_seconds"]
 STEP_FIELDS = ["trip", "step", "reward", "rational_fraction", "eta", "obstacle_distance"]
 
@@ -120,7 +121,7 @@ class TripStats:
         """The trip's row (``base``: the bare env, for its ``summary()``)."""
         summary = base.summary() if hasattr(base, "summary") else {}
         n = max(self.steps, 1)
-        row = {"steps": self.steps, "return": self.total,
+        row = {"world": summary.get("preset", ""), "steps": self.steps, "return": self.total,
                "rational_fraction": self.rational / n,
                "collisions": summary.get("collisions", 0),
                "loss_of_balance": bool(summary.get("loss_of_balance",
@@ -134,26 +135,51 @@ class TripStats:
 
 
 def make_env(config: RunConfig):
-    """``(base env, env with the coordinator, blending envelope)`` for ``config.env``."""
+    """``(base env, env with the coordinator, blending envelope)`` for ``config.env``, the
+    coordinator's trigger as ``config.coordinator`` says (``"energy"`` on the blending
+    envelope, ``"shield"`` with the env's :meth:`~cogrun.envs.ForestNav.shield_model`)."""
     e = config.env
     if e.name == "forest-nav":
         from cogrun.envs.forest import ForestNav
 
-        base = ForestNav(robot=e.robot, world=e.world, action_mode=e.action_mode,
+        world = e.world_schedule[0][0] if e.world_schedule else e.world
+        base = ForestNav(robot=e.robot, world=world, action_mode=e.action_mode,
                          perception=e.perception, max_steps=e.max_steps,
                          world_per_episode=e.world_per_episode, seed=config.seed)
-        coordinator = SafetyCoordinator(base.rational_agent(), base.safety_set,
-                                        activation_weight=base.activation_weight)
+        rational, safety_set = base.rational_agent(), base.safety_set
         envelope = base.blending_envelope()
     else:
         from cogrun.envs.cartpole import SafeCartPole
 
         extra = {"friction_shift": (10.0, 40.0), "actuator_noise": 1.0, "disturbance": 5.0} \
             if e.unknown_unknowns else {}
-        base = SafeCartPole(max_steps=e.max_steps, seed=config.seed, **extra)
-        coordinator = SafetyCoordinator(base.rational_agent(), base.switching_set())
+        base = SafeCartPole(max_steps=e.max_steps, seed=config.seed, reset_mode=e.reset_mode,
+                            **extra)
+        rational, safety_set = base.rational_agent(), base.switching_set()
         envelope = base.envelope
+    c = config.coordinator
+    kwargs: dict[str, Any] = {"trigger": c.trigger, "hysteresis": c.hysteresis}
+    if c.trigger == "energy":
+        kwargs.update(envelope=envelope, epsilon=c.epsilon, dwell=c.dwell)
+    elif c.trigger == "shield":
+        kwargs.update(horizon=c.horizon, **base.shield_model())
+    weight = getattr(base, "activation_weight", 1.0)
+    coordinator = SafetyCoordinator(rational, safety_set, activation_weight=weight, **kwargs)
     return base, TransformedEnv(base, coordinator), envelope
+
+
+def world_for_trip(config: RunConfig, trip: int) -> str:
+    """The world of trip ``trip`` (1-based) in ``env.world_schedule`` (the last world stays
+    after the schedule ends), else ``env.world``."""
+    schedule = config.env.world_schedule
+    if not schedule:
+        return config.env.world
+    end = 0
+    for world, trips in schedule:
+        end += trips
+        if trip <= end:
+            return world
+    return schedule[-1][0]
 
 
 def rational_reference(config: RunConfig) -> dict[str, Any]:
@@ -212,7 +238,8 @@ class RuntimeLearner:
         # the robot acts with `actor` (CPU); the learner trains its own copy on `device`
         self.actor, critic = make_ddpg_actor_critic(
             self.env.observation_spec, spec, hidden=config.agent.hidden)
-        self.replay = make_replay(config, self.run_dir / "replay-storage")
+        self.replay = make_replay(config, self.run_dir / "replay-storage",
+                                  envelope=self.envelope)
         half_range = (spec.space.high - spec.space.low) / 2
         modules = []
         if config.agent.blend:
@@ -241,6 +268,7 @@ class RuntimeLearner:
         self.logger: RerunLogger | None = None
         self._train_logger: RerunLogger | None = None
         self._worker = None  # loop.learner="process": started at the first trip
+        self._world: str | None = None  # env.world_schedule: the world the env is in
         self._replay_from: Path | None = None
         if resume:
             self.resume()  # raises before anything is written when the config is not the run's
@@ -294,6 +322,7 @@ class RuntimeLearner:
         period ``1 / learning_hz``: a step slower than it is a control-deadline miss."""
         if not learn:
             return self._evaluate_trip()
+        self._enter_world(self.trips + 1)
         start = time.perf_counter()
         td = self.env.reset()
         stats = TripStats()
@@ -377,6 +406,16 @@ class RuntimeLearner:
         if self.trips % cfg.checkpoint_every == 0:
             self.checkpoint()
         return row
+
+    def _enter_world(self, trip: int) -> None:
+        """Switches the env to trip ``trip``'s world of ``env.world_schedule`` (the learner
+        stays as it is: the non-stationary transfer)."""
+        if not self.config.env.world_schedule:
+            return
+        world = world_for_trip(self.config, trip)
+        if world != self._world:  # (a resumed life's env enters its trip's world here)
+            self.base.set_world(world)
+            self._world = world
 
     def _progress_bar(self):
         if not self.progress:

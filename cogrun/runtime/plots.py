@@ -34,15 +34,19 @@ PANELS = [("mean_sta", "body stability (sta)"), ("mean_pathsafety", "path safety
           ("rational_fraction", "Rational-Agent in control"), ("return", "trip return")]
 
 
-def read_metrics(path: str | Path) -> list[dict[str, float | None]]:
-    """``metrics.csv`` as rows of floats (an empty cell, a trip without a goal, is None)."""
+def read_metrics(path: str | Path) -> list[dict[str, float | str | None]]:
+    """``metrics.csv`` as rows of floats (an empty cell, a trip without a goal, is None; a
+    name, the trip's world, stays text)."""
 
-    def value(text: str) -> float | None:
+    def value(text: str) -> float | str | None:
         if text in ("", "None"):
             return None
         if text in ("True", "False"):
             return float(text == "True")
-        return float(text)
+        try:
+            return float(text)
+        except ValueError:
+            return text
 
     with Path(path).open(newline="") as f:
         return [{k: value(v) for k, v in row.items()} for row in csv.DictReader(f)]

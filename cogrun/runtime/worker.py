@@ -91,6 +91,7 @@ class LearnerProcess:
                 "replay_from": None if replay_from is None else str(replay_from),
                 "scratch": str(life.run_dir / "replay-storage-learner"),
                 "device": str(life.device), "steps": life.steps, "updates": life.updates,
+                "envelope": life.envelope,
                 "threads": max(1, (os.cpu_count() or 2) - 1)}
         self.process = ctx.Process(target=_worker_main, name="cogrun-learner", daemon=True,
                                    args=(init, self.weights, self._version, self._updates,
@@ -189,7 +190,8 @@ def _serve(init, weights, version, updates, lock, inbox, outbox) -> None:
                                            hidden=config.agent.hidden)
     learner = DDPGLearner(actor, critic, config.agent, init["device"])
     learner.load_state_dict(init["learning"])
-    replay = make_replay(config, init["scratch"], device=init["device"])  # samplers there too
+    replay = make_replay(config, init["scratch"], device=init["device"],  # samplers there too
+                         envelope=init["envelope"])
     if init["replay_from"] is not None:
         replay.loads(init["replay_from"])
     loop = config.loop

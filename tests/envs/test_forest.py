@@ -191,8 +191,12 @@ def test_a_deep_hole_is_a_loss_of_balance_that_ends_the_episode():
     last = steps[-1]
     assert bool(last["events", "loss_of_balance"]) and bool(last["terminated"])
     assert env.summary()["loss_of_balance"]
-    # perception never saw it: nothing within range the whole way
-    assert all(float(t["safety_state"][0]) == env.ray_range for t in steps)
+    # perception never saw it: nothing within range the whole way, so d_min is the room left
+    # inside the sensor's range after braking, R − |v|²/(2a)
+    for t in steps:
+        v = t["state"][6:8].double()
+        horizon = env.ray_range - float(v @ v) / (2 * ROBOTS["vehicle"].accel_limit[0])
+        assert float(t["safety_state"][0]) == pytest.approx(horizon, abs=1e-5)
 
 
 @pytest.mark.parametrize("robot", ["vehicle", "quadruped"])

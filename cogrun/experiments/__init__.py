@@ -1,0 +1,56 @@
+"""The paper's experiments, reproducible: the ablation, the comparison with Real-DRL / RLM / MPS,
+the non-stationary transfer and the cart-pole study.
+
+Each experiment module (:mod:`~cogrun.experiments.ablation`,
+:mod:`~cogrun.experiments.comparison`, :mod:`~cogrun.experiments.transfer`,
+:mod:`~cogrun.experiments.cartpole`) lists its lives (methods from
+:mod:`cogrun.runtime.presets` × seeds) and reports on them from the stored life folders.
+:func:`run_experiment` runs one: resumable (one folder per method and seed; what is done is
+skipped), ``jobs`` lives at a time, ``quick`` for a smoke-test size. It writes ``report.md``
+(the tables) and the figures in the output folder, and ``experiment.json`` (the command, the
+machine, the dates, the sizes). ``cogrun results`` (:mod:`cogrun.experiments.results`)
+assembles ``docs/RESULTS.md`` from them.
+
+    cogrun ablate --jobs 2             # results/ablation
+    cogrun compare --quick --out /tmp/compare
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from cogrun.experiments import ablation, cartpole, comparison, transfer
+from cogrun.experiments.common import write_record
+from cogrun.experiments.runner import Life, run_lives
+
+__all__ = ["EXPERIMENTS", "Life", "run_experiment", "run_lives"]
+
+EXPERIMENTS: dict[str, ModuleType] = {m.NAME: m for m in (ablation, comparison, transfer,
+                                                           cartpole)}
+
+
+def run_experiment(name: str, out: str | Path, *, quick: bool = False, jobs: int = 1,
+                   seeds: int | None = None, trips: int | None = None,
+                   log: Any = print) -> str:
+    """Runs (or continues) experiment ``name`` in ``out``; returns its report (markdown),
+    also written to ``out/report.md``."""
+    if name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r}; experiments: {sorted(EXPERIMENTS)}")
+    for label, value in (("seeds", seeds), ("trips", trips)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                                  or value < 1):
+            raise ValueError(f"{label} must be an integer >= 1, got {value!r}")
+    module = EXPERIMENTS[name]
+    out = Path(out)
+    lives = module.lives(quick=quick, seeds=seeds, trips=trips)
+    size = module.QUICK_SIZE if quick else module.FULL_SIZE
+    sizes = {"quick": quick, "seeds": seeds or size["seeds"], "trips": trips or size["trips"],
+             "methods": module.METHODS, "lives": len(lives)}
+    write_record(out, name, sizes, done=False)
+    run_lives(lives, out, jobs=jobs, log=log)
+    text = module.report(out)
+    (out / "report.md").write_text(text + "\n")
+    write_record(out, name, sizes, done=True)
+    return text

@@ -1,0 +1,109 @@
+"""The ablation (paper Fig. finalaamain): Random, Cognition and CogRun on the vehicle.
+
+``forest-nav``/``vehicle`` in the ``stones`` world, safety set d_min ≥ 0.55 m, |pitch rate| and
+|roll rate| ≤ 1 rad/s; ``seeds`` lives of ``trips`` trips for each of ``random`` (dual buffers,
+uniform), ``cognition`` (dual buffers, CognitiveSampler) and ``cogrun`` (cognition + blending).
+The figure is the stepwise reward (a trip's return over its steps) per trip, the mean over seeds
+with its 95% confidence band, and the Rational-Agent alone as a dashed line.
+
+    cogrun ablate                      # 5 seeds x 60 trips (hours: resumable, --jobs 2)
+    cogrun ablate --quick              # 2 seeds x 2 short trips, small networks (a minute)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cogrun.experiments.common import base_config, ci95, life_config, markdown_table, read_life
+from cogrun.experiments.runner import Life
+
+NAME = "ablation"
+METHODS = ["random", "cognition", "cogrun"]
+FULL_SIZE = {"seeds": 5, "trips": 60}
+QUICK_SIZE = {"seeds": 2, "trips": 2}
+WINDOW = 10  # the last trips over which the ordering is read
+
+
+def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
+    size = QUICK_SIZE if quick else FULL_SIZE
+    seeds = size["seeds"] if seeds is None else seeds
+    trips = size["trips"] if trips is None else trips
+    env = {"name": "forest-nav", "robot": "vehicle", "world": "stones",
+           "action_mode": "twist", "perception": "rangefinder"}
+    if quick:
+        env["max_steps"] = 60
+    base = base_config(quick, env=env)
+    return [Life(f"{method}/seed{seed}", life_config(base, method, seed, trips))
+            for seed in range(seeds) for method in METHODS]  # seed by seed
+
+
+def stepwise(row: dict[str, Any]) -> float:
+    """A trip's stepwise reward: its return over its steps."""
+    return float(row["return"]) / max(float(row["steps"]), 1.0)
+
+
+def report(out: Path) -> str:
+    """``ablation.png`` and the markdown of the table (from the life folders in ``out``)."""
+    data = {m: [read_life(p) for p in sorted((out / m).glob("seed*"))] for m in METHODS}
+    table, curves, refs = [], {}, []
+    for method in METHODS:
+        runs = [r for r in data[method] if r["rows"]]
+        refs += [stepwise(r["reference"]) for r in runs if r["reference"]]
+        n_trips = max((len(r["rows"]) for r in runs), default=0)
+        curve = []
+        for i in range(n_trips):
+            values = [stepwise(r["rows"][i]) for r in runs if len(r["rows"]) > i]
+            curve.append((*ci95(values), len(values)))
+        curves[method] = curve
+        rows = [row for r in runs for row in r["rows"]]
+        last = [np.mean([stepwise(x) for x in r["rows"][-WINDOW:]]) for r in runs]
+        ttg = [float(x["time_to_goal"]) for r in runs for x in r["rows"][-WINDOW:]
+               if x["time_to_goal"] is not None]
+        mean, half = ci95(last)
+        table.append([method, f"{sum(r['done'] for r in runs)}/{len(data[method])}", len(rows),
+                      int(sum(x["collisions"] for x in rows)),
+                      int(sum(x["loss_of_balance"] for x in rows)),
+                      f"{int(sum(x['goal_reached'] for x in rows))}/{len(rows)}",
+                      f"{100 * np.mean([x['rational_fraction'] for x in rows]):.1f}%"
+                      if rows else None,
+                      float(np.mean(ttg)) if ttg else None,
+                      f"{mean:.3f} ± {half:.3f}" if runs else None])
+    _plot(out / "ablation.png", curves, float(np.mean(refs)) if refs else None)
+    md = markdown_table(["method", "lives done", "trips", "collisions", "losses of balance",
+                         "goals", "rational", f"time to goal, last {WINDOW} (s)",
+                         f"stepwise reward, last {WINDOW} (95% CI)"], table)
+    ref_ttg = [r["reference"]["time_to_goal"] for m in METHODS for r in data[m]
+               if r["reference"] and r["reference"]["time_to_goal"] is not None]
+    if ref_ttg:
+        md += (f"\n\nThe Rational-Agent alone (the same worlds): time to goal "
+               f"{np.mean(ref_ttg):.1f} s, stepwise reward {np.mean(refs):.3f}.")
+    return md
+
+
+def _plot(path: Path, curves: dict[str, list], reference: float | None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for method, curve in curves.items():
+        if not curve:
+            continue
+        x = np.arange(1, len(curve) + 1)
+        mean = np.array([c[0] for c in curve])
+        half = np.array([c[1] for c in curve])
+        ax.plot(x, mean, label=method)
+        ax.fill_between(x, mean - half, mean + half, alpha=0.25)
+    if reference is not None:
+        ax.axhline(reference, color="k", ls="--", lw=1, label="Rational-Agent alone")
+    ax.set_xlabel("trip")
+    ax.set_ylabel("stepwise reward (return / steps)")
+    ax.set_title("Ablation: mean over seeds, 95% confidence band")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

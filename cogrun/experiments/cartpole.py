@@ -1,0 +1,64 @@
+"""The cart-pole study (Real-DRL style): unsafe continual learning against CogRun.
+
+Real-DRL's cart-pole with its unknown unknowns on (a cart friction drawn in [10, 40] N·s/m per
+episode, actuator noise, a Beta-difference disturbance), every episode from one of the fixed
+unsafe initial conditions. ``ddpg`` learns with no safety layer; ``real-drl`` and ``cogrun``
+have the teacher (LQR on the envelope) take over outside the switching set. Reported per
+method: failures (episodes that left the safety set), the rational activation ratio and the
+Lyapunov-reward return.
+
+    cogrun cartpole                    # 3 seeds x 20 episodes of 10 s
+    cogrun cartpole --quick            # 1 seed x 3 short episodes
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from cogrun.experiments.common import base_config, ci95, life_config, markdown_table, read_life
+from cogrun.experiments.runner import Life
+
+NAME = "cartpole"
+METHODS = ["ddpg", "real-drl", "cogrun"]
+FULL_SIZE = {"seeds": 3, "trips": 20}
+QUICK_SIZE = {"seeds": 1, "trips": 3}
+
+
+def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
+    size = QUICK_SIZE if quick else FULL_SIZE
+    seeds = size["seeds"] if seeds is None else seeds
+    trips = size["trips"] if trips is None else trips
+    env = {"name": "cartpole", "unknown_unknowns": True, "reset_mode": "unsafe",
+           "max_steps": 30 if quick else 300}
+    base = base_config(quick, env=env)
+    return [Life(f"{method}/seed{seed}", life_config(base, method, seed, trips))
+            for seed in range(seeds) for method in METHODS]  # seed by seed
+
+
+def report(out: Path) -> str:
+    """Per method over its lives: failures, rational share and the return (mean, 95% CI over
+    lives), and the first and last episodes' returns."""
+    table = []
+    for method in METHODS:
+        runs = [read_life(p) for p in sorted((out / method).glob("seed*"))]
+        runs = [r for r in runs if r["rows"]]
+        rows = [x for r in runs for x in r["rows"]]
+        if not rows:
+            table.append([method, "0/0", 0] + [None] * 6)
+            continue
+        failures = [sum(bool(x["loss_of_balance"]) for x in r["rows"]) for r in runs]
+        ret, half = ci95([np.mean([x["return"] for x in r["rows"]]) for r in runs])
+        lyap = [x.get("mean_lyapunov") for x in rows if x.get("mean_lyapunov") is not None]
+        table.append([method, f"{sum(r['done'] for r in runs)}/{len(runs)}", len(rows),
+                      f"{sum(failures)} ({', '.join(map(str, failures))})",
+                      f"{100 * np.mean([x['rational_fraction'] for x in rows]):.1f}%",
+                      f"{ret:.1f} ± {half:.1f}",
+                      float(np.mean(lyap)) if lyap else None,
+                      float(np.mean([r["rows"][0]["return"] for r in runs])),
+                      float(np.mean([r["rows"][-1]["return"] for r in runs]))])
+    return markdown_table(["method", "lives done", "episodes", "failures (per seed)",
+                           "rational", "return (95% CI over lives)",
+                           "Lyapunov term per step", "first episode return",
+                           "last episode return"], table)

@@ -1,0 +1,78 @@
+"""The comparison (paper Table exp_result): CogRun against Real-DRL, MPS and RLM, and the
+unsafe DDPG and Simplex bounds, on the quadruped end to end.
+
+``forest-nav``/``quadruped`` in the ``stones`` world, end-to-end mode: 6-DoF body-acceleration
+actions (with the jerk reward term) from depth-camera perception (the paper's vision-to-action).
+Each method lives ``trips`` trips, ``seeds`` times. A trip counts once in each column it
+qualifies for: Lose Balance (it fell), Collision (at least one contact), Dead-Zone Encounter
+(it entered a dead zone) and Task Completion (goal reached with none of the three).
+
+    cogrun compare                     # 3 seeds x 20 trips x 6 methods (hours: resumable)
+    cogrun compare --quick             # 1 seed x 2 short trips, small networks
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cogrun.experiments.common import base_config, life_config, markdown_table, read_life
+from cogrun.experiments.runner import Life
+
+NAME = "comparison"
+METHODS = ["cogrun", "real-drl", "mps", "rlm", "ddpg", "simplex"]
+FULL_SIZE = {"seeds": 3, "trips": 20}
+QUICK_SIZE = {"seeds": 1, "trips": 2}
+# the paper's Table exp_result (vision-to-action, 20 trips): lose balance, collision,
+# dead-zone encounter, task completion
+PAPER = {"cogrun": (0, 0, 1, 19), "real-drl": (7, 2, 1, 10), "mps": (6, 4, 0, 10),
+         "rlm": (6, 3, 0, 11)}
+COLUMNS = ["Lose Balance", "Collision", "Dead-Zone Encounter", "Task Completion"]
+
+
+def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
+    size = QUICK_SIZE if quick else FULL_SIZE
+    seeds = size["seeds"] if seeds is None else seeds
+    trips = size["trips"] if trips is None else trips
+    env = {"name": "forest-nav", "robot": "quadruped", "world": "stones",
+           "action_mode": "acceleration", "perception": "depth"}
+    if quick:
+        env["max_steps"] = 40
+    base = base_config(quick, env=env)
+    return [Life(f"{method}/seed{seed}", life_config(base, method, seed, trips))
+            for seed in range(seeds) for method in METHODS]  # seed by seed
+
+
+def counts(rows: list[dict[str, Any]]) -> tuple[int, int, int, int]:
+    """Lose Balance, Collision, Dead-Zone Encounter and Task Completion trips of one life."""
+    fell = [bool(r["loss_of_balance"]) for r in rows]
+    hit = [float(r["collisions"]) > 0 for r in rows]
+    zone = [float(r["dead_zone_encounters"]) > 0 for r in rows]
+    done = [bool(r["goal_reached"]) and not (f or h or z)
+            for r, f, h, z in zip(rows, fell, hit, zone, strict=True)]
+    return sum(fell), sum(hit), sum(zone), sum(done)
+
+
+def report(out: Path) -> str:
+    """The table (markdown): per method, each column's mean over seeds with every seed's
+    count, beside the paper's."""
+    table = []
+    for method in METHODS:
+        runs = [read_life(p) for p in sorted((out / method).glob("seed*"))]
+        runs = [r for r in runs if r["rows"]]
+        per_seed = [counts(r["rows"]) for r in runs]
+        trips = sorted({len(r["rows"]) for r in runs})
+        row: list[Any] = [method, f"{sum(r['done'] for r in runs)}/{len(runs)}",
+                          "/".join(map(str, trips)) or None]
+        for k in range(4):
+            values = [c[k] for c in per_seed]
+            row.append(f"{np.mean(values):.1f} ({', '.join(map(str, values))})"
+                       if values else None)
+        paper = PAPER.get(method)
+        row.append(" / ".join(map(str, paper)) if paper else "not in the paper")
+        table.append(row)
+    return markdown_table(["method", "lives done", "trips per life"]
+                          + [f"{c}: mean (per seed)" for c in COLUMNS]
+                          + ["paper (LB / C / DZ / TC of 20)"], table)

@@ -1,0 +1,133 @@
+"""Runs an experiment's lives: resumable, one folder per life, seeds in parallel processes.
+
+An experiment is a list of :class:`Life` (a folder name and a :class:`~cogrun.runtime.RunConfig`).
+:func:`run_lives` runs each in ``out_dir/<name>``, the same folder ``cogrun train`` writes
+(``metrics.csv``, ``summary.json``, checkpoints): a life whose ``summary.json`` holds all its
+trips is skipped, one with a checkpoint is resumed from it (the ``sync`` learner makes a resumed
+life the uninterrupted one), anything else starts afresh. So an experiment killed at any moment
+(a session ending) continues where it stopped when the same command runs again. ``jobs > 1``
+runs lives in that many spawned processes, one torch thread each.
+
+Examples:
+    >>> import tempfile
+    >>> from cogrun.runtime import RunConfig
+    >>> cfg = RunConfig.from_dict({"env": {"name": "cartpole", "max_steps": 10},
+    ...     "agent": {"hidden": [8]}, "replay": {"batch_size": 8, "capacity": 100},
+    ...     "loop": {"episodes": 1, "warmup_steps": 4, "learner": "sync", "record": False}})
+    >>> out = tempfile.mkdtemp()
+    >>> [s["trips"] for s in run_lives([Life("a/seed0", cfg)], out, log=None)]
+    [1]
+    >>> [s["trips"] for s in run_lives([Life("a/seed0", cfg)], out, log=None)]  # done: skipped
+    [1]
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import shutil
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cogrun.runtime.checkpoint import latest_checkpoint
+from cogrun.runtime.config import RunConfig
+
+__all__ = ["Life", "life_state", "run_lives"]
+
+
+@dataclass
+class Life:
+    """One life of an experiment: its folder under the experiment's and its config."""
+
+    name: str
+    config: RunConfig
+
+
+def life_state(folder: Path, config: RunConfig) -> str:
+    """``"done"``, ``"resume"`` or ``"new"`` for the life ``config`` in ``folder``; a folder
+    holding another config's life is an error (never overwritten)."""
+    saved = folder / "config.yaml"
+    if saved.exists():
+        other = RunConfig.load(saved)
+        if other.identity() != config.identity():
+            raise ValueError(f"{folder} holds a life of another config: move it away or pick "
+                             f"another output folder")
+    summary = folder / "summary.json"
+    if summary.exists() and json.loads(summary.read_text()).get("trips", 0) >= \
+            config.loop.episodes:
+        return "done"
+    return "resume" if latest_checkpoint(folder) is not None else "new"
+
+
+def _live(folder: str, config: dict[str, Any], label: str, echo: bool) -> dict[str, Any]:
+    """Runs (or resumes) one life to its end; returns its summary (in a worker process)."""
+    import logging
+
+    import torch
+
+    from cogrun.cli import trip_line
+    from cogrun.runtime.loop import RuntimeLearner
+
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    torch.set_num_threads(1)
+    cfg = RunConfig.from_dict(config)
+    path = Path(folder)
+    state = life_state(path, cfg)
+    if state == "done":
+        return json.loads((path / "summary.json").read_text())
+    if state == "new" and path.exists():  # died before its first checkpoint: nothing kept
+        shutil.rmtree(path)
+    learner = RuntimeLearner(cfg, path, resume=state == "resume")
+    try:
+        while learner.trips < cfg.loop.episodes:
+            row = learner.trip()
+            if echo:
+                print(f"[{label}] {trip_line(row)}", flush=True)
+        learner.run()  # the final checkpoint, summary.json and the plot
+    finally:
+        learner.close()
+    return learner.summary()
+
+
+def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int = 1,
+              log: Callable[[str], None] | None = print) -> list[dict[str, Any]]:
+    """Runs every life not yet done (see the module docstring); returns their summaries in
+    the order given. ``log`` gets one line per life started and finished (``None``: silent)."""
+    out = Path(out_dir)
+    names = [life.name for life in lives]
+    if len(set(names)) != len(names):
+        raise ValueError(f"life names must be unique, got {names}")
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+    states = {life.name: life_state(out / life.name, life.config.validate()) for life in lives}
+    if log is not None:
+        todo = [n for n in names if states[n] != "done"]
+        log(f"{len(lives)} lives in {out}: {len(lives) - len(todo)} done, "
+            f"{sum(states[n] == 'resume' for n in todo)} to resume, "
+            f"{sum(states[n] == 'new' for n in todo)} to start ({jobs} at a time)")
+    results: dict[str, dict[str, Any]] = {}
+    start = time.perf_counter()
+
+    def finished(name: str, summary: dict[str, Any]) -> None:
+        results[name] = summary
+        if log is not None and states[name] != "done":
+            t = summary.get("totals", {})
+            log(f"[{len(results)}/{len(lives)}] {name}: {summary['trips']} trips, "
+                f"{t.get('collisions', 0)} collisions, {t.get('loss_of_balance', 0)} falls, "
+                f"{t.get('goals', 0)} goals ({time.perf_counter() - start:.0f} s)")
+
+    args = {life.name: (str(out / life.name), life.config.to_dict(), life.name,
+                        log is not None) for life in lives}
+    if jobs == 1:
+        for name in names:
+            finished(name, _live(*args[name]))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(_live, *args[name]): name for name in names}
+            for future in as_completed(futures):
+                finished(futures[future], future.result())
+    return [results[name] for name in names]
