@@ -6,6 +6,8 @@ import csv
 import subprocess
 import sys
 
+import yaml
+
 TINY = ["--env", "cartpole", "--seed", "2", "--set", "env.max_steps=20",
         "--set", "agent.hidden=[32, 32]", "--set", "replay.batch_size=16",
         "--set", "replay.capacity=500", "--set", "loop.warmup_steps=8"]
@@ -21,10 +23,14 @@ def cogrun(*args, check=True):
 
 def test_help_names_every_command_and_option():
     top = cogrun("--help").stdout
-    assert "train" in top and "eval" in top
+    for command in ("train", "eval", "ablate", "compare", "transfer", "cartpole", "results"):
+        assert command in top
+    for command in ("ablate", "compare", "transfer", "cartpole"):
+        text = cogrun(command, "--help").stdout
+        assert all(o in text for o in ("--quick", "--jobs", "--seeds", "--trips", "--out"))
     train = cogrun("train", "--help").stdout
     for option in ("--config", "--env", "--robot", "--world", "--episodes", "--seed",
-                   "--run-dir", "--resume", "--set", "--no-progress"):
+                   "--run-dir", "--resume", "--set", "--no-progress", "--preset"):
         assert option in train
 
 
@@ -101,3 +107,17 @@ def test_a_life_killed_with_sigkill_resumes_to_the_uninterrupted_one(tmp_path):
     assert rows(killed) == rows(tmp_path / "whole")
     with (killed / "steps.csv").open() as f, (tmp_path / "whole" / "steps.csv").open() as g:
         assert f.read() == g.read()
+
+
+def test_a_preset_is_the_method_and_the_flags_go_over_it(tmp_path):
+    run = tmp_path / "real-drl"
+    cogrun("train", *TINY, "--preset", "real-drl", "--set", "replay.rho1=5",
+           "--episodes", "1", "--run-dir", str(run), "--no-progress")
+    saved = yaml.safe_load((run / "config.yaml").read_text())
+    assert saved["replay"]["split_rule"] == "energy" and saved["replay"]["rho1"] == 5
+    assert saved["agent"]["blend"] is False and saved["coordinator"]["trigger"] == "set"
+    out = cogrun("train", *TINY, "--preset", "sac", "--run-dir", str(tmp_path / "x"),
+                 check=False)
+    assert out.returncode == 2 and "unknown preset 'sac'" in out.stderr
+    out = cogrun("ablate", "--quick", "--seeds", "0", "--out", str(tmp_path / "a"), check=False)
+    assert out.returncode == 2 and "seeds must be an integer >= 1" in out.stderr

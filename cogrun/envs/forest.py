@@ -29,7 +29,10 @@ Keys (odometry frame: the home base is the origin, x towards the goal):
   set early enough for the Rational-Agent to stop it (a fixed 0.55 m is not enough at 1.4 m/s);
 * ``("reward_terms", name)`` for sta, pathsafety, goaldistance, velocity, jerk and their
   weighted sum in ``reward`` (the rational-activation term, ξ₄ = ``env.activation_weight``,
-  comes from the ``SafetyCoordinator``);
+  comes from the ``SafetyCoordinator``); and ``fall``, on the step that loses balance only:
+  that step's reward once for every step left in the trip (a fallen robot stays where it fell
+  until the trip's time is up). Every other term is negative, so without it ending the trip by
+  falling would be worth more to a learner than driving on (weight 1; 0 turns it off);
 * ``("events", name)`` for collision, loss_of_balance, dead_zone, goal_reached during the
   step (a collision is a contact with a tree or with the fence around the world);
   ``("metrics", "obstacle_distance")`` (true distance from the body centre to the nearest tree
@@ -68,7 +71,7 @@ from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
 __all__ = ["EVENTS", "REWARD_TERMS", "ForestNav", "ForestNavGym"]
 
 EVENTS = ("collision", "loss_of_balance", "dead_zone", "goal_reached")
-REWARD_TERMS = ("sta", "pathsafety", "goaldistance", "velocity", "jerk")
+REWARD_TERMS = ("sta", "pathsafety", "goaldistance", "velocity", "jerk", "fall")
 GOAL_RADIUS = 1.0
 RETURN_MARGIN = 0.1  # m restored beyond the safety set's d_min bound (rational_agent)
 BLEND_BAND = 1.0  # m beyond the d_min bound within which η rises (blending_envelope)
@@ -732,6 +735,9 @@ class ForestNav(EnvBase):
         out = self._observe(s)
         terms = self._reward_terms(s, action.numpy().reshape(-1).astype(np.float64))
         reward = sum(self.reward_weights[k] * v for k, v in terms.items())
+        terms["fall"] = reward * (self.max_steps - run.steps) if events["loss_of_balance"] \
+            else 0.0
+        reward += self.reward_weights["fall"] * terms["fall"]
         for key, value in terms.items():
             out.set(("reward_terms", key), torch.tensor([value], dtype=torch.float32))
         out.set("reward", torch.tensor([reward], dtype=torch.float32))

@@ -86,7 +86,7 @@ class RobotConfig:
 
 
 _NAV_WEIGHTS = {"sta": 0.5, "pathsafety": 0.05, "goaldistance": 0.02, "rational_activation": 0.5,
-                "velocity": 0.002, "jerk": 0.0}
+                "velocity": 0.002, "jerk": 0.0, "fall": 1.0}
 ROBOTS: dict[str, RobotConfig] = {
     "quadruped": RobotConfig(
         name="quadruped", mass=13.0, half_size=(0.35, 0.15, 0.06),
@@ -109,7 +109,8 @@ ROBOTS: dict[str, RobotConfig] = {
         safety_bounds={"d_min": (0.55, math.inf), "pitch_rate": (-1.0, 1.0),
                        "roll_rate": (-1.0, 1.0)},
         reward_weights={"sta": 0.1, "pathsafety": 0.05, "goaldistance": 0.01,
-                        "rational_activation": 0.3, "velocity": 0.002, "jerk": 0.0},
+                        "rational_activation": 0.3, "velocity": 0.002, "jerk": 0.0,
+                        "fall": 1.0},
         navigator_speed=0.6, navigator_clearance=0.5,
     ),
 }

@@ -191,6 +191,14 @@ def test_a_deep_hole_is_a_loss_of_balance_that_ends_the_episode():
     last = steps[-1]
     assert bool(last["events", "loss_of_balance"]) and bool(last["terminated"])
     assert env.summary()["loss_of_balance"]
+    # the fall costs the step's reward for every step left in the trip: never worth more to
+    # a learner than driving on
+    step = sum(env.reward_weights[k] * float(last["reward_terms", k]) for k in REWARD_TERMS
+               if k != "fall")
+    left = env.max_steps - len(steps)
+    assert float(last["reward_terms", "fall"]) == pytest.approx(step * left, rel=1e-4)
+    assert float(last["reward"]) == pytest.approx(step * (1 + left), rel=1e-4)
+    assert all(float(t["reward_terms", "fall"]) == 0.0 for t in steps[:-1])
     # perception never saw it: nothing within range the whole way, so d_min is the room left
     # inside the sensor's range after braking, R − |v|²/(2a)
     for t in steps:
@@ -377,3 +385,45 @@ def test_the_fence_around_the_world_is_seen_solid_and_kept_off():
     steps = _drive(safe, [-1.0, 0.0, 0.0], 80)
     assert not any(bool(t["events", "collision"]) for t in steps)
     assert not any(bool(t["events", "loss_of_balance"]) for t in steps)
+
+
+@pytest.mark.parametrize("robot, mode, action", [
+    ("vehicle", "twist", [1.0, 0.5, 0.3]),
+    ("quadruped", "acceleration", [2.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
+])
+def test_the_shield_model_predicts_the_next_decision(robot, mode, action):
+    env = ForestNav(robot=robot, world=_flat_world(), action_mode=mode)
+    model = env.shield_model()["model"]
+    td = env.reset()
+    for _ in range(6):
+        s = td["state"].double()
+        predicted = model(s, torch.tensor(action, dtype=torch.float64))
+        td.set("action", torch.tensor(action))
+        td = env.step(td)["next"]
+        error = predicted - td["state"].double()
+        assert float(error[0:2].norm()) < 0.005 and float(error[6:8].norm()) < 0.05
+        assert abs(float(error[5])) < 0.005
+
+
+@pytest.mark.parametrize("robot, mode, action", [
+    ("vehicle", "twist", [1.0, 1.0, 0.0]),
+    ("quadruped", "acceleration", [3.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+])
+def test_every_trigger_but_none_keeps_full_speed_off_a_tree(robot, mode, action):
+    # the baselines' triggers on one scenario: the unsafe baseline hits the tree, the set
+    # (CogRun, Real-DRL, Simplex), energy (RLM) and shield (MPS) triggers never touch it
+    offset = [4.0, 4.0] if mode == "twist" else [4.0, 0.0]
+    for trigger in ("none", "set", "energy", "shield"):
+        w = _flat_world(trees=[[0.0, 0.0, 0.25]])
+        w.trees[0, :2] = w.home + np.array(offset)
+        base = ForestNav(robot=robot, world=w, action_mode=mode)
+        extra = {"energy": {"envelope": base.blending_envelope()},
+                 "shield": base.shield_model()}.get(trigger, {})
+        env = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.safety_set,
+                                                     trigger=trigger, **extra))
+        steps = _drive(env, action, 150)
+        rational = [bool(t["rational"]) for t in steps]
+        if trigger == "none":
+            assert env.base_env.summary()["collisions"] >= 1 and not any(rational)
+        else:
+            assert env.base_env.summary()["collisions"] == 0 and any(rational), trigger

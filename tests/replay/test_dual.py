@@ -240,3 +240,46 @@ def test_dumps_and_loads_with_one_buffer_never_written(tmp_path):
     again.loads(tmp_path / "rb")
     assert (len(again.learning), len(again.rational)) == (12, 0)
     assert torch.equal(again.sample()["index"], rb.sample()["index"])
+
+
+def test_one_buffer_takes_every_transition_and_draws_them_all():
+    rb = DualReplayBuffer(capacity=100, k_learning=8, k_rational=0, routing_key=None)
+    data, _ = routed(40)  # 10 of them rational: into the one buffer all the same
+    rb.extend(data)
+    assert (len(rb.learning), len(rb.rational)) == (40, 0)
+    assert torch.equal(rb.learning.storage.get(slice(0, 40))["observation"],
+                       data["observation"])
+    batch = rb.sample()
+    assert batch.shape == (8,) and int(batch["source"].sum()) == 0
+
+
+def test_rational_transitions_kept_but_never_drawn():
+    rb = DualReplayBuffer(capacity=100, k_learning=8, k_rational=0, draw_rational=False)
+    data, flags = routed(40, every=2)  # 20 and 20
+    rb.extend(data[:3])  # B_L holds 1, B_R 2: a batch is the one learning item, not filled
+    assert (len(rb.learning), len(rb.rational)) == (1, 2)
+    assert int(rb.sample()["source"].sum()) == 0 and rb.sample().shape == (1,)
+    rb.extend(data[3:])
+    assert (len(rb.learning), len(rb.rational)) == (20, 20)  # nothing lost
+    for _ in range(5):
+        assert not bool(rb.sample(16)["source"].any())
+    only_rational = DualReplayBuffer(capacity=10, k_learning=4, k_rational=0,
+                                     draw_rational=False)
+    only_rational.extend(data[flags][:3])
+    with pytest.raises(RuntimeError, match="draw_rational=False"):
+        only_rational.sample()
+    with pytest.raises(ValueError, match="k_rational must be 0"):
+        DualReplayBuffer(capacity=10, k_learning=4, k_rational=2, draw_rational=False)
+
+
+def test_energy_split_on_an_envelope_uses_its_energy():
+    from cogrun.safety import SafetySet, safety_envelope
+
+    envelope = safety_envelope(SafetySet(torch.eye(2), [0.5, -1.0], [2.5, 1.0]))
+    envelope.one_sided = torch.tensor([True, False])
+    rule = EnergySplit(envelope, rho1=10.0, rho2=0.1)
+    far = TensorDict({"state": torch.tensor([9.0, 0.0])}, [])  # one-sided: far counts 0
+    near = TensorDict({"state": torch.tensor([1.4, 0.1])}, [])
+    assert rule(100, far) == 10
+    # the envelope is the box's inscribed ellipse: centre (1.5, 0), semi-axes (1, 1)
+    assert rule(100, near) == math.floor(100 * (10 * (0.1 ** 2 + 0.1 ** 2) + 0.1))

@@ -38,6 +38,19 @@ def test_yaml_round_trip(tmp_path):
     ({"loop": {"camera_every": -1}}, "LoopConfig.camera_every"),
     ({"seed": -1}, "RunConfig.seed"),
     ({"env": "forest"}, "must be a mapping"),
+    ({"coordinator": {"trigger": "always"}}, "CoordinatorConfig.trigger"),
+    ({"coordinator": {"dwell": 0}}, "CoordinatorConfig.dwell"),
+    ({"replay": {"buffers": "single"}}, "agent.blend needs replay.buffers='dual'"),
+    ({"replay": {"buffers": "single", "split_rule": "energy"}, "agent": {"blend": False}},
+     "need buffers='dual'"),
+    ({"replay": {"learn_rational": False, "split_rule": "energy"}}, "would draw them"),
+    ({"replay": {"split_rule": "teacher"}}, "ReplayConfig.split_rule"),
+    ({"env": {"name": "cartpole"}, "coordinator": {"trigger": "shield"}},
+     "needs a model of the env"),
+    ({"env": {"world_schedule": [["stones", 0]]}}, "world_schedule entries"),
+    ({"env": {"world_schedule": [["moon", 2]]}}, "unknown world 'moon'"),
+    ({"env": {"name": "cartpole", "world_schedule": [["stones", 2]]}}, "needs env.name"),
+    ({"env": {"reset_mode": "chaos"}}, "EnvConfig.reset_mode"),
 ])
 def test_bad_config_is_named(data, match):
     with pytest.raises(ValueError, match=match):
@@ -49,3 +62,19 @@ def test_broken_yaml_is_named(tmp_path):
     path.write_text("env: {robot: [unclosed\n")
     with pytest.raises(ValueError, match="not valid YAML"):
         RunConfig.load(path)
+
+
+def test_merged_overrides_section_by_section():
+    cfg = RunConfig.from_dict({"env": {"robot": "quadruped"}, "agent": {"actor_lr": 3e-4}})
+    new = cfg.merged({"agent": {"blend": False}, "seed": 4})
+    assert (new.env.robot, new.agent.actor_lr, new.agent.blend, new.seed) == \
+        ("quadruped", 3e-4, False, 4)
+    assert cfg.agent.blend and cfg.seed == 0  # the original is untouched
+    with pytest.raises(ValueError, match=r"unknown config key 'agent\.blnd'"):
+        cfg.merged({"agent": {"blnd": False}})
+
+
+def test_no_rational_share_with_one_buffer_or_without_learning_from_it():
+    assert RunConfig.from_dict({"replay": {"buffers": "single"}, "agent": {"blend": False}}
+                               ).replay.split() == (256, 0)
+    assert RunConfig.from_dict({"replay": {"learn_rational": False}}).replay.split() == (256, 0)

@@ -229,3 +229,24 @@ def test_a_failure_in_the_learner_process_is_raised_with_its_traceback(tmp_path)
         assert "Traceback" in str(err.value)
     finally:
         learner.close()
+
+
+def test_a_world_schedule_moves_one_learner_through_the_worlds(tmp_path):
+    schedule = [["stones", 1], ["leaves", 2], ["rocky_path", 1]]
+    cfg = tiny("forest-nav", episodes=4).merged({"env": {"world_schedule": schedule}})
+    whole = RuntimeLearner(cfg, tmp_path / "whole")
+    whole.run()
+    worlds = ["stones", "leaves", "leaves", "rocky_path"]
+    assert [row["world"] for row in whole.history] == worlds
+    assert len(whole.replay) == sum(row["steps"] for row in whole.history)  # never reset
+    assert whole.updates == sum(row["updates"] for row in whole.history)
+    # killed half-way through world 2, the resumed life re-enters the same forest
+    first = RuntimeLearner(cfg, tmp_path / "split")
+    first.run(episodes=2)
+    del first
+    second = RuntimeLearner(cfg, tmp_path / "split", resume=True)
+    second.run()
+    assert _rows(second.history) == _rows(whole.history)
+    assert second.base.world.seed == whole.base.world.seed
+    with (tmp_path / "split" / "metrics.csv").open() as f:
+        assert [r["world"] for r in csv.DictReader(f)] == worlds

@@ -1,0 +1,160 @@
+"""The experiments at their --quick size: every life's result files, tables that agree with an
+independent recount of the stored trips, the figure, resumability, parallel lives equal to
+serial ones, and docs/RESULTS.md generated from the stored results."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+from scipy.stats import t as student
+
+from cogrun.experiments import EXPERIMENTS, Life, run_experiment, run_lives
+from cogrun.experiments.results import write_results
+from cogrun.runtime import RunConfig
+from cogrun.runtime.presets import PRESETS
+
+TIMINGS = {"wall_seconds", "control_hz", "step_ms_p99", "deadline_misses", "updates_per_s"}
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    """Every experiment run once at its --quick size."""
+    root = tmp_path_factory.mktemp("results")
+    reports = {name: run_experiment(name, root / name, quick=True, log=None)
+               for name in EXPERIMENTS}
+    return root, reports
+
+
+def metrics(folder):
+    with (folder / "metrics.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("name", sorted(EXPERIMENTS))
+def test_every_life_is_stored_with_its_methods_config(quick, name):
+    root, _ = quick
+    module = EXPERIMENTS[name]
+    size = module.QUICK_SIZE
+    folders = sorted((root / name).glob("*/seed*"))
+    assert len(folders) == len(module.METHODS) * size["seeds"]
+    for folder in folders:
+        method = folder.parent.name
+        summary = json.loads((folder / "summary.json").read_text())
+        trips = size["trips"] * (3 if name == "transfer" else 1)
+        assert summary["trips"] == trips and len(metrics(folder)) == trips
+        cfg = RunConfig.load(folder / "config.yaml")
+        wanted = PRESETS[method]
+        assert cfg.coordinator.trigger == wanted["coordinator"]["trigger"]
+        assert cfg.replay.sampler == wanted["replay"]["sampler"]
+        assert cfg.agent.blend == wanted["agent"]["blend"]
+        assert cfg.seed == int(folder.name.removeprefix("seed"))
+    record = json.loads((root / name / "experiment.json").read_text())
+    assert record["complete"] and record["sizes"]["quick"] and record["machine"]["cpus"]
+    assert (root / name / "report.md").read_text().strip() == quick[1][name].strip()
+
+
+def test_comparison_table_is_the_recount_of_the_stored_trips(quick):
+    root, reports = quick
+    for method in EXPERIMENTS["comparison"].METHODS:
+        rows = metrics(root / "comparison" / method / "seed0")
+        fell = sum(r["loss_of_balance"] == "True" for r in rows)
+        hit = sum(int(r["collisions"]) > 0 for r in rows)
+        zone = sum(int(r["dead_zone_encounters"]) > 0 for r in rows)
+        done = sum(r["goal_reached"] == "True" and r["loss_of_balance"] == "False"
+                   and int(r["collisions"]) == 0 and int(r["dead_zone_encounters"]) == 0
+                   for r in rows)
+        line = next(x for x in reports["comparison"].splitlines()
+                    if x.startswith(f"| {method} |"))
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        assert cells[3:7] == [f"{v:.1f} ({v})" for v in (fell, hit, zone, done)]
+
+
+def test_ablation_band_is_the_t_interval_over_seeds(quick):
+    root, reports = quick
+    module = EXPERIMENTS["ablation"]
+    for method in module.METHODS:
+        per_seed = []
+        for seed in range(module.QUICK_SIZE["seeds"]):
+            rows = metrics(root / "ablation" / method / f"seed{seed}")[-module.WINDOW:]
+            per_seed.append(np.mean([float(r["return"]) / float(r["steps"]) for r in rows]))
+        mean = np.mean(per_seed)
+        half = student.ppf(0.975, len(per_seed) - 1) * np.std(per_seed, ddof=1) / math.sqrt(
+            len(per_seed))
+        line = next(x for x in reports["ablation"].splitlines()
+                    if x.startswith(f"| {method} |"))
+        assert line.rstrip(" |").endswith(f"{mean:.3f} ± {half:.3f}")
+    png = root / "ablation" / "ablation.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_transfer_walks_the_worlds_and_cartpole_counts_failures(quick):
+    root, reports = quick
+    worlds = [r["world"] for r in metrics(root / "transfer" / "cogrun" / "seed0")]
+    assert worlds == ["stones", "leaves", "rocky_path"]
+    assert [json.loads(p.read_text())["rational_fraction"] for p in
+            sorted((root / "transfer" / "references").glob("*.json"))] == [1.0] * 3
+    for method in EXPERIMENTS["cartpole"].METHODS:
+        rows = metrics(root / "cartpole" / method / "seed0")
+        failures = sum(r["loss_of_balance"] == "True" for r in rows)
+        assert f"| {method} | 1/1 | {len(rows)} | {failures} ({failures}) |" in \
+            reports["cartpole"]
+
+
+def test_a_finished_experiment_is_not_rerun(quick):
+    root, reports = quick
+    folder = root / "cartpole" / "ddpg" / "seed0"
+    stamp = (folder / "metrics.csv").stat().st_mtime_ns
+    again = run_experiment("cartpole", root / "cartpole", quick=True, log=None)
+    assert again == reports["cartpole"]
+    assert (folder / "metrics.csv").stat().st_mtime_ns == stamp
+
+
+def tiny_life(seed, episodes=2):
+    return RunConfig.from_dict({
+        "env": {"name": "forest-nav", "max_steps": 15}, "agent": {"hidden": [16]},
+        "replay": {"batch_size": 16, "capacity": 500}, "seed": seed,
+        "loop": {"episodes": episodes, "warmup_steps": 4, "learner": "sync", "record": False}})
+
+
+def _rows(folder):
+    return [{k: v for k, v in r.items() if k not in TIMINGS} for r in metrics(folder)]
+
+
+def test_killed_lives_resume_and_parallel_lives_equal_serial_ones(tmp_path):
+    lives = [Life(f"m/seed{s}", tiny_life(s)) for s in (0, 1)]
+    run_lives(lives, tmp_path / "serial", log=None)
+    # one life stopped after its first trip (its checkpoint is all that is left)
+    run_lives([Life("m/seed0", tiny_life(0, episodes=1))], tmp_path / "parallel", log=None)
+    (tmp_path / "parallel" / "m" / "seed0" / "summary.json").unlink()
+    lines = []
+    run_lives(lives, tmp_path / "parallel", jobs=2, log=lines.append)
+    assert "1 to resume, 1 to start (2 at a time)" in lines[0]
+    for life in lives:
+        assert _rows(tmp_path / "parallel" / life.name) == _rows(tmp_path / "serial" / life.name)
+    with pytest.raises(ValueError, match="another config"):
+        run_lives([Life("m/seed0", tiny_life(5))], tmp_path / "serial", log=None)
+    with pytest.raises(ValueError, match="unique"):
+        run_lives([lives[0], lives[0]], tmp_path / "x", log=None)
+
+
+def test_results_page_is_generated_from_the_stored_results(quick, tmp_path):
+    root, reports = quick
+    notes = tmp_path / "docs" / "results-notes"
+    notes.mkdir(parents=True)
+    (notes / "ablation.md").write_text("Why the ordering holds: a note written by people.")
+    (root.parent / "empty").mkdir(exist_ok=True)
+    page = write_results(root, tmp_path / "docs" / "RESULTS.md").read_text()
+    for name in EXPERIMENTS:
+        assert reports[name].strip() in page  # every table, regenerated
+    assert page.count("(**--quick**: a smoke-test size") == len(EXPERIMENTS)
+    assert "![ablation](figures/ablation.png)" in page
+    assert (tmp_path / "docs" / "figures" / "ablation.png").exists()
+    assert "a note written by people" in page
+    assert re.search(r"code at commit \S+", page)
+    empty = write_results(root.parent / "empty", tmp_path / "other" / "RESULTS.md").read_text()
+    assert empty.count("Not run yet") == len(EXPERIMENTS)

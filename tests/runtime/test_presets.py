@@ -1,0 +1,92 @@
+"""The baselines: each preset wires the intended trigger, buffers, sampler, split and blending
+into the same RuntimeLearner; users add their own the same way."""
+
+from __future__ import annotations
+
+import pytest
+from torchrl.data.replay_buffers.samplers import RandomSampler
+
+from cogrun.envs import EnergyTrigger, NeverTrigger, SetTrigger, ShieldTrigger
+from cogrun.modules import BlendedActor
+from cogrun.replay import CognitiveSampler, EnergySplit
+from cogrun.runtime import PRESETS, RunConfig, apply_preset, register_preset
+from cogrun.runtime.loop import RuntimeLearner
+from cogrun.runtime.presets import preset
+
+# name: trigger, one buffer?, sampler, rational drawn?, energy split?, blending?
+EXPECTED = {
+    "ddpg": (NeverTrigger, True, RandomSampler, True, False, False),
+    "simplex": (SetTrigger, False, RandomSampler, False, False, False),
+    "real-drl": (SetTrigger, False, RandomSampler, True, True, False),
+    "rlm": (EnergyTrigger, True, RandomSampler, True, False, False),
+    "mps": (ShieldTrigger, True, RandomSampler, True, False, False),
+    "random": (SetTrigger, False, RandomSampler, True, False, False),
+    "cognition": (SetTrigger, False, CognitiveSampler, True, False, False),
+    "cogrun": (SetTrigger, False, CognitiveSampler, True, False, True),
+}
+
+
+def tiny(**env):
+    return RunConfig.from_dict({
+        "env": {"name": "forest-nav", "max_steps": 12, **env}, "agent": {"hidden": [16]},
+        "replay": {"batch_size": 16, "capacity": 500},
+        "loop": {"episodes": 1, "warmup_steps": 4, "learner": "sync", "record": False}})
+
+
+def test_every_method_of_the_issue_is_a_preset():
+    assert set(PRESETS) == set(EXPECTED)
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_preset_wires_its_method(tmp_path, name):
+    trigger, single, sampler, drawn, energy, blend = EXPECTED[name]
+    life = RuntimeLearner(apply_preset(tiny(), name), tmp_path)
+    coordinator = life.env.transform
+    assert type(coordinator.trigger) is trigger
+    if trigger is EnergyTrigger:
+        assert (coordinator.trigger.epsilon, coordinator.trigger.dwell) == (1.0, 10)
+    replay = life.replay
+    assert (replay.routing_key is None) == single
+    assert type(replay.learning.sampler) is sampler and type(replay.rational.sampler) is sampler
+    assert replay.draw_rational == drawn
+    assert isinstance(replay.split, EnergySplit) == energy
+    if energy:
+        assert (replay.split.rho1, replay.split.rho2) == (10.0, 0.1)
+    assert isinstance(life.policy[0], BlendedActor) == blend
+    row = life.trip()  # and it lives: a trip, every transition stored
+    assert len(replay) == row["steps"]
+    if single:
+        assert len(replay.rational) == 0
+
+
+def test_a_preset_sets_only_the_method():
+    base = tiny(robot="quadruped", action_mode="acceleration").merged({"seed": 7})
+    cfg = apply_preset(base, "rlm")
+    assert (cfg.env.robot, cfg.env.action_mode, cfg.seed, cfg.agent.hidden) == \
+        ("quadruped", "acceleration", 7, [16])
+    # and every method field, so no setting of the base leaks into the method
+    blended = base.merged({"replay": {"sampler": "cognitive"}, "agent": {"blend": True}})
+    assert apply_preset(blended, "random").replay.sampler == "random"
+    assert not apply_preset(blended, "random").agent.blend
+
+
+def test_users_add_methods_by_name_or_yaml_file(tmp_path):
+    name = "set-hysteresis-test"
+    try:
+        register_preset(name, {"coordinator": {"trigger": "set", "hysteresis": 0.2},
+                               "agent": {"blend": False}})
+        assert apply_preset(tiny(), name).coordinator.hysteresis == 0.2
+        with pytest.raises(ValueError, match="exists"):
+            register_preset(name, {})
+    finally:
+        PRESETS.pop(name, None)
+    with pytest.raises(ValueError, match=r"unknown config key 'coordinator\.trigerr'"):
+        register_preset("bad", {"coordinator": {"trigerr": "set"}})
+    path = tmp_path / "mine.yaml"
+    path.write_text("coordinator: {trigger: energy, epsilon: 0.5}\nagent: {blend: false}\n")
+    cfg = apply_preset(tiny(), path)
+    assert (cfg.coordinator.trigger, cfg.coordinator.epsilon) == ("energy", 0.5)
+    with pytest.raises(ValueError, match=r"unknown preset 'sac'.*cogrun"):
+        preset("sac")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        preset(str(tmp_path / "missing.yaml"))
