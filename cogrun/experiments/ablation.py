@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from cogrun.experiments.common import base_config, ci95, life_config, markdown_table, read_life
+from cogrun.experiments.common import base_config, ci95, lives_of, markdown_table, read_life, sizes
 from cogrun.experiments.runner import Life
 
 NAME = "ablation"
@@ -28,16 +28,13 @@ WINDOW = 10  # the last trips over which the ordering is read
 
 
 def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
-    size = QUICK_SIZE if quick else FULL_SIZE
-    seeds = size["seeds"] if seeds is None else seeds
-    trips = size["trips"] if trips is None else trips
+    seeds, trips = sizes(QUICK_SIZE if quick else FULL_SIZE, seeds, trips)
     env = {"name": "forest-nav", "robot": "vehicle", "world": "stones",
            "action_mode": "twist", "perception": "rangefinder"}
     if quick:
         env["max_steps"] = 60
     base = base_config(quick, env=env)
-    return [Life(f"{method}/seed{seed}", life_config(base, method, seed, trips))
-            for seed in range(seeds) for method in METHODS]  # seed by seed
+    return lives_of(METHODS, base, seeds, trips)
 
 
 def stepwise(row: dict[str, Any]) -> float:

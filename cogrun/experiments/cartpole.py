@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cogrun.experiments.common import base_config, ci95, life_config, markdown_table, read_life
+from cogrun.experiments.common import base_config, ci95, lives_of, markdown_table, read_life, sizes
 from cogrun.experiments.runner import Life
 
 NAME = "cartpole"
@@ -27,14 +27,11 @@ QUICK_SIZE = {"seeds": 1, "trips": 3}
 
 
 def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
-    size = QUICK_SIZE if quick else FULL_SIZE
-    seeds = size["seeds"] if seeds is None else seeds
-    trips = size["trips"] if trips is None else trips
+    seeds, trips = sizes(QUICK_SIZE if quick else FULL_SIZE, seeds, trips)
     env = {"name": "cartpole", "unknown_unknowns": True, "reset_mode": "unsafe",
            "max_steps": 30 if quick else 300}
     base = base_config(quick, env=env)
-    return [Life(f"{method}/seed{seed}", life_config(base, method, seed, trips))
-            for seed in range(seeds) for method in METHODS]  # seed by seed
+    return lives_of(METHODS, base, seeds, trips)
 
 
 def report(out: Path) -> str:

@@ -14,12 +14,13 @@ from typing import Any
 
 import numpy as np
 
+from cogrun.experiments.runner import Life
 from cogrun.runtime.config import RunConfig
 from cogrun.runtime.plots import read_metrics
 from cogrun.runtime.presets import apply_preset
 
-__all__ = ["base_config", "ci95", "life_config", "machine", "markdown_table", "read_life",
-           "write_record"]
+__all__ = ["base_config", "ci95", "life_config", "lives_of", "machine", "markdown_table",
+           "read_life", "sizes", "write_record"]
 
 # the paper's learner (Table specs), deterministic and resumable, one core per life
 FULL = {"loop": {"learner": "sync", "torch_threads": 1, "record": False}}
@@ -38,6 +39,18 @@ def base_config(quick: bool, **sections: dict[str, Any]) -> RunConfig:
 def life_config(base: RunConfig, method: str, seed: int, trips: int) -> RunConfig:
     """``base`` with the method's preset, the seed and the life's length."""
     return apply_preset(base, method).merged({"seed": seed, "loop": {"episodes": trips}})
+
+
+def sizes(size: dict[str, int], seeds: int | None, trips: int | None) -> tuple[int, int]:
+    """``(seeds, trips)``: the ones asked for, else the experiment's ``size``."""
+    return (size["seeds"] if seeds is None else seeds, size["trips"] if trips is None else trips)
+
+
+def lives_of(methods: list[str], base: RunConfig, seeds: int, episodes: int) -> list[Life]:
+    """One life per method and seed, ``method/seed<k>``, seed by seed (a stopped experiment
+    has whole seeds first)."""
+    return [Life(f"{method}/seed{seed}", life_config(base, method, seed, episodes))
+            for seed in range(seeds) for method in methods]
 
 
 def machine() -> dict[str, Any]:

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from cogrun.experiments.common import base_config, life_config, markdown_table, read_life
+from cogrun.experiments.common import base_config, lives_of, markdown_table, read_life, sizes
 from cogrun.experiments.runner import Life
 
 NAME = "comparison"
@@ -33,16 +33,13 @@ COLUMNS = ["Lose Balance", "Collision", "Dead-Zone Encounter", "Task Completion"
 
 
 def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
-    size = QUICK_SIZE if quick else FULL_SIZE
-    seeds = size["seeds"] if seeds is None else seeds
-    trips = size["trips"] if trips is None else trips
+    seeds, trips = sizes(QUICK_SIZE if quick else FULL_SIZE, seeds, trips)
     env = {"name": "forest-nav", "robot": "quadruped", "world": "stones",
            "action_mode": "acceleration", "perception": "depth"}
     if quick:
         env["max_steps"] = 40
     base = base_config(quick, env=env)
-    return [Life(f"{method}/seed{seed}", life_config(base, method, seed, trips))
-            for seed in range(seeds) for method in METHODS]  # seed by seed
+    return lives_of(METHODS, base, seeds, trips)
 
 
 def counts(rows: list[dict[str, Any]]) -> tuple[int, int, int, int]:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cogrun.experiments.common import base_config, life_config, markdown_table, read_life
+from cogrun.experiments.common import base_config, lives_of, markdown_table, read_life, sizes
 from cogrun.experiments.runner import Life
 from cogrun.runtime.config import RunConfig
 
@@ -29,17 +29,14 @@ QUICK_SIZE = {"seeds": 1, "trips": 1}
 
 
 def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
-    size = QUICK_SIZE if quick else FULL_SIZE
-    seeds = size["seeds"] if seeds is None else seeds
-    trips = size["trips"] if trips is None else trips
+    seeds, trips = sizes(QUICK_SIZE if quick else FULL_SIZE, seeds, trips)
     env = {"name": "forest-nav", "robot": "vehicle", "action_mode": "twist",
            "perception": "rangefinder", "world": WORLDS[0],
            "world_schedule": [[w, trips] for w in WORLDS]}
     if quick:
         env["max_steps"] = 40
     base = base_config(quick, env=env)
-    return [Life(f"{method}/seed{seed}", life_config(base, method, seed, trips * len(WORLDS)))
-            for seed in range(seeds) for method in METHODS]  # seed by seed
+    return lives_of(METHODS, base, seeds, trips * len(WORLDS))
 
 
 def references(out: Path, folder: Path) -> dict[str, dict]:
