@@ -547,11 +547,13 @@ class ForestNav(EnvBase):
     def _wrench(self, s: np.ndarray, action: np.ndarray, soft: bool) -> np.ndarray:
         """The world-frame wrench of the low-level controller for ``action``.
 
-        Twist mode: PI velocity and yaw-rate tracking and a roll/pitch levelling PD; both
-        modes: the push of the terrain on the supports is cancelled (a slope does not carry
-        the robot away), the horizontal force is limited by traction ``μ·m·g`` and the
-        levelling torque by what shifting the weight between the supports can give (``m·g·``
-        half the track)."""
+        Twist mode: PI velocity and yaw-rate tracking and a roll/pitch levelling PD;
+        acceleration mode: the commanded body acceleration, the roll and pitch parts on top of
+        the same levelling PD (a legged robot's own controller keeps its balance under any
+        command); both modes: the push of the terrain on the supports is cancelled (a slope
+        does not carry the robot away), the horizontal force is limited by traction ``μ·m·g``
+        and the levelling torque by what shifting the weight between the supports can give
+        (``m·g·`` half the track)."""
         r = self.robot
         m, ix, iy, iz = self._dyn
         roll, pitch, yaw = s[3], s[4], s[5]
@@ -573,10 +575,12 @@ class ForestNav(EnvBase):
             az = 0.0
             alpha = (-kp * roll - kd * s[9], -kp * pitch - kd * s[10],
                      kw * e[2] + kw * integral[2])
-        else:
+        else:  # the commanded body acceleration, on top of the balance reflex
+            kp, kd = r.attitude_gain
             bx, by, az = action[0], action[1], action[2]
             ax, ay = c * bx - sn * by, sn * bx + c * by
-            alpha = (action[3], action[4], action[5])
+            alpha = (action[3] - kp * roll - kd * s[9], action[4] - kp * pitch - kd * s[10],
+                     action[5])
         px, py = self._support_push()
         fx, fy = m * ax - px, m * ay - py
         mu = self._world_config.friction

@@ -427,3 +427,23 @@ def test_every_trigger_but_none_keeps_full_speed_off_a_tree(robot, mode, action)
             assert env.base_env.summary()["collisions"] >= 1 and not any(rational)
         else:
             assert env.base_env.summary()["collisions"] == 0 and any(rational), trigger
+
+
+@pytest.mark.parametrize("robot", ["vehicle", "quadruped"])
+def test_acceleration_mode_keeps_the_balance_reflex(robot):
+    # a body acceleration command goes on top of the low-level levelling PD, as on a legged
+    # robot's own controller (without it a foot in a leaf-covered hole tipped the quadruped
+    # over whatever the learner commanded)
+    env = ForestNav(robot=robot, world=_flat_world(), action_mode="acceleration")
+    env.reset()
+    r = ROBOTS[robot]
+    kp, kd = r.attitude_gain
+    ix, iy, _ = r.inertia()
+    lim_x, lim_y = env._tilt_torque
+    s = np.zeros(12)
+    s[3], s[4], s[9], s[10] = 0.01, -0.02, 0.05, 0.1  # roll, pitch, roll rate, pitch rate
+    action = np.array([0.0, 0.0, 0.0, 0.5, -0.3, 0.2])
+    wrench = env._wrench(s, action, soft=False)
+    assert wrench[3] == pytest.approx(np.clip(ix * (0.5 - kp * 0.01 - kd * 0.05), -lim_x, lim_x))
+    assert wrench[4] == pytest.approx(np.clip(iy * (-0.3 + kp * 0.02 - kd * 0.1), -lim_y, lim_y))
+    assert wrench[5] == pytest.approx(r.inertia()[2] * 0.2)
