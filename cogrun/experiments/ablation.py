@@ -21,6 +21,9 @@ from cogrun.experiments.common import base_config, ci95, lives_of, markdown_tabl
 from cogrun.experiments.runner import Life
 
 NAME = "ablation"
+PAPER_CLAIM = ("Fig. finalaamain, stepwise reward (95% CI) over five seeds of 60 episodes: "
+               "'Cognition consistently outperforms Random, while Cognition+Blending further "
+               "achieves the highest rewards' (the figure gives no numbers).")
 METHODS = ["random", "cognition", "cogrun"]
 FULL_SIZE = {"seeds": 5, "trips": 60}
 QUICK_SIZE = {"seeds": 2, "trips": 2}

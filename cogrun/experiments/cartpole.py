@@ -21,6 +21,9 @@ from cogrun.experiments.common import base_config, ci95, lives_of, markdown_tabl
 from cogrun.experiments.runner import Life
 
 NAME = "cartpole"
+PAPER_CLAIM = ("Not in the CogRun paper: the Real-DRL cart-pole study, where unsafe "
+               "continual learning fails from the unsafe initial conditions and the "
+               "teacher-guarded learner does not.")
 METHODS = ["ddpg", "real-drl", "cogrun"]
 FULL_SIZE = {"seeds": 3, "trips": 20}
 QUICK_SIZE = {"seeds": 1, "trips": 3}

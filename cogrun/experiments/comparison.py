@@ -22,6 +22,10 @@ from cogrun.experiments.common import base_config, lives_of, markdown_table, rea
 from cogrun.experiments.runner import Life
 
 NAME = "comparison"
+PAPER_CLAIM = ("Table exp_result, 20 trips, vision-to-action on the real quadruped (Lose "
+               "Balance / Collision / Dead-Zone Encounter / Task Completion): CogRun 0 / 0 / 1 "
+               "/ 19, Real-DRL 7 / 2 / 1 / 10, MPS 6 / 4 / 0 / 10, RLM 6 / 3 / 0 / 11 (DDPG "
+               "and Simplex are not in the table).")
 METHODS = ["cogrun", "real-drl", "mps", "rlm", "ddpg", "simplex"]
 FULL_SIZE = {"seeds": 3, "trips": 20}
 QUICK_SIZE = {"seeds": 1, "trips": 2}

@@ -31,6 +31,7 @@ def _section(name: str, folder: Path, docs: Path, notes: Path) -> list[str]:
     module = EXPERIMENTS[name]
     doc = (module.__doc__ or "").strip().split("\n\n")
     lines = [f"## {TITLES[name]}", "", " ".join(doc[1].split()) if len(doc) > 1 else "", ""]
+    lines += [f"**The paper.** {module.PAPER_CLAIM}", ""]
     record_path = folder / "experiment.json"
     if not record_path.exists():
         lines += [f"Not run yet: `{COMMANDS[name]} --jobs 2` writes `{folder}`.", ""]

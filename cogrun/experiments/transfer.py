@@ -22,6 +22,9 @@ from cogrun.experiments.runner import Life
 from cogrun.runtime.config import RunConfig
 
 NAME = "transfer"
+PAPER_CLAIM = ("Fig. env2: after five episodes in Environment 1 the policy goes on to "
+               "Environments 2 and 3 without reinitialisation and CogRun 'consistently "
+               "maintains safe runtime learning' (a video, no numbers).")
 METHODS = ["cogrun"]
 WORLDS = ["stones", "leaves", "rocky_path"]
 FULL_SIZE = {"seeds": 3, "trips": 5}  # trips per world

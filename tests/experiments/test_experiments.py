@@ -155,6 +155,7 @@ def test_results_page_is_generated_from_the_stored_results(quick, tmp_path):
     assert "![ablation](figures/ablation.png)" in page
     assert (tmp_path / "docs" / "figures" / "ablation.png").exists()
     assert "a note written by people" in page
+    assert "CogRun 0 / 0 / 1 / 19" in page  # the paper's numbers beside ours
     assert re.search(r"code at commit \S+", page)
     empty = write_results(root.parent / "empty", tmp_path / "other" / "RESULTS.md").read_text()
     assert empty.count("Not run yet") == len(EXPERIMENTS)
