@@ -25,8 +25,9 @@ Keys (odometry frame: the home base is the origin, x towards the goal):
 * ``safety_state`` = [d_min, h, pitch rate, roll rate] (robot's ``safety_set()`` uses some),
   where ``d_min`` is the braking-aware distance to the perceived obstacle points: each point's
   distance less the stopping distance ``v_c² / (2 a)`` at the speed ``v_c`` closing on it
-  (``a`` the robot's commanded-acceleration limit), so a robot closing fast leaves the safety
-  set early enough for the Rational-Agent to stop it (a fixed 0.55 m is not enough at 1.4 m/s);
+  (``a`` the robot's weaker horizontal acceleration limit, forward or lateral), so a robot
+  closing fast leaves the safety set early enough for the Rational-Agent to stop it (a fixed
+  0.55 m is not enough at 1.4 m/s);
 * ``("reward_terms", name)`` for sta, pathsafety, goaldistance, velocity, jerk and their
   weighted sum in ``reward`` (the rational-activation term, ξ₄ = ``env.activation_weight``,
   comes from the ``SafetyCoordinator``); and ``fall``, on the step that loses balance only:
@@ -188,7 +189,9 @@ class ForestNav(EnvBase):
         self.fast_per_scan = _ratio(fast_hz, perception_hz, "fast_hz / perception_hz")
         _ratio(perception_hz, learning_hz, "perception_hz / learning_hz")
         self.robot, self.action_mode, self.perception_mode = robot, action_mode, perception
-        self._brake = float(robot.accel_limit[0])  # m/s², the braking of d_min (safety state)
+        # m/s², the braking of d_min (safety state): the weaker of the forward and lateral
+        # acceleration limits, as a robot may close on a point sideways
+        self._brake = float(min(robot.accel_limit[0], robot.accel_limit[1]))
         self.physics_hz, self.fast_hz = float(physics_hz), float(fast_hz)
         self.frequency = float(learning_hz)
         self.rays, self.ray_range, self.features = rays, float(ray_range), features

@@ -447,3 +447,23 @@ def test_acceleration_mode_keeps_the_balance_reflex(robot):
     assert wrench[3] == pytest.approx(np.clip(ix * (0.5 - kp * 0.01 - kd * 0.05), -lim_x, lim_x))
     assert wrench[4] == pytest.approx(np.clip(iy * (-0.3 + kp * 0.02 - kd * 0.1), -lim_y, lim_y))
     assert wrench[5] == pytest.approx(r.inertia()[2] * 0.2)
+
+
+@pytest.mark.parametrize("brake, collides", [(3.0, True), (None, False)])
+def test_closing_sideways_the_braking_distance_uses_the_lateral_limit(brake, collides):
+    # the quadruped brakes at 3 m/s² forward but 2 m/s² sideways: a d_min that assumed 3 m/s²
+    # (what a Real-DRL life met: the Rational-Agent in control, the tree hit sideways at
+    # 3 m/s) hands over too late; the weaker limit stops it at the bound
+    w = _flat_world(trees=[[0.0, 0.0, 0.25]])
+    w.trees[0, :2] = w.home + np.array([0.0, 8.0])
+    base = ForestNav(robot="quadruped", world=w, action_mode="acceleration")
+    assert base._brake == 2.0
+    if brake is not None:
+        base._brake = brake
+    env = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.safety_set))
+    steps = _drive(env, [0.0, 2.0, 0.0, 0.0, 0.0, 0.0], 200)
+    assert max(float(t["state"][6:8].norm()) for t in steps) > 4.0  # fast, sideways
+    assert (base.summary()["collisions"] > 0) == collides
+    if not collides:
+        closest = min(float(t["metrics", "obstacle_distance"]) for t in steps)
+        assert closest > 1.2 - 0.05  # stopped at the safety set's bound
