@@ -38,27 +38,32 @@ def lives(quick: bool = False, seeds: int | None = None, trips: int | None = Non
 
 
 def report(out: Path) -> str:
-    """Per method over its lives: failures, rational share and the return (mean, 95% CI over
-    lives), and the first and last episodes' returns."""
+    """Per method over its lives: failures, rational share, episode length, reward per step
+    and the return (mean, 95% CI over lives), and the first and last episodes' returns (a
+    failure ends an episode early, so a failing learner's return sums fewer steps: read it
+    with the reward per step)."""
     table = []
     for method in METHODS:
         runs = [read_life(p) for p in sorted((out / method).glob("seed*"))]
         runs = [r for r in runs if r["rows"]]
         rows = [x for r in runs for x in r["rows"]]
         if not rows:
-            table.append([method, "0/0", 0] + [None] * 6)
+            table.append([method, "0/0", 0] + [None] * 8)
             continue
         failures = [sum(bool(x["loss_of_balance"]) for x in r["rows"]) for r in runs]
         ret, half = ci95([np.mean([x["return"] for x in r["rows"]]) for r in runs])
         lyap = [x.get("mean_lyapunov") for x in rows if x.get("mean_lyapunov") is not None]
+        steps = float(np.mean([x["steps"] for x in rows]))
+        per_step = float(np.mean([x["return"] / max(x["steps"], 1) for x in rows]))
         table.append([method, f"{sum(r['done'] for r in runs)}/{len(runs)}", len(rows),
                       f"{sum(failures)} ({', '.join(map(str, failures))})",
                       f"{100 * np.mean([x['rational_fraction'] for x in rows]):.1f}%",
-                      f"{ret:.1f} ± {half:.1f}",
+                      steps, per_step, f"{ret:.1f} ± {half:.1f}",
                       float(np.mean(lyap)) if lyap else None,
                       float(np.mean([r["rows"][0]["return"] for r in runs])),
                       float(np.mean([r["rows"][-1]["return"] for r in runs]))])
     return markdown_table(["method", "lives done", "episodes", "failures (per seed)",
-                           "rational", "return (95% CI over lives)",
+                           "rational", "steps per episode", "reward per step",
+                           "return (95% CI over lives)",
                            "Lyapunov term per step", "first episode return",
                            "last episode return"], table)

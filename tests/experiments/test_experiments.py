@@ -101,8 +101,10 @@ def test_transfer_walks_the_worlds_and_cartpole_counts_failures(quick):
     for method in EXPERIMENTS["cartpole"].METHODS:
         rows = metrics(root / "cartpole" / method / "seed0")
         failures = sum(r["loss_of_balance"] == "True" for r in rows)
-        assert f"| {method} | 1/1 | {len(rows)} | {failures} ({failures}) |" in \
-            reports["cartpole"]
+        per_step = np.mean([float(r["return"]) / float(r["steps"]) for r in rows])
+        line = next(x for x in reports["cartpole"].splitlines() if x.startswith(f"| {method} |"))
+        assert line.startswith(f"| {method} | 1/1 | {len(rows)} | {failures} ({failures}) |")
+        assert f"| {per_step:.2f} |" in line
 
 
 def test_a_finished_experiment_is_not_rerun(quick):
