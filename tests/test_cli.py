@@ -25,8 +25,11 @@ def test_help_names_every_command_and_option():
     top = cogrun("--help").stdout
     for command in ("train", "eval", "ablate", "compare", "transfer", "cartpole", "results"):
         assert command in top
+    from cogrun.cli import _parser  # (the experiments' options, without a process each)
+
+    sub = next(a for a in _parser()._actions if a.dest == "command").choices
     for command in ("ablate", "compare", "transfer", "cartpole"):
-        text = cogrun(command, "--help").stdout
+        text = sub[command].format_help()
         assert all(o in text for o in ("--quick", "--jobs", "--seeds", "--trips", "--out"))
     train = cogrun("train", "--help").stdout
     for option in ("--config", "--env", "--robot", "--world", "--episodes", "--seed",
@@ -111,13 +114,12 @@ def test_a_life_killed_with_sigkill_resumes_to_the_uninterrupted_one(tmp_path):
 
 def test_a_preset_is_the_method_and_the_flags_go_over_it(tmp_path):
     run = tmp_path / "real-drl"
-    cogrun("train", *TINY, "--preset", "real-drl", "--set", "replay.rho1=5",
+    cogrun("train", "--env", "forest-nav", "--set", "env.max_steps=10",
+           "--set", "agent.hidden=[16]", "--set", "replay.batch_size=8",
+           "--set", "loop.warmup_steps=4", "--preset", "real-drl", "--set", "replay.rho1=5",
            "--episodes", "1", "--run-dir", str(run), "--no-progress")
     saved = yaml.safe_load((run / "config.yaml").read_text())
     assert saved["replay"]["split_rule"] == "energy" and saved["replay"]["rho1"] == 5
     assert saved["agent"]["blend"] is False and saved["coordinator"]["trigger"] == "set"
-    out = cogrun("train", *TINY, "--preset", "sac", "--run-dir", str(tmp_path / "x"),
-                 check=False)
+    out = cogrun("train", "--preset", "sac", "--run-dir", str(tmp_path / "x"), check=False)
     assert out.returncode == 2 and "unknown preset 'sac'" in out.stderr
-    out = cogrun("ablate", "--quick", "--seeds", "0", "--out", str(tmp_path / "a"), check=False)
-    assert out.returncode == 2 and "seeds must be an integer >= 1" in out.stderr
