@@ -38,8 +38,8 @@ def _section(name: str, folder: Path, docs: Path, notes: Path) -> list[str]:
     else:
         record = json.loads(record_path.read_text())
         m, sizes = record["machine"], record["sizes"]
-        state = "complete" if record.get("complete") else "**in progress** (the tables show " \
-            "the trips stored so far; the same command continues it)"
+        state = "complete" if record.get("complete") else "**in progress**: the tables show " \
+            "the trips stored so far; the same command continues it"
         lines += [f"- command: `{record['command']}` ({state})",
                   f"- size: {sizes['seeds']} seeds x {sizes['trips']} trips x "
                   f"{len(sizes['methods'])} methods" + (" (**--quick**: a smoke-test size, "
