@@ -68,12 +68,14 @@ def test_bad_input_is_a_clear_error(tmp_path):
 
 def test_train_with_the_learner_process(tmp_path):
     run = tmp_path / "life"
-    out = cogrun("train", *TINY, "--set", "env.max_steps=40", "--set", "loop.learner=process",
+    # (long enough a trip for the worker to start learning within it: with 40 steps it once
+    # ended before the worker's first update, on a clean CI clone)
+    out = cogrun("train", *TINY, "--set", "env.max_steps=200", "--set", "loop.learner=process",
                  "--episodes", "1", "--no-progress", "--run-dir", str(run))
     assert "trip   1" in out.stdout and "totals: 0 collisions" in out.stdout
     with (run / "metrics.csv").open() as f:
         row = next(csv.DictReader(f))
-    assert 0 < int(row["updates"]) <= 40  # never ahead of the data: one per stored step
+    assert 0 < int(row["updates"]) <= int(row["steps"])  # never ahead of the data
     assert "trip 1/1" not in out.stderr  # --no-progress
 
 
