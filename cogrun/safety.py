@@ -322,6 +322,9 @@ def safety_envelope(
         F = None
     else:
         As, Bs = _vertices(A, B, n)
+        key = (Cbar.tobytes(), Cbar.shape, tuple(a.tobytes() for a in As),
+               tuple(b.tobytes() for b in Bs), Bs[0].shape, float(alpha), float(beta),
+               tuple(solvers), float(tol), inscribed)
         if not (0 < alpha <= 1):
             raise ValueError(f"alpha must be in (0, 1], got {alpha}")
         if not beta > 0:
@@ -331,8 +334,14 @@ def safety_envelope(
                 "with dynamics the safety rows must constrain every state direction "
                 f"(rank {np.linalg.matrix_rank(Cbar)} < {n})"
             )
-        P, F, info, solver, status = _envelope_dynamic(Cbar, As, Bs, alpha, beta, solvers, tol,
-                                                       inscribed)
+        cached = key in _SOLVED
+        if not cached:
+            if len(_SOLVED) >= _SOLVED_MAX:
+                _SOLVED.pop(next(iter(_SOLVED)))
+            _SOLVED[key] = _envelope_dynamic(Cbar, As, Bs, alpha, beta, solvers, tol,
+                                             inscribed)
+        P, F, info, solver, status = _SOLVED[key]
+        P, F, info = P.copy(), F.copy(), {**info, "cached": cached}
     elapsed = time.perf_counter() - start
     env = SafetyEnvelope(
         P=torch.as_tensor(P, dtype=torch.float64),
@@ -347,6 +356,13 @@ def safety_envelope(
     )
     _check_inside(env, torch.as_tensor(Cbar), tol)
     return env
+
+
+# The dynamic programs solved in this process, by their data: an env built again with the same
+# model (every cart-pole of a test suite or an experiment) reuses the solution instead of
+# solving the same LMIs again (seconds with SCS for a robust, several-vertex gain).
+_SOLVED: dict[tuple, tuple] = {}
+_SOLVED_MAX = 64
 
 
 def _inside(Cbar: np.ndarray, X, inscribed: str) -> list:

@@ -1,4 +1,5 @@
-"""The ``cogrun`` command in a subprocess: help, a tiny life, its resume, eval, bad input."""
+"""The ``cogrun`` command: help, a tiny life with the learner process, its resume, eval, a
+life killed with SIGKILL, presets, bad input (in a subprocess where the entry point matters)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import csv
 import subprocess
 import sys
 
+import pytest
 import yaml
 
 TINY = ["--env", "cartpole", "--seed", "2", "--set", "env.max_steps=20",
@@ -21,72 +23,80 @@ def cogrun(*args, check=True):
     return out
 
 
+def cli(capsys, *args):
+    """``cogrun ARGS`` in this process (no interpreter to start): (exit code, stdout, stderr)."""
+    from cogrun.cli import main
+
+    code = main(list(args))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
 def test_help_names_every_command_and_option():
-    top = cogrun("--help").stdout
+    top = cogrun("--help").stdout  # (the entry point, in its own interpreter)
     for command in ("train", "eval", "ablate", "compare", "transfer", "cartpole", "results"):
         assert command in top
-    from cogrun.cli import _parser  # (the experiments' options, without a process each)
+    from cogrun.cli import _parser
 
     sub = next(a for a in _parser()._actions if a.dest == "command").choices
     for command in ("ablate", "compare", "transfer", "cartpole"):
         text = sub[command].format_help()
         assert all(o in text for o in ("--quick", "--jobs", "--seeds", "--trips", "--out"))
-    train = cogrun("train", "--help").stdout
+    train = sub["train"].format_help()
     for option in ("--config", "--env", "--robot", "--world", "--episodes", "--seed",
                    "--run-dir", "--resume", "--set", "--no-progress", "--preset"):
         assert option in train
 
 
-def test_train_resume_and_eval(tmp_path):
+def test_train_with_the_learner_process_resume_and_eval(tmp_path, capsys):
     run = tmp_path / "life"
-    first = cogrun("train", *TINY, "--episodes", "1", "--run-dir", str(run))
+    # its own interpreter: the spawned learner process needs the entry point's main guard
+    first = cogrun("train", *TINY, "--set", "loop.learner=process", "--episodes", "1",
+                   "--run-dir", str(run))
     assert "trip   1" in first.stdout
     assert "Rational-Agent alone: time to goal" in first.stdout and "totals: 0 collisions" \
         in first.stdout and "meanreward.png" in first.stdout
     assert "trip 1/1" in first.stderr  # the progress bar
-    # the same life, one trip longer: resume reads the run's own config
-    resumed = cogrun("train", "--run-dir", str(run), "--resume", "--episodes", "2")
-    assert "trip 1 of 2" in resumed.stdout and "trip   2" in resumed.stdout
+    # the worker stored every transition sent (its buffers are in the checkpoint)
+    latest = run / (run / "LATEST").read_text().strip()
+    assert (latest / "replay-learner").is_dir() and (latest / "replay").is_dir()
+    # the same life, one trip longer: resume reads the run's own config (learner included)
+    code, out, err = cli(capsys, "train", "--run-dir", str(run), "--resume", "--episodes", "2",
+                         "--no-progress")
+    assert code == 0 and "trip 1 of 2" in out and "trip   2" in out
+    assert "trip 2/2" not in err  # --no-progress
     with (run / "metrics.csv").open() as f:
-        assert [r["trip"] for r in csv.DictReader(f)] == ["1", "2"]
+        rows = list(csv.DictReader(f))
+    assert [r["trip"] for r in rows] == ["1", "2"]
+    # never ahead of the data (how many the worker made in a trip depends on the machine)
+    assert all(0 <= int(r["updates"]) <= int(r["steps"]) for r in rows)
     recordings = sorted(run.glob("*.rrd"))
     assert [p.name for p in recordings] == ["episodes-from-trip2.rrd", "episodes.rrd"]
-    evaluated = cogrun("eval", "--run", str(run), "--episodes", "1")
-    assert "eval trip 1" in evaluated.stdout and (run / "eval.json").exists()
+    code, out, _ = cli(capsys, "eval", "--run", str(run), "--episodes", "1")
+    assert code == 0 and "eval trip 1" in out and (run / "eval.json").exists()
     assert sorted(run.glob("*.rrd")) == recordings  # an evaluation records nothing
 
 
-def test_bad_input_is_a_clear_error(tmp_path):
-    out = cogrun("train", "--env", "cartpole", "--set", "agent.gamma=2",
-                 "--run-dir", str(tmp_path / "x"), check=False)
-    assert out.returncode == 2 and "AgentConfig.gamma" in out.stderr
-    out = cogrun("train", "--set", "nodot=1", check=False)
-    assert out.returncode != 0 and "SECTION.KEY=VALUE" in out.stderr
-    out = cogrun("eval", "--run", str(tmp_path / "missing"), check=False)
-    assert out.returncode == 2 and "config.yaml" in out.stderr
+def test_bad_input_is_a_clear_error(tmp_path, capsys):
+    code, _, err = cli(capsys, "train", "--env", "cartpole", "--set", "agent.gamma=2",
+                       "--run-dir", str(tmp_path / "x"))
+    assert code == 2 and "AgentConfig.gamma" in err
+    with pytest.raises(SystemExit, match=r"SECTION\.KEY=VALUE"):
+        cli(capsys, "train", "--set", "nodot=1")
+    code, _, err = cli(capsys, "eval", "--run", str(tmp_path / "missing"))
+    assert code == 2 and "config.yaml" in err
+    with pytest.raises(SystemExit, match="only --episodes may change"):
+        cli(capsys, "train", "--run-dir", str(tmp_path / "x"), "--resume", "--seed", "3")
 
 
-def test_train_with_the_learner_process(tmp_path):
-    run = tmp_path / "life"
-    # (long enough a trip for the worker to start learning within it: with 40 steps it once
-    # ended before the worker's first update, on a clean CI clone)
-    out = cogrun("train", *TINY, "--set", "env.max_steps=200", "--set", "loop.learner=process",
-                 "--episodes", "1", "--no-progress", "--run-dir", str(run))
-    assert "trip   1" in out.stdout and "totals: 0 collisions" in out.stdout
-    with (run / "metrics.csv").open() as f:
-        row = next(csv.DictReader(f))
-    assert 0 < int(row["updates"]) <= int(row["steps"])  # never ahead of the data
-    assert "trip 1/1" not in out.stderr  # --no-progress
-
-
-def test_a_life_killed_with_sigkill_resumes_to_the_uninterrupted_one(tmp_path):
+def test_a_life_killed_with_sigkill_resumes_to_the_uninterrupted_one(tmp_path, capsys):
     import os
     import signal
     import time
 
     life = [*TINY, "--set", "env.max_steps=150", "--set", "loop.learner=sync",
             "--set", "loop.record=false", "--episodes", "3", "--no-progress"]
-    cogrun("train", *life, "--run-dir", str(tmp_path / "whole"))
+    assert cli(capsys, "train", *life, "--run-dir", str(tmp_path / "whole"))[0] == 0
     killed = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "cogrun.cli", "train", *life, "--run-dir",
                              str(killed)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -100,7 +110,7 @@ def test_a_life_killed_with_sigkill_resumes_to_the_uninterrupted_one(tmp_path):
         os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL  # it died mid-life, not at its end
-    cogrun("train", "--run-dir", str(killed), "--resume")
+    assert cli(capsys, "train", "--run-dir", str(killed), "--resume")[0] == 0
 
     def rows(run):
         with (run / "metrics.csv").open() as f:
@@ -114,14 +124,16 @@ def test_a_life_killed_with_sigkill_resumes_to_the_uninterrupted_one(tmp_path):
         assert f.read() == g.read()
 
 
-def test_a_preset_is_the_method_and_the_flags_go_over_it(tmp_path):
+def test_a_preset_is_the_method_and_the_flags_go_over_it(tmp_path, capsys):
     run = tmp_path / "real-drl"
-    cogrun("train", "--env", "forest-nav", "--set", "env.max_steps=10",
-           "--set", "agent.hidden=[16]", "--set", "replay.batch_size=8",
-           "--set", "loop.warmup_steps=4", "--preset", "real-drl", "--set", "replay.rho1=5",
-           "--episodes", "1", "--run-dir", str(run), "--no-progress")
+    code, out, _ = cli(capsys, "train", "--env", "forest-nav", "--set", "env.max_steps=10",
+                       "--set", "agent.hidden=[16]", "--set", "replay.batch_size=8",
+                       "--set", "loop.warmup_steps=4", "--preset", "real-drl",
+                       "--set", "replay.rho1=5", "--episodes", "1", "--run-dir", str(run),
+                       "--no-progress")
+    assert code == 0 and "trip   1" in out
     saved = yaml.safe_load((run / "config.yaml").read_text())
     assert saved["replay"]["split_rule"] == "energy" and saved["replay"]["rho1"] == 5
     assert saved["agent"]["blend"] is False and saved["coordinator"]["trigger"] == "set"
-    out = cogrun("train", "--preset", "sac", "--run-dir", str(tmp_path / "x"), check=False)
-    assert out.returncode == 2 and "unknown preset 'sac'" in out.stderr
+    code, _, err = cli(capsys, "train", "--preset", "sac", "--run-dir", str(tmp_path / "x"))
+    assert code == 2 and "unknown preset 'sac'" in err

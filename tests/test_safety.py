@@ -141,6 +141,37 @@ def test_real_drl_cartpole_envelope_is_invariant_under_its_gain():
         e0 = e1
 
 
+def test_the_same_program_is_solved_once_per_process(monkeypatch):
+    import cogrun.safety as safety
+
+    calls = []
+    solve = safety._envelope_dynamic
+
+    def counted(*args):
+        calls.append(args[3:5])  # (alpha, beta)
+        return solve(*args)
+
+    monkeypatch.setattr(safety, "_envelope_dynamic", counted)
+    monkeypatch.setattr(safety, "_SOLVED", {})
+    first = safety_envelope(CARTPOLE_BOX, A=A_CARTPOLE, B=B_CARTPOLE, alpha=0.849, beta=0.002)
+    first.P[0, 0] = -1.0  # a user's edit of one envelope never reaches the next one
+    again = safety_envelope(CARTPOLE_BOX, A=np.array(A_CARTPOLE), B=B_CARTPOLE, alpha=0.849,
+                            beta=0.002)
+    assert calls == [(0.849, 0.002)] and again.info["cached"] and not first.info["cached"]
+    cbar = np.diag([1 / 0.9, 1 / 100, 1 / 0.8, 1 / 100])  # the box's normalised rows
+    fresh = solve(cbar, [np.array(A_CARTPOLE, dtype=float)],
+                  [np.array(B_CARTPOLE, dtype=float).reshape(4, 1)], 0.849, 0.002,
+                  ("CLARABEL", "SCS"), 1e-6, "lmi")
+    assert torch.allclose(again.P, torch.as_tensor(fresh[0])) and again.P[0, 0] > 0
+    assert torch.allclose(again.F, torch.as_tensor(fresh[1]))
+    other = safety_envelope(CARTPOLE_BOX, A=A_CARTPOLE, B=B_CARTPOLE, alpha=0.9, beta=0.002)
+    assert calls[-1] == (0.9, 0.002) and not other.info["cached"]  # other data: solved again
+    with pytest.raises(EnvelopeError):  # a failed program is never stored: it fails again
+        safety_envelope(SafetySet(torch.eye(2), [-1.0, -1.0], [1.0, 1.0]),
+                        A=[[1.5, 0.0], [0.0, 0.5]], B=[[0.0], [1.0]], alpha=0.9)
+    assert len(safety._SOLVED) == 2
+
+
 def test_envelope_errors_name_the_problem():
     one_sided = SafetySet([[1.0, 0.0], [0.0, 1.0]], [1.2, -1.0], [INF, 1.0],
                           names=["d_min", "v"])
