@@ -284,6 +284,10 @@ def safety_envelope(
             rows are independent; with more rows than directions the paper's LMI is more
             conservative.
 
+    With dynamics, the same program (the same rows, models, ``alpha``, ``beta``, solvers and
+    tolerance) is solved once per process: a later call returns a copy of that solution, with
+    ``info["cached"]`` True (a failed program is never kept, so it fails again).
+
     Raises:
         ValueError: infinite bounds on a used row, shape mismatches, bad ``alpha``/``beta``.
         EnvelopeError: infeasible or failed solves (with the solver status), or a solution

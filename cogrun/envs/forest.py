@@ -130,6 +130,12 @@ class ForestNav(EnvBase):
         goal: override the goal (xy, world frame); a goal inside or touching a tree is refused.
         reward_weights: override the preset's ξ (keys of ``REWARD_TERMS``).
         max_steps: learning steps before truncation.
+        depth_size: the depth camera's image (rows, columns).
+        safety_bounds: rows over the robot's safety set, ``{name: (lower, upper)}`` on the
+            safety state ``[d_min, h, pitch_rate, roll_rate]`` (see
+            :meth:`RobotConfig.with_safety_bounds`): e.g. ``{"roll_rate": (-1, 1),
+            "pitch_rate": (-1, 1)}`` on the quadruped, whose paper set (d_min, h) does not see
+            a tilt.
         seed: seeds the worlds (and nothing else: the physics is deterministic).
 
     Examples:
@@ -164,6 +170,7 @@ class ForestNav(EnvBase):
         reward_weights: dict[str, float] | None = None,
         max_steps: int = 2400,
         depth_size: tuple[int, int] = (32, 96),
+        safety_bounds: dict[str, tuple[float, float]] | None = None,
         seed: int | None = None,
     ) -> None:
         super().__init__(batch_size=torch.Size([]))
@@ -171,6 +178,8 @@ class ForestNav(EnvBase):
             if robot not in ROBOTS:
                 raise ValueError(f"unknown robot {robot!r}; robots: {sorted(ROBOTS)}")
             robot = ROBOTS[robot]
+        if safety_bounds:
+            robot = robot.with_safety_bounds(safety_bounds)
         if action_mode not in ("twist", "acceleration"):
             raise ValueError(f"action_mode must be 'twist' or 'acceleration', got "
                              f"{action_mode!r}")

@@ -21,7 +21,7 @@ Examples:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import torch
 
@@ -72,6 +72,32 @@ class RobotConfig:
         a, b, c = (2 * s for s in self.half_size)
         m = self.mass
         return (m * (b * b + c * c) / 12, m * (a * a + c * c) / 12, m * (a * a + b * b) / 12)
+
+    def with_safety_bounds(self, bounds: dict[str, tuple[float, float]]) -> RobotConfig:
+        """This robot with ``bounds`` (``{name: (lower, upper)}`` on ``SAFETY_STATE_NAMES``)
+        over its safety set's: a row replaced or added (the rows keep the safety state's
+        order).
+
+        Examples:
+            >>> q = ROBOTS["quadruped"].with_safety_bounds({"roll_rate": (-1.0, 1.0)})
+            >>> q.safety_set().names
+            ['d_min', 'h', 'roll_rate']
+        """
+        merged = dict(self.safety_bounds)
+        for name, bound in bounds.items():
+            if name not in _ROW:
+                raise ValueError(f"unknown safety-state quantity {name!r}; the safety state "
+                                 f"is {SAFETY_STATE_NAMES}")
+            try:
+                lo, up = (float(b) for b in bound)
+            except (TypeError, ValueError):
+                raise ValueError(f"the bound of {name!r} must be (lower, upper), got "
+                                 f"{bound!r}") from None
+            if not lo < up:
+                raise ValueError(f"the bound of {name!r} needs lower < upper, got {bound!r}")
+            merged[name] = (lo, up)
+        ordered = {name: merged[name] for name in SAFETY_STATE_NAMES if name in merged}
+        return replace(self, safety_bounds=ordered)
 
     def safety_set(self) -> SafetySet:
         """S on ``safety_state`` (paper: quadruped d_min ≥ 1.2 m, |h − 0.3| ≤ 0.15 m; vehicle

@@ -2,7 +2,9 @@
 unsafe DDPG and Simplex bounds, on the quadruped end to end.
 
 ``forest-nav``/``quadruped`` in the ``stones`` world, end-to-end mode: 6-DoF body-acceleration
-actions (with the jerk reward term) from depth-camera perception (the paper's vision-to-action).
+actions (with the jerk reward term) from depth-camera perception (the paper's vision-to-action),
+the paper's safety set with the rate rows ``|pitch rate|, |roll rate| ≤ 1 rad/s`` added (see
+``TILT_RATES``).
 Each method lives ``trips`` trips, ``seeds`` times. A trip counts once in each column it
 qualifies for: Lose Balance (it fell), Collision (at least one contact), Dead-Zone Encounter
 (it entered a dead zone) and Task Completion (goal reached with none of the three).
@@ -36,10 +38,16 @@ PAPER = {"cogrun": (0, 0, 1, 19), "real-drl": (7, 2, 1, 10), "mps": (6, 4, 0, 10
 COLUMNS = ["Lose Balance", "Collision", "Dead-Zone Encounter", "Task Completion"]
 
 
+# The paper's quadruped set (d_min ≥ 1.2 m, |h − 0.3| ≤ 0.15 m) with the vehicle's rate rows:
+# in this sim a foot in an unseen hole tips the body over while h stays inside S, so without
+# them no method's Coordinator can act on a fall (docs/results-notes/comparison.md).
+TILT_RATES = {"pitch_rate": [-1.0, 1.0], "roll_rate": [-1.0, 1.0]}
+
+
 def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
     seeds, trips = sizes(QUICK_SIZE if quick else FULL_SIZE, seeds, trips)
     env = {"name": "forest-nav", "robot": "quadruped", "world": "stones",
-           "action_mode": "acceleration", "perception": "depth"}
+           "action_mode": "acceleration", "perception": "depth", "safety_bounds": TILT_RATES}
     if quick:
         env["max_steps"] = 40
     base = base_config(quick, env=env)

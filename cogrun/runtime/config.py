@@ -68,6 +68,9 @@ class EnvConfig:
     world_schedule: list = field(default_factory=list)
     unknown_unknowns: bool = True  # cartpole: friction shift, actuator noise, disturbance
     reset_mode: str = "random"  # cartpole: "random" or "unsafe" (the fixed unsafe conditions)
+    # forest-nav: rows over the robot's safety set, {name: [lower, upper]} on the safety state
+    # [d_min, h, pitch_rate, roll_rate] (empty: the robot's own set, the paper's)
+    safety_bounds: dict = field(default_factory=dict)
 
     def validate(self) -> None:
         _choice(self, "name", ENVS)
@@ -96,6 +99,16 @@ class EnvConfig:
                                      f"worlds: {sorted(PRESETS)}")
             _choice(self, "action_mode", ("twist", "acceleration"))
             _choice(self, "perception", ("rangefinder", "depth"))
+            if not isinstance(self.safety_bounds, dict):
+                raise ValueError(f"EnvConfig.safety_bounds must be a mapping {{name: [lower, "
+                                 f"upper]}}, got {self.safety_bounds!r}")
+            try:
+                ROBOTS[self.robot].with_safety_bounds(self.safety_bounds)
+            except ValueError as err:
+                raise ValueError(f"EnvConfig.safety_bounds: {err}") from None
+        elif self.safety_bounds:
+            raise ValueError("EnvConfig.safety_bounds needs env.name 'forest-nav' (the "
+                             "cart-pole's sets are Real-DRL's)")
 
 
 @dataclass

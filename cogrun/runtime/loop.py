@@ -145,7 +145,8 @@ def make_env(config: RunConfig):
         world = e.world_schedule[0][0] if e.world_schedule else e.world
         base = ForestNav(robot=e.robot, world=world, action_mode=e.action_mode,
                          perception=e.perception, max_steps=e.max_steps,
-                         world_per_episode=e.world_per_episode, seed=config.seed)
+                         world_per_episode=e.world_per_episode,
+                         safety_bounds=e.safety_bounds or None, seed=config.seed)
         rational, safety_set = base.rational_agent(), base.safety_set
         envelope = base.blending_envelope()
     else:

@@ -449,6 +449,41 @@ def test_acceleration_mode_keeps_the_balance_reflex(robot):
     assert wrench[5] == pytest.approx(r.inertia()[2] * 0.2)
 
 
+@pytest.mark.parametrize("rows", [False, True])
+def test_rate_rows_over_the_quadruped_set_hand_a_tilt_to_the_rational_agent(rows):
+    # the paper's quadruped set (d_min, h) does not see a tilt; the rate rows do (a foot in an
+    # unseen hole tipped a comparison life over with h inside S and nobody handing over)
+    bounds = {"roll_rate": (-1.0, 1.0), "pitch_rate": (-1.0, 1.0)} if rows else None
+    base = ForestNav(robot="quadruped", world=_flat_world(), action_mode="acceleration",
+                     safety_bounds=bounds)
+    S = base.safety_set
+    assert S.names == (["d_min", "h", "pitch_rate", "roll_rate"] if rows else ["d_min", "h"])
+    assert ROBOTS["quadruped"].safety_set().names == ["d_min", "h"]  # the preset is unchanged
+    # the blending weight: the box rows' closed form, (rate / 1)² beside h at its centre
+    y = torch.tensor([[5.0, 0.3, 0.0, 0.5], [5.0, 0.3, 0.6, 0.0]], dtype=torch.float64)
+    eta = base.blending_envelope().eta(y)
+    assert eta.tolist() == pytest.approx([0.25, 0.36] if rows else [0.0, 0.0])
+    env = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), S))
+    td = env.reset()
+    base.data.qvel[3] = 1.5  # a roll rate of 1.5 rad/s, in the open at the nominal height
+    td.set("action", torch.zeros(6))
+    td = env.step(td)["next"]
+    assert abs(float(td["safety_state"][3])) > 0 and float(td["safety_state"][0]) > 1.2
+    assert (float(td["rational_fraction"]) > 0) == rows
+
+
+def test_bad_safety_rows_are_named():
+    with pytest.raises(ValueError, match="unknown safety-state quantity 'yaw_rate'"):
+        ForestNav(robot="quadruped", safety_bounds={"yaw_rate": (-1, 1)})
+    with pytest.raises(ValueError, match="'roll_rate' needs lower < upper"):
+        ROBOTS["quadruped"].with_safety_bounds({"roll_rate": (1.0, -1.0)})
+    with pytest.raises(ValueError, match=r"'h' must be \(lower, upper\)"):
+        ROBOTS["quadruped"].with_safety_bounds({"h": 0.3})
+    tighter = ROBOTS["vehicle"].with_safety_bounds({"d_min": (0.8, math.inf)})
+    assert tighter.safety_set().names == ["d_min", "pitch_rate", "roll_rate"]
+    assert float(tighter.safety_set().lower[0]) == 0.8
+
+
 @pytest.mark.parametrize("brake, collides", [(3.0, True), (None, False)])
 def test_closing_sideways_the_braking_distance_uses_the_lateral_limit(brake, collides):
     # the quadruped brakes at 3 m/s² forward but 2 m/s² sideways: a d_min that assumed 3 m/s²

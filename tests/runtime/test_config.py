@@ -16,11 +16,26 @@ def test_defaults_are_the_papers_table():
 
 
 def test_yaml_round_trip(tmp_path):
-    cfg = RunConfig.from_dict({"env": {"robot": "quadruped", "world": "leaves"},
+    cfg = RunConfig.from_dict({"env": {"robot": "quadruped", "world": "leaves",
+                                       "safety_bounds": {"roll_rate": [-1.0, 1.0]}},
                                "agent": {"hidden": [64, 64]}, "seed": 3})
     cfg.save(tmp_path / "config.yaml")
     again = RunConfig.load(tmp_path / "config.yaml")
     assert again == cfg and again.to_dict() == cfg.to_dict()
+
+
+def test_safety_rows_reach_the_env_and_its_coordinator():
+    from cogrun.runtime.loop import make_env
+
+    cfg = RunConfig.from_dict({"env": {"robot": "quadruped", "max_steps": 5,
+                                       "safety_bounds": {"roll_rate": [-0.8, 0.8]}}})
+    base, env, envelope = make_env(cfg)
+    assert base.safety_set.names == ["d_min", "h", "roll_rate"]
+    assert env.transform.safety_set is base.safety_set
+    assert envelope.P.shape == (4, 4) and float(envelope.P[3, 3]) == pytest.approx(1 / 0.8**2)
+    plain, _, _ = make_env(RunConfig.from_dict({"env": {"robot": "quadruped", "max_steps": 5}}))
+    assert plain.safety_set.names == ["d_min", "h"]
+    assert float(plain.blending_envelope().P[3, 3]) == 0
 
 
 @pytest.mark.parametrize("data, match", [
@@ -50,6 +65,11 @@ def test_yaml_round_trip(tmp_path):
     ({"env": {"world_schedule": [["stones", 0]]}}, "world_schedule entries"),
     ({"env": {"world_schedule": [["moon", 2]]}}, "unknown world 'moon'"),
     ({"env": {"name": "cartpole", "world_schedule": [["stones", 2]]}}, "needs env.name"),
+    ({"env": {"safety_bounds": {"yaw": [-1, 1]}}}, "safety_bounds: unknown safety-state"),
+    ({"env": {"safety_bounds": {"roll_rate": [1, -1]}}}, "needs lower < upper"),
+    ({"env": {"safety_bounds": [["roll_rate", -1, 1]]}}, "must be a mapping"),
+    ({"env": {"name": "cartpole", "safety_bounds": {"roll_rate": [-1, 1]}}},
+     "safety_bounds needs env.name 'forest-nav'"),
     ({"env": {"reset_mode": "chaos"}}, "EnvConfig.reset_mode"),
 ])
 def test_bad_config_is_named(data, match):
