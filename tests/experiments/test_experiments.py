@@ -72,6 +72,9 @@ def test_comparison_table_is_the_recount_of_the_stored_trips(quick):
                     if x.startswith(f"| {method} |"))
         cells = [c.strip() for c in line.strip("|").split("|")]
         assert cells[3:7] == [f"{v:.1f} ({v})" for v in (fell, hit, zone, done)]
+        # every method on the same safety set: the paper's with the rate rows
+        cfg = RunConfig.load(root / "comparison" / method / "seed0" / "config.yaml")
+        assert cfg.env.safety_bounds == EXPERIMENTS["comparison"].TILT_RATES
 
 
 def test_ablation_band_is_the_t_interval_over_seeds(quick):
