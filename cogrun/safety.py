@@ -252,6 +252,13 @@ def _solve(problem, solvers: Sequence[str]) -> tuple[str, str]:
     raise EnvelopeError("the envelope program was not solved", status="; ".join(tried))
 
 
+# The dynamic programs solved in this process, by their data: an env built again with the same
+# model (every cart-pole of a test suite or an experiment) reuses the solution instead of
+# solving the same LMIs again (seconds with SCS for a robust, several-vertex gain).
+_SOLVED: dict[tuple, tuple] = {}
+_SOLVED_MAX = 64
+
+
 def safety_envelope(
     safety_set: SafetySet,
     *,
@@ -360,13 +367,6 @@ def safety_envelope(
     )
     _check_inside(env, torch.as_tensor(Cbar), tol)
     return env
-
-
-# The dynamic programs solved in this process, by their data: an env built again with the same
-# model (every cart-pole of a test suite or an experiment) reuses the solution instead of
-# solving the same LMIs again (seconds with SCS for a robust, several-vertex gain).
-_SOLVED: dict[tuple, tuple] = {}
-_SOLVED_MAX = 64
 
 
 def _inside(Cbar: np.ndarray, X, inscribed: str) -> list:

@@ -15,10 +15,11 @@ TINY = ["--env", "cartpole", "--seed", "2", "--set", "env.max_steps=20",
         "--set", "replay.capacity=500", "--set", "loop.warmup_steps=8"]
 
 
-def cogrun(*args, check=True):
+def cogrun(*args):
+    """``cogrun ARGS`` in its own interpreter (the entry point itself); it must succeed."""
     out = subprocess.run([sys.executable, "-m", "cogrun.cli", *args], capture_output=True,
                          text=True, timeout=300)
-    if check and out.returncode != 0:
+    if out.returncode != 0:
         raise AssertionError(f"cogrun {' '.join(args)} failed:\n{out.stdout}\n{out.stderr}")
     return out
 
