@@ -39,3 +39,11 @@ def test_runtime_benchmark_runs(capsys):
                                        "--batch", "8"])
     assert rows["learner thread"]["steps"] == 12 and rows["update split"]["sample_ms"] > 0
     assert "deadline misses" in capsys.readouterr().out
+
+
+def test_checkpoint_benchmark_runs(capsys):
+    (row,) = load("bench_checkpoint").main(["--capacity", "2000", "--fills", "0.05"])
+    # 100 items in two buffers of 2000: the full-size checkpoint holds 4000 rows, the compact
+    # one 100 (plus files of a fixed size): a ratio a little under 40
+    assert row["items"] == 100 and 20 < row["full_gb"] / row["compact_gb"] <= 40
+    assert "size ratio" in capsys.readouterr().out

@@ -13,8 +13,9 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
-from torchrl.data.replay_buffers.storages import Storage
+from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
+from cogrun.replay.checkpointer import CompactStorageCheckpointer
 from cogrun.safety import SafetyEnvelope
 
 __all__ = ["DualReplayBuffer", "EnergySplit"]
@@ -201,7 +202,10 @@ class DualReplayBuffer:
             smp = make_sampler()
             if not isinstance(smp, Sampler):
                 raise TypeError(f"the sampler factory returned {type(smp).__name__}, not a Sampler")
-            buffers.append(TensorDictReplayBuffer(storage=make_storage(name, cap), sampler=smp))
+            store = make_storage(name, cap)
+            # a TensorStorage's checkpoint holds its filled rows only (not the whole capacity)
+            compact = CompactStorageCheckpointer() if isinstance(store, TensorStorage) else None
+            buffers.append(TensorDictReplayBuffer(storage=store, sampler=smp, checkpointer=compact))
         if buffers[0].sampler is buffers[1].sampler:
             raise ValueError("the sampler factory returned the same instance twice")
         self.learning, self.rational = buffers
