@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
+import pytest
 import torch
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -61,3 +63,40 @@ def test_make_demo_config_is_forest_nav_vehicle_with_rangefinder():
                                                                   "rangefinder")
     assert cfg.agent.hidden == [512, 256, 128] and cfg.replay.batch_size == 256
     assert cfg.loop.episodes * cfg.env.max_steps <= 6 * 2400  # fits the 10-minute budget
+
+
+def _tree_digest(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+def test_the_blending_probe_drives_each_band_and_leaves_the_life_as_it_was(tmp_path, capsys):
+    from cogrun.runtime import RunConfig
+    from cogrun.runtime.loop import RuntimeLearner
+
+    run = tmp_path / "life"
+    cfg = RunConfig.from_dict({
+        "env": {"name": "forest-nav", "robot": "vehicle", "max_steps": 30},
+        "agent": {"hidden": [16]}, "replay": {"batch_size": 8, "capacity": 400},
+        "loop": {"episodes": 2, "warmup_steps": 8, "learner": "sync", "record": False}})
+    learner = RuntimeLearner(cfg, run)
+    learner.run()
+    learner.close()
+    before = _tree_digest(run)
+    table = load_example("probe_blending").main(["--run", str(run), "--bands", "1", "0.25"])
+    assert list(table) == ["band 1 m", "band 0.25 m", "actor alone"]
+    for row in table.values():
+        assert row["trips"] == 1 and 0 <= row["goals"] <= 1 and 0 <= row["rational"] <= 1
+        assert row["collisions"] == 0
+    assert table["actor alone"]["mean_eta"] == 0.0
+    assert 0.0 <= table["band 0.25 m"]["mean_eta"] <= 1.0
+    assert "actor alone" in capsys.readouterr().out
+    after = _tree_digest(run)
+    assert json.loads(after.pop("probe_blending.json")) == table
+    assert after == before  # the life's files (checkpoint, metrics) are untouched
+    real_drl = tmp_path / "real-drl"
+    other = RuntimeLearner(cfg.merged({"agent": {"blend": False}}), real_drl)
+    other.run()
+    other.close()
+    with pytest.raises(SystemExit, match="without blending"):
+        load_example("probe_blending").main(["--run", str(real_drl)])

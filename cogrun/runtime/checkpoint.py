@@ -109,11 +109,14 @@ def write_checkpoint(run_dir: str | Path, state: dict[str, Any],
     return final
 
 
-def read_checkpoint(run_dir: str | Path, *, config: dict[str, Any] | None = None
+def read_checkpoint(run_dir: str | Path, *, config: dict[str, Any] | None = None,
+                    normalise: Callable[[dict[str, Any]], dict[str, Any]] | None = None
                     ) -> dict[str, Any]:
     """Loads the current checkpoint after checking every file against its manifest (and, with
-    ``config``, that it was written by a run of that config). Returns ``{"state": ...,
-    "path": folder}``; raises :class:`CheckpointError` naming what is wrong."""
+    ``config``, that it was written by a run of that config: the saved config, passed through
+    ``normalise`` when given, e.g. to fill in fields added since with their defaults, must equal
+    ``config``). Returns ``{"state": ..., "path": folder}``; raises :class:`CheckpointError`
+    naming what is wrong."""
     path = latest_checkpoint(run_dir)
     if path is None:
         raise CheckpointError(f"no checkpoint in {run_dir} (no {_LATEST} file)")
@@ -137,8 +140,14 @@ def read_checkpoint(run_dir: str | Path, *, config: dict[str, Any] | None = None
     if version != cogrun.__version__:
         raise CheckpointError(f"checkpoint {path} was written by cogrun {version}, this is "
                               f"{cogrun.__version__}")
-    if config is not None and state.get("config") != config:
-        saved = state.get("config") or {}
+    saved = state.get("config") or {}
+    if config is not None and normalise is not None:
+        try:
+            saved = normalise(saved)
+        except ValueError as err:
+            raise CheckpointError(f"checkpoint {path} holds a config that no longer "
+                                  f"validates: {err}") from err
+    if config is not None and saved != config:
         diff = sorted(k for k in set(saved) | set(config) if saved.get(k) != config.get(k))
         raise CheckpointError(f"checkpoint {path} belongs to another config (differs in "
                               f"{diff}); resume with the run's own config.yaml")

@@ -536,7 +536,9 @@ class RuntimeLearner:
 
     def resume(self) -> None:
         """Continues from the run folder's checkpoint (refusing another config's)."""
-        ckpt = read_checkpoint(self.run_dir, config=self.config.identity())
+        # a checkpoint written before a config field existed holds that field's default
+        ckpt = read_checkpoint(self.run_dir, config=self.config.identity(),
+                               normalise=lambda saved: RunConfig.from_dict(saved).identity())
         state, path = ckpt["state"], ckpt["path"]
         learner_replay = path / "replay-learner"
         self._replay_from = learner_replay if learner_replay.exists() else path / "replay"

@@ -74,6 +74,39 @@ def test_a_run_folder_is_never_overwritten_and_resume_checks_the_config(tmp_path
         RuntimeLearner(other, tmp_path / "run", resume=True)
 
 
+def _edit_saved_config(run, edit) -> None:
+    """Rewrites the checkpoint's saved config with ``edit`` (and its manifest entry)."""
+    import hashlib
+
+    from cogrun.runtime.checkpoint import latest_checkpoint
+
+    ckpt = latest_checkpoint(run)
+    state = torch.load(ckpt / "state.pt", weights_only=False)
+    edit(state["config"])
+    torch.save(state, ckpt / "state.pt")
+    manifest = json.loads((ckpt / "MANIFEST.json").read_text())
+    manifest["state.pt"] = hashlib.sha256((ckpt / "state.pt").read_bytes()).hexdigest()
+    (ckpt / "MANIFEST.json").write_text(json.dumps(manifest))
+
+
+def test_a_checkpoint_from_before_a_config_field_existed_resumes_with_its_default(tmp_path):
+    run = tmp_path / "run"
+    RuntimeLearner(tiny("forest-nav"), run).run(episodes=1)
+    # a cogrun without env.safety_bounds wrote this checkpoint: the field's default applies
+    _edit_saved_config(run, lambda config: config["env"].pop("safety_bounds"))
+    resumed = RuntimeLearner(tiny("forest-nav"), run, resume=True)
+    assert resumed.trips == 1
+    # a field given a value other than its default is still another config
+    bounded = tiny("forest-nav").merged({"env": {"safety_bounds": {"roll_rate": [-1, 1]}}})
+    with pytest.raises(CheckpointError, match=r"another config \(differs in \['env'\]\)"):
+        RuntimeLearner(bounded, run, resume=True)
+    # a saved key this cogrun does not know is named, not ignored
+    _edit_saved_config(run, lambda config: config["env"].update(gravity=3.7))
+    with pytest.raises(CheckpointError, match=r"no longer validates: unknown config key "
+                                              r"'env\.gravity'"):
+        RuntimeLearner(tiny("forest-nav"), run, resume=True)
+
+
 def test_threaded_learner_learns_beside_the_acting_loop_and_never_runs_ahead(tmp_path):
     learner = RuntimeLearner(tiny(learner="thread", episodes=2), tmp_path / "run")
     before = _params(learner).clone()
