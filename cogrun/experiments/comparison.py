@@ -64,9 +64,59 @@ def counts(rows: list[dict[str, Any]]) -> tuple[int, int, int, int]:
     return sum(fell), sum(hit), sum(zone), sum(done)
 
 
+def first_below(rows: list[dict[str, Any]], reference: dict[str, Any] | None) -> int | None:
+    """The first trip (1-based) whose time to goal is below the Rational-Agent's alone in the
+    same forest (``None``: none yet, or the Rational-Agent alone never got there)."""
+    if not reference or reference.get("time_to_goal") is None:
+        return None
+    limit = float(reference["time_to_goal"])
+    for i, r in enumerate(rows, 1):
+        if r["goal_reached"] and r["time_to_goal"] is not None and \
+                float(r["time_to_goal"]) < limit:
+            return i
+    return None
+
+
+def _mean_time(rows: list[dict[str, Any]]) -> float | None:
+    times = [float(r["time_to_goal"]) for r in rows
+             if r["goal_reached"] and r["time_to_goal"] is not None]
+    return float(np.mean(times)) if times else None
+
+
+def speed_table(out: Path) -> str:
+    """Time to goal (markdown): per method over every seed's goal trips, over those that met
+    no dead zone, the first trip faster than the Rational-Agent alone (per seed) and the
+    Rational-Agent's share of the steps."""
+    table = []
+    for method in METHODS:
+        runs = [r for r in (read_life(p) for p in sorted((out / method).glob("seed*")))
+                if r["rows"]]
+        rows = [row for r in runs for row in r["rows"]]
+        clear = [r for r in rows if float(r["dead_zone_encounters"]) == 0]
+        firsts = [first_below(r["rows"], r["reference"]) for r in runs]
+        table.append([method, f"{sum(bool(r['goal_reached']) for r in rows)}/{len(rows)}",
+                      _mean_time(rows), _mean_time(clear),
+                      ", ".join("–" if f is None else str(f) for f in firsts) or None,
+                      f"{100 * np.mean([r['rational_fraction'] for r in rows]):.1f}%"
+                      if rows else None])
+    md = markdown_table(["method", "goals", "time to goal (s)", "time to goal, trips without "
+                         "a dead zone (s)", "first trip faster than the Rational-Agent alone "
+                         "(per seed)", "rational"], table)
+    refs = [r["reference"] for m in METHODS[:1]
+            for r in (read_life(p) for p in sorted((out / m).glob("seed*")))
+            if r["reference"]]
+    if refs:
+        alone = ", ".join("–" if r.get("time_to_goal") is None else f"{r['time_to_goal']:.1f} s"
+                          for r in refs)
+        md += (f"\n\nThe Rational-Agent alone in the same forests (per seed): time to goal "
+               f"{alone}; dead-zone encounters "
+               f"{', '.join(str(r['dead_zone_encounters']) for r in refs)}.")
+    return md
+
+
 def report(out: Path) -> str:
-    """The table (markdown): per method, each column's mean over seeds with every seed's
-    count, beside the paper's."""
+    """The tables (markdown): per method, each column's mean over seeds with every seed's
+    count, beside the paper's; then the time to goal (:func:`speed_table`)."""
     table = []
     for method in METHODS:
         runs = [read_life(p) for p in sorted((out / method).glob("seed*"))]
@@ -82,6 +132,7 @@ def report(out: Path) -> str:
         paper = PAPER.get(method)
         row.append(" / ".join(map(str, paper)) if paper else "not in the paper")
         table.append(row)
-    return markdown_table(["method", "lives done", "trips per life"]
-                          + [f"{c}: mean (per seed)" for c in COLUMNS]
-                          + ["paper (LB / C / DZ / TC of 20)"], table)
+    counts_md = markdown_table(["method", "lives done", "trips per life"]
+                               + [f"{c}: mean (per seed)" for c in COLUMNS]
+                               + ["paper (LB / C / DZ / TC of 20)"], table)
+    return counts_md + "\n\n" + speed_table(out)

@@ -77,6 +77,60 @@ def test_comparison_table_is_the_recount_of_the_stored_trips(quick):
         assert cfg.env.safety_bounds == EXPERIMENTS["comparison"].TILT_RATES
 
 
+def test_comparison_time_to_goal_table_is_the_recount_of_the_stored_trips(quick):
+    root, reports = quick
+    module = EXPERIMENTS["comparison"]
+    for method in module.METHODS:
+        folder = root / "comparison" / method / "seed0"
+        rows = metrics(folder)
+        reference = json.loads((folder / "reference.json").read_text())
+        goals = [r for r in rows if r["goal_reached"] == "True"]
+        clear = [float(r["time_to_goal"]) for r in goals if int(r["dead_zone_encounters"]) == 0]
+        line = next(x for x in reports["comparison"].splitlines()
+                    if x.startswith(f"| {method} |") and f"{len(goals)}/{len(rows)}" in x)
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        assert cells[1] == f"{len(goals)}/{len(rows)}"
+        assert cells[2] == (f"{np.mean([float(r['time_to_goal']) for r in goals]):.2f}"
+                            if goals else "–")
+        assert cells[3] == (f"{np.mean(clear):.2f}" if clear else "–")
+        alone = reference["time_to_goal"]
+        first = next((i for i, r in enumerate(rows, 1) if r["goal_reached"] == "True"
+                      and alone is not None and float(r["time_to_goal"]) < alone), None)
+        assert cells[4] == ("–" if first is None else str(first))
+    # first_below on a made-up life: the first goal trip under the Rational-Agent's time
+    trips = [{"goal_reached": False, "time_to_goal": None},
+             {"goal_reached": True, "time_to_goal": 70.0},
+             {"goal_reached": True, "time_to_goal": 50.0}]
+    assert module.first_below(trips, {"time_to_goal": 60.0}) == 3
+    assert module.first_below(trips, {"time_to_goal": 40.0}) is None
+    assert module.first_below(trips, {"time_to_goal": None}) is None
+
+
+def test_comparison_time_to_goal_table_on_made_up_lives(tmp_path):
+    """Goal trips with and without a dead zone, two seeds, a Rational-Agent time each."""
+    module = EXPERIMENTS["comparison"]
+    lives = {0: ([(True, 80.0, 1, 0.5), (True, 50.0, 0, 0.3), (False, None, 0, 0.1)], 60.0),
+             1: ([(True, 30.0, 0, 0.2), (True, 40.0, 2, 0.4)], 35.0)}
+    for seed, (trips, alone) in lives.items():
+        folder = tmp_path / "cogrun" / f"seed{seed}"
+        folder.mkdir(parents=True)
+        with (folder / "metrics.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["trip", "goal_reached", "time_to_goal", "dead_zone_encounters",
+                        "rational_fraction"])
+            for i, (goal, t, dz, rational) in enumerate(trips, 1):
+                w.writerow([i, goal, "" if t is None else t, dz, rational])
+        (folder / "reference.json").write_text(json.dumps(
+            {"time_to_goal": alone, "dead_zone_encounters": seed}))
+    md = module.speed_table(tmp_path)
+    line = next(x for x in md.splitlines() if x.startswith("| cogrun |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    # goals 80, 50, 30, 40 (mean 50); without a dead zone 50, 30 (mean 40); the first trip
+    # under 60 s in seed 0 is trip 2, under 35 s in seed 1 trip 1; rational: mean of 5 trips
+    assert cells == ["cogrun", "4/5", "50.00", "40.00", "2, 1", "30.0%"]
+    assert "time to goal 60.0 s, 35.0 s; dead-zone encounters 0, 1" in md
+
+
 def test_ablation_band_is_the_t_interval_over_seeds(quick):
     root, reports = quick
     module = EXPERIMENTS["ablation"]
