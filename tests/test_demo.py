@@ -100,3 +100,28 @@ def test_the_blending_probe_drives_each_band_and_leaves_the_life_as_it_was(tmp_p
     other.close()
     with pytest.raises(SystemExit, match="without blending"):
         load_example("probe_blending").main(["--run", str(real_drl)])
+
+
+def test_plot_trip_draws_both_paths_and_redrives_the_reference_trip(tmp_path, capsys):
+    from cogrun.runtime import RunConfig
+    from cogrun.runtime.loop import RuntimeLearner
+
+    run = tmp_path / "life"
+    cfg = RunConfig.from_dict({
+        "env": {"name": "forest-nav", "robot": "vehicle", "max_steps": 30},
+        "agent": {"hidden": [16]}, "replay": {"batch_size": 8, "capacity": 400},
+        "loop": {"episodes": 1, "warmup_steps": 8, "learner": "sync", "record": False}})
+    learner = RuntimeLearner(cfg, run)
+    learner.run()
+    learner.close()
+    before = _tree_digest(run)
+    png = tmp_path / "trip.png"
+    out = load_example("plot_trip").main(["--run", str(run), "--out", str(png)])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the Rational-Agent's trip is the life's reference trip, driven again
+    reference = json.loads((run / "reference.json").read_text())
+    for key in ("steps", "collisions", "dead_zone_encounters", "goal_reached"):
+        assert out["alone"][key] == reference[key]
+    assert out["learned"]["steps"] == 30 and out["learned"]["collisions"] == 0
+    assert "Rational-Agent alone: goal" in capsys.readouterr().out
+    assert _tree_digest(run) == before  # the life is untouched

@@ -1,0 +1,131 @@
+"""Where a trained life drives in its forest: the learned policy's path beside the
+Rational-Agent's alone, over the trees, leaf-covered holes and dead zones.
+
+This loads a ForestNav life (``cogrun train`` or an experiment's), drives one evaluation trip
+with its policy as ``cogrun eval`` does (no noise, nothing stored, no update, the Coordinator
+guarding every fast step), then the same forest with the Rational-Agent alone (the life's
+``reference.json`` trip), and draws both paths, the learned one red where the Rational-Agent
+was in control. It prints each trip's summary. The life is not changed.
+
+    python examples/plot_trip.py --run results/comparison/cogrun/seed1 --out seed1.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+from torchrl.envs.utils import step_mdp
+
+from cogrun.runtime import RunConfig
+from cogrun.runtime.loop import RuntimeLearner, make_env
+
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--run", type=Path, required=True, help="a ForestNav life's folder")
+parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
+
+
+def position(base) -> list[float]:
+    """The robot's world (x, y): its odometry plus the forest's home."""
+    s = base._state_vector()
+    return [float(s[0] + base._origin[0]), float(s[1] + base._origin[1])]
+
+
+def learned_trip(learner: RuntimeLearner) -> tuple[np.ndarray, dict]:
+    """``[steps, 3]`` (x, y, Rational-Agent in control) and the trip's summary."""
+    policy, env, path = learner.policy[0], learner.env, []
+    td = env.reset()
+    try:
+        while True:
+            with torch.no_grad():
+                td = policy(td)
+            td = env.step(td)
+            path.append([*position(learner.base), float(td["next", "rational"].any())])
+            learner.replay.set_query(td.exclude("collector"))  # as in cogrun eval
+            if bool(td["next", "done"]):
+                break
+            td = step_mdp(td)
+    finally:
+        learner.replay.set_query(None)
+    return np.array(path), learner.base.summary()
+
+
+def rational_trip(config: RunConfig) -> tuple[np.ndarray, dict, object]:
+    """The Rational-Agent alone in the life's forest (as ``reference.json``): its path, its
+    summary and the forest."""
+    base, _, _ = make_env(config)
+    agent = base.rational_agent()
+    base.set_supervisor(lambda safety_state, state, action: agent.control(state))
+    td, path = base.reset(), []
+    while True:
+        td.set("action", torch.zeros(base.action_spec.shape))
+        td = base.step(td)
+        path.append([*position(base), 1.0])
+        if bool(td["next", "done"]):
+            break
+        td = step_mdp(td)
+    summary, world = base.summary(), base.world
+    base.close(raise_if_closed=False)
+    return np.array(path), summary, world
+
+
+def draw(out: Path, world, learned: np.ndarray, alone: np.ndarray, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(12, 5))
+    for discs, colour, alpha, label in ((world.trees, "forestgreen", 1.0, "tree"),
+                                        (world.holes, "saddlebrown", 0.4, "leaf-covered hole"),
+                                        (world.dead_zones, "orange", 0.4, "dead zone")):
+        for i, (x, y, r) in enumerate(discs):
+            ax.add_patch(plt.Circle((x, y), r, color=colour, alpha=alpha,
+                                    label=label if i == 0 else None))
+    ax.plot(alone[:, 0], alone[:, 1], color="grey", lw=1.5, label="Rational-Agent alone")
+    ax.plot(learned[:, 0], learned[:, 1], color="tab:blue", lw=1.0, label="learned policy")
+    rational = learned[:, 2] > 0.5
+    ax.scatter(learned[rational, 0], learned[rational, 1], s=4, color="red",
+               label="learned: Rational-Agent in control", zorder=3)
+    ax.plot(*world.home, "ks", label="home")
+    ax.plot(*world.goal, "k*", ms=14, label="goal")
+    ax.set_aspect("equal")
+    ax.set_title(title)
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
+def main(argv=None) -> dict[str, dict]:
+    args = parser.parse_args(argv)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    torch.set_num_threads(1)
+    config = RunConfig.load(args.run / "config.yaml")
+    if config.env.name != "forest-nav":
+        raise SystemExit(f"{args.run} is a {config.env.name} life; this draws ForestNav forests")
+    learner = RuntimeLearner(config, args.run, resume=True, record=False)
+    try:
+        learned, summary = learned_trip(learner)
+    finally:
+        learner.close()
+    alone, reference, world = rational_trip(config)
+    draw(args.out, world, learned, alone,
+         f"{args.run} after {learner.trips} trips: learned policy (evaluation) and the "
+         f"Rational-Agent alone")
+    for name, s, path in (("learned policy", summary, learned),
+                          ("Rational-Agent alone", reference, alone)):
+        print(f"{name}: goal {s['goal_reached']}, time to goal {s['time_to_goal']}, collisions "
+              f"{s['collisions']}, dead zones {s['dead_zone_encounters']}, closest tree "
+              f"{s['min_obstacle_distance']:.2f} m, Rational-Agent in control "
+              f"{100 * path[:, 2].mean():.0f}% of steps, end at ({path[-1, 0]:.1f}, "
+              f"{path[-1, 1]:.1f})")
+    print(f"wrote {args.out}")
+    return {"learned": summary, "alone": reference}
+
+
+if __name__ == "__main__":
+    main()
