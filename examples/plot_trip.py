@@ -5,7 +5,10 @@ This loads a ForestNav life (``cogrun train`` or an experiment's), drives one ev
 with its policy as ``cogrun eval`` does (no noise, nothing stored, no update, the Coordinator
 guarding every fast step), then the same forest with the Rational-Agent alone (the life's
 ``reference.json`` trip), and draws both paths, the learned one red where the Rational-Agent
-was in control. It prints each trip's summary. The life is not changed.
+was in control. It prints each trip's summary, and the forest's widest route (the most
+clearance any path home → goal keeps, ``World.widest_route``) beside the safety set's d_min
+bound: a forest is crossable under the set only where the first exceeds the second. The life is
+not changed.
 
     python examples/plot_trip.py --run results/comparison/cogrun/seed1 --out seed1.png
 """
@@ -113,9 +116,15 @@ def main(argv=None) -> dict[str, dict]:
     finally:
         learner.close()
     alone, reference, world = rational_trip(config)
+    S = learner.base.safety_set
+    bound = float(S.lower[S.names.index("d_min")])
+    widest = world.widest_route()
     draw(args.out, world, learned, alone,
          f"{args.run} after {learner.trips} trips: learned policy (evaluation) and the "
-         f"Rational-Agent alone")
+         f"Rational-Agent alone\nwidest route {widest:.2f} m from bark; the safety set asks "
+         f"d_min ≥ {bound:.2f} m")
+    print(f"the forest's widest route home -> goal keeps {widest:.2f} m from the nearest tree "
+          f"(World.widest_route); the safety set asks d_min >= {bound:.2f} m")
     for name, s, path in (("learned policy", summary, learned),
                           ("Rational-Agent alone", reference, alone)):
         print(f"{name}: goal {s['goal_reached']}, time to goal {s['time_to_goal']}, collisions "
@@ -124,7 +133,7 @@ def main(argv=None) -> dict[str, dict]:
               f"{100 * path[:, 2].mean():.0f}% of steps, end at ({path[-1, 0]:.1f}, "
               f"{path[-1, 1]:.1f})")
     print(f"wrote {args.out}")
-    return {"learned": summary, "alone": reference}
+    return {"learned": summary, "alone": reference, "widest_route": widest, "bound": bound}
 
 
 if __name__ == "__main__":

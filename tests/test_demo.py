@@ -123,5 +123,7 @@ def test_plot_trip_draws_both_paths_and_redrives_the_reference_trip(tmp_path, ca
     for key in ("steps", "collisions", "dead_zone_encounters", "goal_reached"):
         assert out["alone"][key] == reference[key]
     assert out["learned"]["steps"] == 30 and out["learned"]["collisions"] == 0
+    assert out["bound"] == 0.55  # the vehicle's d_min bound
+    assert 0.55 < out["widest_route"] <= 5.0  # crossable; at most the fence behind home
     assert "Rational-Agent alone: goal" in capsys.readouterr().out
     assert _tree_digest(run) == before  # the life is untouched

@@ -114,6 +114,57 @@ class World:
         return float((1 - ty) * ((1 - tx) * z[i, j] + tx * z[i, j + 1])
                      + ty * ((1 - tx) * z[i + 1, j] + tx * z[i + 1, j + 1]))
 
+    def clearance_map(self, step: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(xs, ys, c)``: :meth:`clearance` on the grid ``xs × ys`` of spacing ``step``
+        (``c[i, j]`` at ``(xs[j], ys[i])``)."""
+        if not step > 0:
+            raise ValueError(f"step must be > 0, got {step}")
+        w, h = self.config.size
+        xs, ys = np.arange(0.0, w + 1e-9, step), np.arange(0.0, h + 1e-9, step)
+        x, y = np.meshgrid(xs, ys)
+        c = np.minimum(np.minimum(x, w - x), np.minimum(y, h - y))
+        for tx, ty, r in self.trees:
+            c = np.minimum(c, np.hypot(x - tx, y - ty) - r)
+        return xs, ys, c
+
+    def widest_route(self, step: float = 0.1) -> float:
+        """The bottleneck clearance of the widest route from home to the goal: the largest
+        ``c`` such that some path keeps :meth:`clearance` ``≥ c`` all the way. A robot whose
+        safety set asks ``d_min ≥ d₀`` can cross this forest only if ``d₀`` is below it. This is
+        computed on a ``step`` grid (4-neighbour moves, a max-min search), so it is within
+        ``step`` of the continuous value.
+
+        Examples:
+            >>> w = generate_world(PRESETS["stones"], seed=0)
+            >>> 0.55 < w.widest_route() < min(w.clearance(w.home), w.clearance(w.goal))
+            True
+        """
+        import heapq
+
+        xs, ys, c = self.clearance_map(step)
+
+        def cell(point) -> tuple[int, int]:
+            return (int(np.clip(round(point[1] / step), 0, len(ys) - 1)),
+                    int(np.clip(round(point[0] / step), 0, len(xs) - 1)))
+
+        start, goal = cell(self.home), cell(self.goal)
+        best = np.full(c.shape, -np.inf)
+        best[start] = c[start]
+        heap = [(-float(c[start]), start)]
+        while heap:
+            neg, (i, j) = heapq.heappop(heap)
+            if (i, j) == goal:
+                return -neg
+            if -neg < best[i, j]:
+                continue  # a wider way here was found already
+            for u, v in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
+                if 0 <= u < c.shape[0] and 0 <= v < c.shape[1]:
+                    width = min(-neg, float(c[u, v]))
+                    if width > best[u, v]:
+                        best[u, v] = width
+                        heapq.heappush(heap, (-width, (u, v)))
+        return -math.inf  # (the grid is connected: not reached)
+
     def inside(self, discs: np.ndarray, point) -> int:
         """The index of the first of ``discs`` (rows ``(x, y, r)``) that holds ``point`` (xy),
         or -1."""

@@ -58,3 +58,58 @@ def test_bad_configuration_is_named(override, match):
         generate_world(WorldConfig(), seed=0, **override)
     with pytest.raises(ValueError, match="unknown world preset"):
         generate_world("swamp", seed=0)
+
+
+def _walled(gap: tuple[float, float] | None):
+    """A stones world whose trees are one wall across x = 20 m (r = 0.3 m every 0.4 m, so
+    no way between two of them), open between the centres ``gap`` (y), or no trees at all."""
+    w = generate_world(PRESETS["stones"], seed=3)
+    w.home, w.goal = np.array([5.0, 8.0]), np.array([35.0, 8.0])
+    if gap is None:
+        w.trees = np.zeros((0, 3))
+        return w
+    ys = np.arange(0.2, 16.0, 0.4)
+    ys = ys[(ys <= gap[0] + 1e-9) | (ys >= gap[1] - 1e-9)]
+    w.trees = np.column_stack([np.full_like(ys, 20.0), ys, np.full_like(ys, 0.3)])
+    return w
+
+
+def test_the_widest_route_is_the_gap_in_a_wall_closed_form():
+    # centres 6.6 and 9.8 m: the gap's midpoint (20, 8.2) is 1.6 m from both, 1.3 m from bark
+    assert _walled((6.6, 9.8)).widest_route() == pytest.approx(1.3, abs=1e-9)
+    # a wider gap: centres 5.8 and 10.6 -> 2.4 - 0.3 = 2.1 m
+    assert _walled((5.8, 10.6)).widest_route() == pytest.approx(2.1, abs=1e-9)
+    # no gap: a wall from fence to fence (the ends touch the fence) cannot be crossed
+    assert _walled((6.6, 6.6)).widest_route() < 0
+    # no trees: the fence is the bottleneck, 5 m behind home (x = 5) and beyond the goal
+    assert _walled(None).widest_route() == pytest.approx(5.0, abs=1e-9)
+    with pytest.raises(ValueError, match="step must be > 0"):
+        _walled(None).widest_route(step=0.0)
+
+
+def test_the_widest_route_agrees_with_a_flood_fill_on_drawn_forests():
+    """An independent check: the forest is crossable in {clearance >= c} just below the
+    widest route's value, and not just above it (breadth-first search on the same grid)."""
+    from collections import deque
+
+    def crossable(world, bound, step=0.1):
+        c = world.clearance_map(step)[2]
+        free = c >= bound
+        start = (round(world.home[1] / step), round(world.home[0] / step))
+        goal = (round(world.goal[1] / step), round(world.goal[0] / step))
+        seen, queue = {start}, deque([start]) if free[start] else deque()
+        while queue:
+            i, j = queue.popleft()
+            if (i, j) == goal:
+                return True
+            for u, v in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
+                if 0 <= u < free.shape[0] and 0 <= v < free.shape[1] and free[u, v] \
+                        and (u, v) not in seen:
+                    seen.add((u, v))
+                    queue.append((u, v))
+        return False
+
+    for seed in range(3):
+        world = generate_world(PRESETS["stones"], seed=seed)
+        c = world.widest_route()
+        assert crossable(world, c - 1e-6) and not crossable(world, c + 1e-6)
