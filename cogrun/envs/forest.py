@@ -53,7 +53,6 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import replace
 from typing import Any, ClassVar
 
 import mujoco
@@ -65,7 +64,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from cogrun.envs.forest_robots import ROBOTS, RobotConfig, robot_mjcf
-from cogrun.envs.forest_world import PRESETS, World, WorldConfig, generate_world, world_mjcf
+from cogrun.envs.forest_world import PRESETS, World, WorldConfig, draw_world, world_mjcf
 from cogrun.envs.gym_adapter import TorchRLGymEnv
 from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
 
@@ -440,12 +439,7 @@ class ForestNav(EnvBase):
         else:
             # each trip's world is a pure function of (seed, trip): a resumed life redraws it
             trip = self._episode if self.world_per_episode else 0
-            rng = np.random.default_rng([self._seed, trip])
-            seed = int(rng.integers(2**31))
-            if self.density_jitter and config.tree_density > 0:
-                factor = rng.uniform(1 - self.density_jitter, 1 + self.density_jitter)
-                config = replace(config, tree_density=config.tree_density * factor)
-            world = generate_world(config, seed=seed)
+            world = draw_world(config, self._seed, trip, self.density_jitter)
         if self._goal_override is not None:
             world.goal = self._goal_override.copy()
             self._check_goal(world)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-__all__ = ["PRESETS", "World", "WorldConfig", "generate_world", "world_mjcf"]
+__all__ = ["PRESETS", "World", "WorldConfig", "draw_world", "generate_world", "world_mjcf"]
 
 
 @dataclass(frozen=True)
@@ -265,6 +265,27 @@ def generate_world(config: WorldConfig | str, seed: int, **overrides) -> World:
             heights[pit] = heights[pit].max() - config.hole_depth
     heights -= heights.min()
     return World(config, seed, home, goal, trees, holes, dead_zones, heights)
+
+
+def draw_world(config: WorldConfig, seed: int, trip: int = 0,
+               density_jitter: float = 0.25) -> World:
+    """The forest a ``ForestNav(seed=seed)`` life drives in trip ``trip`` (``0`` for every
+    trip of a life with one forest): a pure function of the life's seed and the trip, the tree
+    density drawn within ``±density_jitter`` of ``config``'s. A life that resumes, or a script
+    that asks which forests a set of seeds gets, redraws exactly the same world.
+
+    Examples:
+        >>> a = draw_world(PRESETS["stones"], seed=1)
+        >>> b = draw_world(PRESETS["stones"], seed=1)
+        >>> a.seed == b.seed and bool((a.trees == b.trees).all())
+        True
+    """
+    rng = np.random.default_rng([int(seed), int(trip)])
+    world_seed = int(rng.integers(2**31))
+    if density_jitter and config.tree_density > 0:
+        factor = rng.uniform(1 - density_jitter, 1 + density_jitter)
+        config = replace(config, tree_density=config.tree_density * factor)
+    return generate_world(config, seed=world_seed)
 
 
 def world_mjcf(world: World, robot_xml: str = "", timestep: float = 0.002) -> str:

@@ -17,7 +17,15 @@ from typing import Any
 
 import numpy as np
 
-from cogrun.experiments.common import base_config, ci95, lives_of, markdown_table, read_life, sizes
+from cogrun.experiments.common import (
+    base_config,
+    ci95,
+    crossable_seeds,
+    lives_of,
+    markdown_table,
+    read_life,
+    sizes,
+)
 from cogrun.experiments.runner import Life
 
 NAME = "ablation"
@@ -37,7 +45,7 @@ def lives(quick: bool = False, seeds: int | None = None, trips: int | None = Non
     if quick:
         env["max_steps"] = 60
     base = base_config(quick, env=env)
-    return lives_of(METHODS, base, seeds, trips)
+    return lives_of(METHODS, base, crossable_seeds(seeds, "vehicle", ["stones"]), trips)
 
 
 def stepwise(row: dict[str, Any]) -> float:

@@ -19,8 +19,8 @@ from cogrun.runtime.config import RunConfig
 from cogrun.runtime.plots import read_metrics
 from cogrun.runtime.presets import apply_preset
 
-__all__ = ["base_config", "ci95", "life_config", "lives_of", "machine", "markdown_table",
-           "read_life", "sizes", "write_record"]
+__all__ = ["CROSSING_MARGIN", "base_config", "ci95", "crossable_seeds", "life_config", "lives_of",
+           "machine", "markdown_table", "read_life", "sizes", "write_record"]
 
 # the paper's learner (Table specs), deterministic and resumable, one core per life
 FULL = {"loop": {"learner": "sync", "torch_threads": 1, "record": False}}
@@ -46,11 +46,45 @@ def sizes(size: dict[str, int], seeds: int | None, trips: int | None) -> tuple[i
     return (size["seeds"] if seeds is None else seeds, size["trips"] if trips is None else trips)
 
 
-def lives_of(methods: list[str], base: RunConfig, seeds: int, episodes: int) -> list[Life]:
+# A forest is a task only if the robot's safety set lets it cross: its widest route home →
+# goal must keep the d_min bound plus this margin, the clearance the activated navigator
+# returns to (CBFNavigator's return_clearance, bound + 0.1 m). docs/results-notes/comparison.md
+CROSSING_MARGIN = 0.1
+
+
+def crossable_seeds(count: int, robot: str, worlds: list[str],
+                    margin: float = CROSSING_MARGIN, max_seed: int = 1000) -> list[int]:
+    """The first ``count`` life seeds (0, 1, 2, ... below ``max_seed``) whose forest in every
+    one of ``worlds`` (presets, one forest each for the whole life) has a route home → goal
+    that keeps ``robot``'s d_min bound + ``margin``
+    (:meth:`~cogrun.envs.forest_world.World.widest_route`). The choice reads only the forests,
+    never a result, so every method gets the same seeds.
+
+    Examples:
+        >>> crossable_seeds(3, "vehicle", ["stones"])  # d_min >= 0.55 m: every forest
+        [0, 1, 2]
+    """
+    from cogrun.envs.forest_robots import ROBOTS
+    from cogrun.envs.forest_world import PRESETS, draw_world
+
+    bound = ROBOTS[robot].safety_bounds["d_min"][0] + margin
+    seeds: list[int] = []
+    for seed in range(max_seed):
+        if all(draw_world(PRESETS[w], seed).widest_route() >= bound for w in worlds):
+            seeds.append(seed)
+            if len(seeds) == count:
+                return seeds
+    raise ValueError(f"only {len(seeds)} of the first {max_seed} forests of {worlds} can be "
+                     f"crossed with d_min >= {bound:g} m; {count} were asked for")
+
+
+def lives_of(methods: list[str], base: RunConfig, seeds: int | list[int],
+             episodes: int) -> list[Life]:
     """One life per method and seed, ``method/seed<k>``, seed by seed (a stopped experiment
-    has whole seeds first)."""
+    has whole seeds first); ``seeds`` is a count (seeds 0 … seeds − 1) or the seeds."""
+    chosen = range(seeds) if isinstance(seeds, int) else seeds
     return [Life(f"{method}/seed{seed}", life_config(base, method, seed, episodes))
-            for seed in range(seeds) for method in methods]
+            for seed in chosen for method in methods]
 
 
 def machine() -> dict[str, Any]:

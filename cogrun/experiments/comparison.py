@@ -5,9 +5,12 @@ unsafe DDPG and Simplex bounds, on the quadruped end to end.
 actions (with the jerk reward term) from depth-camera perception (the paper's vision-to-action),
 the paper's safety set with the rate rows ``|pitch rate|, |roll rate| ≤ 1 rad/s`` added (see
 ``TILT_RATES``).
-Each method lives ``trips`` trips, ``seeds`` times. A trip counts once in each column it
-qualifies for: Lose Balance (it fell), Collision (at least one contact), Dead-Zone Encounter
-(it entered a dead zone) and Task Completion (goal reached with none of the three).
+Each method lives ``trips`` trips in each of the first ``seeds`` forests the quadruped's set
+can cross (:func:`~cogrun.experiments.common.crossable_seeds`: some route home → goal keeps
+d_min ≥ 1.3 m, the bound plus the activated navigator's return margin; seeds 0, 2 and 3). A
+trip counts once in each column it qualifies for: Lose Balance (it fell), Collision (at least
+one contact), Dead-Zone Encounter (it entered a dead zone) and Task Completion (goal reached
+with none of the three).
 
     cogrun compare                     # 3 seeds x 20 trips x 6 methods (hours: resumable)
     cogrun compare --quick             # 1 seed x 2 short trips, small networks
@@ -20,7 +23,14 @@ from typing import Any
 
 import numpy as np
 
-from cogrun.experiments.common import base_config, lives_of, markdown_table, read_life, sizes
+from cogrun.experiments.common import (
+    base_config,
+    crossable_seeds,
+    lives_of,
+    markdown_table,
+    read_life,
+    sizes,
+)
 from cogrun.experiments.runner import Life
 
 NAME = "comparison"
@@ -51,7 +61,8 @@ def lives(quick: bool = False, seeds: int | None = None, trips: int | None = Non
     if quick:
         env["max_steps"] = 40
     base = base_config(quick, env=env)
-    return lives_of(METHODS, base, seeds, trips)
+    # forests the quadruped's set can cross (crossable_seeds): run 5's seed 1 could not be
+    return lives_of(METHODS, base, crossable_seeds(seeds, "quadruped", ["stones"]), trips)
 
 
 def counts(rows: list[dict[str, Any]]) -> tuple[int, int, int, int]:

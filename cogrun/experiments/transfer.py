@@ -17,7 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
-from cogrun.experiments.common import base_config, lives_of, markdown_table, read_life, sizes
+from cogrun.experiments.common import (
+    base_config,
+    crossable_seeds,
+    lives_of,
+    markdown_table,
+    read_life,
+    sizes,
+)
 from cogrun.experiments.runner import Life
 from cogrun.runtime.config import RunConfig
 
@@ -39,7 +46,8 @@ def lives(quick: bool = False, seeds: int | None = None, trips: int | None = Non
     if quick:
         env["max_steps"] = 40
     base = base_config(quick, env=env)
-    return lives_of(METHODS, base, seeds, trips * len(WORLDS))
+    # the forests the vehicle's set can cross in all three worlds (crossable_seeds)
+    return lives_of(METHODS, base, crossable_seeds(seeds, "vehicle", WORLDS), trips * len(WORLDS))
 
 
 def references(out: Path, folder: Path) -> dict[str, dict]:

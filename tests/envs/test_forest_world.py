@@ -113,3 +113,18 @@ def test_the_widest_route_agrees_with_a_flood_fill_on_drawn_forests():
         world = generate_world(PRESETS["stones"], seed=seed)
         c = world.widest_route()
         assert crossable(world, c - 1e-6) and not crossable(world, c + 1e-6)
+
+
+def test_draw_world_is_the_forest_a_life_of_that_seed_drives_in():
+    from cogrun.envs.forest import ForestNav
+    from cogrun.envs.forest_world import draw_world
+
+    for seed in (0, 1):
+        env = ForestNav(robot="vehicle", max_steps=5, seed=seed)
+        env.reset()
+        drawn = draw_world(PRESETS["stones"], seed)
+        assert env.world.seed == drawn.seed
+        assert np.array_equal(env.world.trees, drawn.trees)
+        env.close()
+    # another trip of a life with a forest per trip is another forest
+    assert draw_world(PRESETS["stones"], 0, trip=1).seed != draw_world(PRESETS["stones"], 0).seed

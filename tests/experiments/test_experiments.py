@@ -222,3 +222,27 @@ def test_results_page_is_generated_from_the_stored_results(quick, tmp_path):
     assert re.search(r"code at commit \S+", page)
     empty = write_results(root.parent / "empty", tmp_path / "other" / "RESULTS.md").read_text()
     assert empty.count("Not run yet") == len(EXPERIMENTS)
+
+
+def test_the_forest_experiments_run_in_forests_their_safety_set_can_cross():
+    from cogrun.envs.forest_world import PRESETS, draw_world
+    from cogrun.experiments.common import CROSSING_MARGIN, crossable_seeds
+
+    def widest(seed, world="stones"):
+        return draw_world(PRESETS[world], seed).widest_route()
+
+    seeds = crossable_seeds(3, "quadruped", ["stones"])
+    # independent of the function: every seed kept crosses with d_min >= 1.2 + 0.1 m, every
+    # seed passed over does not
+    assert all(widest(s) >= 1.2 + CROSSING_MARGIN for s in seeds)
+    assert all(widest(s) < 1.2 + CROSSING_MARGIN for s in range(seeds[-1]) if s not in seeds)
+    assert seeds == [0, 2, 3]  # run 5's seed 1 (widest route 1.26 m) is the one left out
+    lives = EXPERIMENTS["comparison"].lives()
+    assert sorted({life.config.seed for life in lives}) == seeds
+    assert {life.name.split("/")[1] for life in lives} == {"seed0", "seed2", "seed3"}
+    # the vehicle's 0.55 m bound: the ablation's and the transfer's seeds are 0, 1, 2, ...
+    assert sorted({life.config.seed for life in EXPERIMENTS["ablation"].lives()}) == \
+        [0, 1, 2, 3, 4]
+    assert sorted({life.config.seed for life in EXPERIMENTS["transfer"].lives()}) == [0, 1, 2]
+    with pytest.raises(ValueError, match=r"only 0 of the first 4 forests .* d_min >= 11\.2 m"):
+        crossable_seeds(1, "quadruped", ["stones"], margin=10.0, max_seed=4)
