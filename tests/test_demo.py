@@ -70,18 +70,23 @@ def _tree_digest(folder: Path) -> dict[str, bytes]:
             if p.is_file()}
 
 
-def test_the_blending_probe_drives_each_band_and_leaves_the_life_as_it_was(tmp_path, capsys):
+def _tiny_forest_life(run: Path, episodes: int, **agent):
+    """A vehicle life of ``episodes`` 30-step trips in ``run`` (tiny networks, sync learner)."""
     from cogrun.runtime import RunConfig
     from cogrun.runtime.loop import RuntimeLearner
 
-    run = tmp_path / "life"
     cfg = RunConfig.from_dict({
         "env": {"name": "forest-nav", "robot": "vehicle", "max_steps": 30},
-        "agent": {"hidden": [16]}, "replay": {"batch_size": 8, "capacity": 400},
-        "loop": {"episodes": 2, "warmup_steps": 8, "learner": "sync", "record": False}})
+        "agent": {"hidden": [16], **agent}, "replay": {"batch_size": 8, "capacity": 400},
+        "loop": {"episodes": episodes, "warmup_steps": 8, "learner": "sync", "record": False}})
     learner = RuntimeLearner(cfg, run)
     learner.run()
     learner.close()
+    return run
+
+
+def test_the_blending_probe_drives_each_band_and_leaves_the_life_as_it_was(tmp_path, capsys):
+    run = _tiny_forest_life(tmp_path / "life", episodes=2)
     before = _tree_digest(run)
     table = load_example("probe_blending").main(["--run", str(run), "--bands", "1", "0.25"])
     assert list(table) == ["band 1 m", "band 0.25 m", "actor alone"]
@@ -94,26 +99,13 @@ def test_the_blending_probe_drives_each_band_and_leaves_the_life_as_it_was(tmp_p
     after = _tree_digest(run)
     assert json.loads(after.pop("probe_blending.json")) == table
     assert after == before  # the life's files (checkpoint, metrics) are untouched
-    real_drl = tmp_path / "real-drl"
-    other = RuntimeLearner(cfg.merged({"agent": {"blend": False}}), real_drl)
-    other.run()
-    other.close()
+    real_drl = _tiny_forest_life(tmp_path / "real-drl", episodes=1, blend=False)
     with pytest.raises(SystemExit, match="without blending"):
         load_example("probe_blending").main(["--run", str(real_drl)])
 
 
 def test_plot_trip_draws_both_paths_and_redrives_the_reference_trip(tmp_path, capsys):
-    from cogrun.runtime import RunConfig
-    from cogrun.runtime.loop import RuntimeLearner
-
-    run = tmp_path / "life"
-    cfg = RunConfig.from_dict({
-        "env": {"name": "forest-nav", "robot": "vehicle", "max_steps": 30},
-        "agent": {"hidden": [16]}, "replay": {"batch_size": 8, "capacity": 400},
-        "loop": {"episodes": 1, "warmup_steps": 8, "learner": "sync", "record": False}})
-    learner = RuntimeLearner(cfg, run)
-    learner.run()
-    learner.close()
+    run = _tiny_forest_life(tmp_path / "life", episodes=1)
     before = _tree_digest(run)
     png = tmp_path / "trip.png"
     out = load_example("plot_trip").main(["--run", str(run), "--out", str(png)])
