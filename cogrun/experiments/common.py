@@ -19,7 +19,7 @@ from cogrun.runtime.config import RunConfig
 from cogrun.runtime.plots import read_metrics
 from cogrun.runtime.presets import apply_preset
 
-__all__ = ["CROSSING_MARGIN", "base_config", "ci95", "crossable_seeds", "life_config", "lives_of",
+__all__ = ["base_config", "ci95", "crossable_seeds", "crossing_margin", "life_config", "lives_of",
            "machine", "markdown_table", "read_life", "sizes", "write_record"]
 
 # the paper's learner (Table specs), deterministic and resumable, one core per life
@@ -46,27 +46,41 @@ def sizes(size: dict[str, int], seeds: int | None, trips: int | None) -> tuple[i
     return (size["seeds"] if seeds is None else seeds, size["trips"] if trips is None else trips)
 
 
-# A forest is a task only if the robot's safety set lets it cross: its widest route home →
-# goal must keep the d_min bound plus this margin, the clearance the activated navigator
-# returns to (CBFNavigator's return_clearance, bound + 0.1 m). docs/results-notes/comparison.md
-CROSSING_MARGIN = 0.1
-
-
-def crossable_seeds(count: int, robot: str, worlds: list[str],
-                    margin: float = CROSSING_MARGIN, max_seed: int = 1000) -> list[int]:
-    """The first ``count`` life seeds (0, 1, 2, ... below ``max_seed``) whose forest in every
-    one of ``worlds`` (presets, one forest each for the whole life) has a route home → goal
-    that keeps ``robot``'s d_min bound + ``margin``
-    (:meth:`~cogrun.envs.forest_world.World.widest_route`). The choice reads only the forests,
-    never a result, so every method gets the same seeds.
+def crossing_margin(robot: str) -> float:
+    """How much wider than its d_min bound a forest's widest route must be for ``robot``: the
+    room the braking-aware d_min takes at the robot's top forward speed (``twist_limit``),
+    braking at the weaker of its forward and lateral limits, ``v² / (2a)``, and at least the
+    activated navigator's return margin (``forest.RETURN_MARGIN``, 0.1 m). Quadruped: 1² / (2·2)
+    = 0.25 m; vehicle: 1² / (2·3) = 0.17 m.
 
     Examples:
-        >>> crossable_seeds(3, "vehicle", ["stones"])  # d_min >= 0.55 m: every forest
+        >>> crossing_margin("quadruped"), round(crossing_margin("vehicle"), 3)
+        (0.25, 0.167)
+    """
+    from cogrun.envs.forest import RETURN_MARGIN
+    from cogrun.envs.forest_robots import ROBOTS
+
+    r = ROBOTS[robot]
+    return max(RETURN_MARGIN, r.twist_limit[0] ** 2 / (2.0 * min(r.accel_limit[:2])))
+
+
+def crossable_seeds(count: int, robot: str, worlds: list[str], margin: float | None = None,
+                    max_seed: int = 1000) -> list[int]:
+    """The first ``count`` life seeds (0, 1, 2, ... below ``max_seed``) whose forest in every
+    one of ``worlds`` (presets, one forest each for the whole life) is a task ``robot``'s safety
+    set allows: a route home → goal keeps the d_min bound + ``margin`` (default
+    :func:`crossing_margin`; :meth:`~cogrun.envs.forest_world.World.widest_route`). The choice
+    reads only the forests, never a result, so every method gets the same seeds
+    (docs/results-notes/comparison.md says why).
+
+    Examples:
+        >>> crossable_seeds(3, "vehicle", ["stones"])  # d_min >= 0.55 + 0.17 m: every forest
         [0, 1, 2]
     """
     from cogrun.envs.forest_robots import ROBOTS
     from cogrun.envs.forest_world import PRESETS, draw_world
 
+    margin = crossing_margin(robot) if margin is None else margin
     bound = ROBOTS[robot].safety_bounds["d_min"][0] + margin
     seeds: list[int] = []
     for seed in range(max_seed):

@@ -7,7 +7,7 @@ the paper's safety set with the rate rows ``|pitch rate|, |roll rate| ≤ 1 rad/
 ``TILT_RATES``).
 Each method lives ``trips`` trips in each of the first ``seeds`` forests the quadruped's set
 can cross (:func:`~cogrun.experiments.common.crossable_seeds`: some route home → goal keeps
-d_min ≥ 1.3 m, the bound plus the activated navigator's return margin; seeds 0, 2 and 3). A
+d_min ≥ 1.45 m, the bound plus the braking room at 1 m/s; seeds 0, 3 and 7). A
 trip counts once in each column it qualifies for: Lose Balance (it fell), Collision (at least
 one contact), Dead-Zone Encounter (it entered a dead zone) and Task Completion (goal reached
 with none of the three).
@@ -61,7 +61,7 @@ def lives(quick: bool = False, seeds: int | None = None, trips: int | None = Non
     if quick:
         env["max_steps"] = 40
     base = base_config(quick, env=env)
-    # forests the quadruped's set can cross (crossable_seeds): run 5's seed 1 could not be
+    # forests the quadruped's set can cross (crossable_seeds): run 5's seeds 1 and 2 were not
     return lives_of(METHODS, base, crossable_seeds(seeds, "quadruped", ["stones"]), trips)
 
 
