@@ -190,6 +190,52 @@ def bench(n: int, args) -> dict[str, float]:
     return out
 
 
+def trajectory(n: int, seed: int, step: float = 0.3, stopped: int = 2400,
+               noise: float = 0.03) -> TensorDict:
+    """Robot-like data: a drive along a random walk (``step`` per dimension per transition),
+    and then ``stopped`` transitions held in one place (``noise`` per dimension around it), as
+    a robot held at a gap for a whole trip is. The newest transition's nearest thousands lie
+    within ``noise·√72 ≈ 0.36``, while the buffer spreads tens of units wide (the comparison's
+    buffers: norms up to 72, the top-192 within 0.3 of the query)."""
+    g = torch.Generator().manual_seed(seed)
+    route = torch.cumsum(step * torch.randn(n - stopped + 1, 36, generator=g), 0)
+    held = route[-1] + noise * torch.randn(stopped, 36, generator=g)
+    obs = torch.cat([route, held])
+    return TensorDict({"observation": obs[:n], "action": torch.rand(n, 3, generator=g) * 2 - 1,
+                       "next": {"observation": obs[1:n + 1],
+                                "reward": torch.randn(n, 1, generator=g)}}, [n])
+
+
+def bench_wide(n: int, args) -> dict[str, float]:
+    """The robot-like :func:`trajectory`: the centred pass's round-off bound grows with the
+    spread and cannot certify a top-K without ranking much of the buffer exactly; the direct
+    pass can. Draw times with the fallback to the direct pass (the default) and without it
+    (the centred pass alone), interleaved; the same top-K either way."""
+    k, reps = args.batch, args.repeats
+    data = trajectory(n, args.seed + 2)
+    rbs = {}
+    for name, fallback in (("direct", True), ("centred", False)):
+        rb, sampler = cognitive_rb(n)
+        sampler._direct_fallback = fallback
+        rb.extend(data)
+        rb.sample(k)
+        rbs[name] = (rb, sampler)
+    rounds = {name: [] for name in rbs}
+    for _ in range(reps):
+        for name, (rb, _) in rbs.items():
+            rounds[name].append(median_ms(lambda rb=rb: rb.sample(k), 1))
+    out: dict[str, float] = {"N": n}
+    for name, (_rb, sampler) in rbs.items():
+        out[f"{name}_ms"] = statistics.median(rounds[name])
+        out[f"{name}_candidates"] = float(sampler.last_candidates)
+        out[f"{name}_pass"] = sampler.last_pass
+    out["centred_over_direct"] = statistics.median(
+        c / d for c, d in zip(rounds["centred"], rounds["direct"], strict=True))
+    same = [set(rb.sample(k)["index"].tolist()) for rb, _ in rbs.values()]
+    out["same_topk"] = float(same[0] == same[1])
+    return out
+
+
 def main(argv: list[str] | None = None) -> list[dict[str, float]]:
     args = parser.parse_args(argv)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
@@ -212,6 +258,15 @@ def main(argv: list[str] | None = None) -> list[dict[str, float]]:
               f"{r['extend_cog_s'] / r['extend_random_s']:>6.2f} "
               f"{r['extend_feat_cog_s'] / r['extend_random_s']:>8.2f} "
               f"{r['state_bytes_per_item']:>6.1f} {int(r['cog_candidates']):>6}")
+    print("\nrobot-like data (a drive, then 2400 transitions held in one place): with the "
+          "direct pass vs the centred pass alone")
+    for n in args.sizes:
+        w = bench_wide(n, args)
+        rows[args.sizes.index(n)]["wide"] = w
+        print(f"  N={n:>8}: direct {w['direct_ms']:7.2f} ms ({int(w['direct_candidates'])} "
+              f"ranked exactly, pass {w['direct_pass']}), centred alone {w['centred_ms']:7.2f} "
+              f"ms ({int(w['centred_candidates'])}): {w['centred_over_direct']:.1f}x; same "
+              f"top-K {bool(w['same_topk'])}")
     print("\noptions vs the exact top-K (overlap = share of the exact top-K retrieved; "
           "mean rank of the batch, exact in brackets)")
     for r in rows:

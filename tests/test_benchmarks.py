@@ -18,6 +18,9 @@ def load(name: str):
 def test_sampler_benchmark_runs(capsys):
     rows = load("bench_sampler").main(["--sizes", "3000", "--repeats", "2"])
     assert rows[0]["N"] == 3000 and rows[0]["state_bytes_per_item"] == 16.0
+    # the robot-like data: the same top-K with and without the direct pass
+    assert rows[0]["wide"]["same_topk"] == 1.0
+    assert rows[0]["wide"]["centred_pass"] == "centred"
     assert "cold/roof" in capsys.readouterr().out
 
 

@@ -43,6 +43,8 @@ _STATE_FILE = "cognitive_sampler.pt"
 _EXACT_CHUNK = 1 << 16  # rows per chunk when ranks are computed exactly on many rows
 _FEATURE_CHUNK = 1 << 14  # rows per chunk when new items are featurised
 _SMALL_BATCH = 64  # up to this many new rows, featurise them concatenated
+_DIRECT_DRAWS = 256  # after the centred pass could not certify: direct passes before retrying
+_DIRECT_CHUNK = 1 << 12  # rows per chunk of the direct pass (its temporaries stay in cache)
 
 
 class CognitiveSampler(Sampler):
@@ -79,9 +81,15 @@ class CognitiveSampler(Sampler):
     candidate set until a floating-point error bound certifies that no other instance can enter
     the top-K. The returned indices are the exact top-K; ties are broken arbitrarily. The
     centre ``μ`` (the mean of the first instances, moved to the query when queries drift far
-    from it) keeps the bound tight for data far from the origin; when the features' offset
-    dwarfs their spread by ~1e4 or more, float32 cannot separate them and the exact pass covers
-    the whole buffer: still exact, but slower. The family activations are kept current by
+    from it) keeps the bound tight for data far from the origin. That bound grows with the
+    features' spread, so where the nearest neighbours are far closer than the spread (a robot's
+    recent experience in a buffer of everything it has seen: spread ~50, neighbours ~0.3 in the
+    comparison's buffers) it cannot certify a top-K without ranking much of the buffer exactly.
+    The sampler then switches to a direct pass, float32 ``Σ (x − q)²`` in chunks, whose error is
+    relative to each distance, for that draw and the next 256 (then it tries the centred pass
+    again): on the comparison's 23,659-item learning buffer a 192-item draw takes 2.7 ms
+    instead of 7.1 ms (ranking 216 instances exactly instead of 13,824), with the same top-K.
+    The family activations are kept current by
     :class:`~cogrun.replay.activation.ActivationTracker` rather than a pass per write.
 
     Contract with the replay buffer. The sampler keeps 16 bytes of state per slot (write step,
@@ -113,6 +121,8 @@ class CognitiveSampler(Sampler):
         >>> bool(torch.allclose(batch["rank"], batch["similarity"] + batch["activation"]))
         True
     """
+
+    _direct_fallback = True  # False: the centred pass alone (benchmarks/bench_sampler.py)
 
     def __init__(
         self,
@@ -167,6 +177,8 @@ class CognitiveSampler(Sampler):
         self._norm_max = 0.0  # max over slots of ‖I_i‖
         self._center: torch.Tensor | None = None  # μ, float32 [D]: distances are centred on it
         self._wide = False  # the last certificate needed many candidates
+        self._direct_left = 0  # draws left that go straight to the direct pass
+        self.last_pass = ""  # "centred" or "direct": the approximate pass of the last draw
         self._centered_at = 0  # write count when μ was set
         self._n_excluded = 0
         self._table_cache: tuple[tuple[int, int], torch.Tensor, torch.Tensor] | None = None
@@ -294,7 +306,8 @@ class CognitiveSampler(Sampler):
         if self.candidate_pool is not None and self.candidate_pool < n_valid:
             idx, rank, sim = self._sample_pool(parts, n, k, q, table64)
         else:
-            approx = self._approx_rank(parts, n, q, table32)
+            approx = None if self._direct_left > 0 and self.temperature is None else \
+                self._approx_rank(parts, n, q, table32)
             if self.temperature is not None:
                 keys = approx / self.temperature + self._gumbel(n, approx.device)
                 idx = keys.topk(k).indices
@@ -302,8 +315,8 @@ class CognitiveSampler(Sampler):
                 order = rank.argsort(descending=True)
                 idx, rank, sim = idx[order], rank[order], sim[order]
             else:
-                idx, rank, sim = self._certified_topk(parts, n_valid, k, q, approx, table64,
-                                                      table32)
+                idx, rank, sim = self._certified(parts, n, n_valid, k, q, approx, table64,
+                                                 table32)
                 self._maybe_recentre(tensors, n, q)
         activation = table64[fam[idx].long()]
         info = {
@@ -558,16 +571,44 @@ class CognitiveSampler(Sampler):
             return ranks[0], sims[0]
         return torch.cat(ranks), torch.cat(sims)
 
-    def _certified_topk(self, parts, n_valid, k, q, approx, table64, table32):
-        dim = q.numel()
-        w_norm = self._w_norm  # from the approximate pass
-        mu_norm = float(torch.linalg.vector_norm(self._center.double()))
-        # Bound on |fl(d²) − d²| in float32 for the centred formula of _approx_rank: Higham's
-        # γ_D for x·w (≤ ‖x‖‖w‖), the additions of terms up to 2(‖x‖ + ‖μ‖)‖w‖, and
-        # (2D + 12)u for the stored centred norms and ‖w‖²; doubled for safety.
-        u = 2.0**-24
-        err_d2 = 2.0 * (2 * (dim + 4) * u * (self._norm_max + mu_norm) * w_norm
-                        + (2 * dim + 12) * u * (self._sqnorm_max + w_norm**2))
+    def _certified(self, parts, n, n_valid, k, q, approx, table64, table32):
+        """The exact top-``k``. The centred pass (``approx``) is tried first; where its
+        round-off bound cannot certify a top-``k`` without ranking an eighth of the buffer
+        exactly (stored features spread far wider than the distances between neighbours), the
+        direct pass takes over, for this draw and the next ``_DIRECT_DRAWS``."""
+        if approx is not None:
+            dim = q.numel()
+            w_norm = self._w_norm  # from the approximate pass
+            mu_norm = float(torch.linalg.vector_norm(self._center.double()))
+            # Bound on |fl(d²) − d²| in float32 for the centred formula of _approx_rank:
+            # Higham's γ_D for x·w (≤ ‖x‖‖w‖), the additions of terms up to
+            # 2(‖x‖ + ‖μ‖)‖w‖, and (2D + 12)u for the stored centred norms and ‖w‖²; doubled
+            # for safety.
+            u = 2.0**-24
+            err_d2 = 2.0 * (2 * (dim + 4) * u * (self._norm_max + mu_norm) * w_norm
+                            + (2 * dim + 12) * u * (self._sqnorm_max + w_norm**2))
+            found = self._certified_topk(
+                parts, n_valid, k, q, approx, table64,
+                lambda b: self._excluded_bound(b, table32, err_d2),
+                give_up=max(4 * (k + 16), n_valid // 8) if self._direct_fallback else None)
+            if found is not None:
+                self.last_pass = "centred"
+                return found
+            self._wide = True  # (recentring may make the centred pass work again)
+            self._direct_left = _DIRECT_DRAWS
+        self._direct_left -= 1
+        approx, rel, dq = self._direct_rank(parts, n, q, table32)
+        self.last_pass = "direct"
+        found = self._certified_topk(parts, n_valid, k, q, approx, table64,
+                                     lambda b: self._excluded_bound_direct(b, table32, rel, dq))
+        self._wide = True  # the centred pass needs recentring (at most every n/16 writes)
+        return found
+
+    def _certified_topk(self, parts, n_valid, k, q, approx, table64, excluded_bound,
+                        give_up: int | None = None):
+        """Widens the candidates (the top of ``approx``) until ``excluded_bound(boundary)``,
+        an upper bound on the exact rank of any instance left out, certifies the top-``k``;
+        ``None`` when that would take more than ``give_up`` candidates."""
         m = min(n_valid, k + max(16, k // 8))
         while True:
             top_approx, cand = _topk(approx, m)
@@ -576,13 +617,72 @@ class CognitiveSampler(Sampler):
             if m >= n_valid:
                 break
             kth = float(top.values[-1])
-            if kth >= self._excluded_bound(float(top_approx[-1]), table32, err_d2):
+            if kth >= excluded_bound(float(top_approx[-1])):
                 break
             m = min(n_valid, 4 * m)
+            if give_up is not None and m > give_up:
+                return None
         self.last_candidates = m  # instances ranked exactly in the last draw (diagnostics)
         self._wide = m > 8 * k + 64
         sel = top.indices
         return cand[sel], top.values, sim[sel]
+
+    def _direct_rank(self, parts: list[torch.Tensor], n: int, q: torch.Tensor,
+                     table32: torch.Tensor) -> tuple[torch.Tensor, float, float]:
+        """Ranks of all stored instances from float32 distances computed directly,
+        ``Σ (x − q₃₂)²`` (one read of the stored features, in chunks), with the two numbers
+        that bound their error: the relative error of ``d²`` and ``δ = ‖q − q₃₂‖``.
+
+        Each term is one rounded subtraction and one rounded square, and any order of summing
+        D + P non-negative terms (P parts) errs by at most γ_{D+P}: so
+        ``|fl(d²) − d²₃₂| ≤ γ_{D+P+2} · d²₃₂``, doubled for safety, relative to the distance
+        itself. Neighbours closer than the features' spread keep their order, unlike the
+        centred pass, whose error grows with the spread."""
+        dim = q.numel()
+        q32 = q.to(torch.float32)
+        dq = float(torch.linalg.vector_norm(q - q32.double()))
+        d2 = torch.zeros(n, dtype=torch.float32, device=parts[0].device)
+        start = 0
+        pieces = []
+        for p in parts:
+            d = p.shape[1]
+            pieces.append((p, q32[start:start + d].to(p.device)))
+            start += d
+        for a in range(0, n, _DIRECT_CHUNK):
+            b = min(n, a + _DIRECT_CHUNK)
+            for p, qk in pieces:
+                diff = p[a:b].to(torch.float32) - qk
+                d2[a:b] += diff.mul_(diff).sum(1)
+        u = 2.0**-24
+        g = (dim + len(parts) + 2) * u
+        rel = 2.0 * g / (1 - g)
+        sim = d2.sqrt_().add_(1).reciprocal_()
+        approx = sim.add_(table32.index_select(0, self._family[:n]))
+        if self._n_excluded:  # their stored values may be NaN: -inf must win over NaN
+            approx.masked_fill_(self._family[:n] == self._excluded, -math.inf)
+        return approx, rel, dq
+
+    def _excluded_bound_direct(self, boundary: float, table32: torch.Tensor, rel: float,
+                               dq: float) -> float:
+        """Upper bound on the exact rank of any instance whose direct-pass rank is at most
+        ``boundary``. In family f its approximate distance is at least ``D_f = 1 / (boundary
+        − FR_f) − 1`` (or 0); its exact distance is then at least ``D_f / √(1 + rel)``, less
+        the roundings of the square root and less ``δ``, and its similarity at most
+        ``1 / (1 + that)``."""
+        u = 2.0**-24
+        worst = -math.inf
+        for f in self._table_values:
+            if not math.isfinite(f):
+                continue
+            slack = 16 * u * (abs(boundary) + abs(f) + 2.0)
+            gap = boundary - f
+            if gap <= 0:  # only S̃ = 0 fits: an infinitely distant instance
+                worst = max(worst, boundary + slack)
+                continue
+            d_approx = 1.0 / gap - 1.0 if gap < 1 else 0.0
+            d_exact = max(0.0, d_approx / math.sqrt(1.0 + rel) * (1.0 - 4 * u) - dq)
+            worst = max(worst, f + 1.0 / (1.0 + d_exact) + slack)
+        return worst
 
     def _excluded_bound(self, boundary: float, table32: torch.Tensor, err_d2: float) -> float:
         """Upper bound on the exact rank of any instance whose approximate rank is at most

@@ -329,3 +329,73 @@ def test_recentring_follows_a_drifting_robot_and_stays_exact():
             first_center = sampler._center.clone()
     assert not torch.allclose(sampler._center, first_center), "μ should have moved"
     assert float(sampler._center[0]) > 90  # to where the robot is now
+
+
+def _wide_with_a_tight_cluster(n, cluster, spread, radius, seed, obs_dim=8):
+    """Instances spread ``spread`` wide, with ``cluster`` of them within ``radius`` of the
+    newest one (the query): neighbours far closer than the spread, as a robot's own recent
+    experience is, so the centred pass's round-off bound cannot separate them."""
+    data = transitions(n, seed=seed, obs_dim=obs_dim, scale=spread, reward_scale=spread)
+    g = torch.Generator().manual_seed(seed + 1)
+    centre = data[n - 1].clone()
+    for i in range(n - cluster, n - 1):
+        for key in ("observation", ("next", "observation"), ("next", "reward")):
+            value = centre.get(key)
+            data.set_at_(key, value + radius * torch.randn(value.shape, generator=g), i)
+    return data
+
+
+def test_the_direct_pass_certifies_where_the_centred_pass_cannot(monkeypatch):
+    import cogrun.replay.sampler as sampler_module
+
+    n = 4000
+    rb, sampler = make_rb(n + 10)
+    rb.extend(_wide_with_a_tight_cluster(n, 300, spread=50.0, radius=0.05, seed=3))
+    check_against_reference(rb, n, n + 10, 64)
+    assert sampler.last_pass == "direct" and sampler.last_candidates <= 4 * (64 + 16)
+    # the next draws go straight to the direct pass, and stay exact
+    monkeypatch.setattr(sampler_module, "_DIRECT_DRAWS", 2)
+    sampler._direct_left = 2
+    for _ in range(2):
+        check_against_reference(rb, n, n + 10, 16)
+        assert sampler.last_pass == "direct"
+    # then the centred pass is tried again (it still cannot certify: direct once more)
+    check_against_reference(rb, n, n + 10, 16)
+    assert sampler.last_pass == "direct" and sampler._direct_left == 1
+    # on well-spread data the centred pass certifies on its own
+    rb2, sampler2 = make_rb(2000)
+    rb2.extend(transitions(2000, seed=4))
+    check_against_reference(rb2, 2000, 2000, 64)
+    assert sampler2.last_pass == "centred"
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), spread=st.sampled_from([10.0, 50.0, 300.0]),
+       radius=st.sampled_from([1e-4, 0.01, 0.3]), cluster=st.integers(2, 120),
+       k=st.integers(1, 40))
+def test_certified_topk_is_exact_when_neighbours_are_far_closer_than_the_spread(
+        seed, spread, radius, cluster, k):
+    n = 600
+    rb, _ = make_rb(n)
+    rb.extend(_wide_with_a_tight_cluster(n, cluster, spread, radius, seed))
+    check_against_reference(rb, n, n, k)
+
+
+def test_the_direct_pass_error_bound_holds_for_every_instance():
+    """An independent check of the bound's soundness: every instance's exact rank is at most
+    the bound evaluated at its own direct-pass rank."""
+    n = 3000
+    rb, sampler = make_rb(n)
+    rb.extend(_wide_with_a_tight_cluster(n, 500, spread=100.0, radius=0.01, seed=9))
+    rb.sample(8)  # featurises, sets the tables
+    size, tensors = sampler._prepare(rb.storage)
+    parts = [tensors[key] for key in sampler.instance_keys]
+    q = sampler._query_features(parts, size)
+    table64, table32 = sampler._tables(size)
+    approx, rel, dq = sampler._direct_rank(parts, size, q, table32)
+    exact, _ = sampler._exact_rank(parts, torch.arange(size), q, table64)
+    bounds = torch.tensor([sampler._excluded_bound_direct(float(a), table32, rel, dq)
+                           for a in approx])
+    assert bool((exact <= bounds.double()).all())
+    # and it is tight: within a few float32 roundings of the rank itself
+    assert float((bounds.double() - exact).max()) < 1e-4
