@@ -10,6 +10,8 @@ The analysis (why an ordering or a number does or does not reproduce) is written
 from __future__ import annotations
 
 import json
+import os
+import re
 import shutil
 import time
 from pathlib import Path
@@ -58,8 +60,20 @@ def _section(name: str, folder: Path, docs: Path, notes: Path) -> list[str]:
             lines += [f"![{name}](figures/{name}.png)", ""]
     note = notes / f"{name}.md"
     if note.exists():
-        lines += [note.read_text().strip(), ""]
+        lines += [_relink(note.read_text().strip(), os.path.relpath(notes, docs)), ""]
     return lines
+
+
+def _relink(text: str, prefix: str) -> str:
+    """A note's relative image links (``![..](figure.png)``, written beside the note) made
+    relative to ``docs/`` (``results-notes/figure.png``); URLs and absolute paths stay."""
+    def fix(match: re.Match) -> str:
+        target = match.group(2)
+        if "://" in target or target.startswith(("/", "#")):
+            return match.group(0)
+        return f"{match.group(1)}({Path(prefix, target).as_posix()})"
+
+    return re.sub(r"(!\[[^\]]*\])\(([^)\s]+)\)", fix, text)
 
 
 def write_results(results: str | Path = "results", out: str | Path = "docs/RESULTS.md",

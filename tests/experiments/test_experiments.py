@@ -209,7 +209,9 @@ def test_results_page_is_generated_from_the_stored_results(quick, tmp_path):
     root, reports = quick
     notes = tmp_path / "docs" / "results-notes"
     notes.mkdir(parents=True)
-    (notes / "ablation.md").write_text("Why the ordering holds: a note written by people.")
+    (notes / "ablation.md").write_text(
+        "Why the ordering holds: a note written by people.\n![a path](trip.png) and "
+        "![remote](https://example.org/x.png)")
     (root.parent / "empty").mkdir(exist_ok=True)
     page = write_results(root, tmp_path / "docs" / "RESULTS.md").read_text()
     for name in EXPERIMENTS:
@@ -218,6 +220,9 @@ def test_results_page_is_generated_from_the_stored_results(quick, tmp_path):
     assert "![ablation](figures/ablation.png)" in page
     assert (tmp_path / "docs" / "figures" / "ablation.png").exists()
     assert "a note written by people" in page
+    # a note's figure, linked beside the note, is linked from docs/ in the page; URLs stay
+    assert "![a path](results-notes/trip.png)" in page
+    assert "![remote](https://example.org/x.png)" in page
     assert "CogRun 0 / 0 / 1 / 19" in page  # the paper's numbers beside ours
     assert re.search(r"code at commit \S+", page)
     empty = write_results(root.parent / "empty", tmp_path / "other" / "RESULTS.md").read_text()
