@@ -21,6 +21,7 @@ from cogrun.experiments.common import (
     base_config,
     ci95,
     crossable_seeds,
+    life_folders,
     lives_of,
     markdown_table,
     read_life,
@@ -55,7 +56,7 @@ def stepwise(row: dict[str, Any]) -> float:
 
 def report(out: Path) -> str:
     """``ablation.png`` and the markdown of the table (from the life folders in ``out``)."""
-    data = {m: [read_life(p) for p in sorted((out / m).glob("seed*"))] for m in METHODS}
+    data = {m: [read_life(p) for p in life_folders(out / m)] for m in METHODS}
     table, curves, refs = [], {}, []
     for method in METHODS:
         runs = [r for r in data[method] if r["rows"]]

@@ -17,7 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cogrun.experiments.common import base_config, ci95, lives_of, markdown_table, read_life, sizes
+from cogrun.experiments.common import (
+    base_config,
+    ci95,
+    life_folders,
+    lives_of,
+    markdown_table,
+    read_life,
+    sizes,
+)
 from cogrun.experiments.runner import Life
 
 NAME = "cartpole"
@@ -44,7 +52,7 @@ def report(out: Path) -> str:
     with the reward per step)."""
     table = []
     for method in METHODS:
-        runs = [read_life(p) for p in sorted((out / method).glob("seed*"))]
+        runs = [read_life(p) for p in life_folders(out / method)]
         runs = [r for r in runs if r["rows"]]
         rows = [x for r in runs for x in r["rows"]]
         if not rows:

@@ -19,8 +19,9 @@ from cogrun.runtime.config import RunConfig
 from cogrun.runtime.plots import read_metrics
 from cogrun.runtime.presets import apply_preset
 
-__all__ = ["base_config", "ci95", "crossable_seeds", "crossing_margin", "life_config", "lives_of",
-           "machine", "markdown_table", "read_life", "sizes", "write_record"]
+__all__ = ["base_config", "ci95", "crossable_seeds", "crossing_margin", "life_config",
+           "life_folders", "lives_of", "machine", "markdown_table", "read_life", "sizes",
+           "write_record"]
 
 # the paper's learner (Table specs), deterministic and resumable, one core per life
 FULL = {"loop": {"learner": "sync", "torch_threads": 1, "record": False}}
@@ -137,6 +138,16 @@ def write_record(out: Path, experiment: str, sizes: dict[str, Any], *, done: boo
     record["complete"] = done
     out.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, indent=1))
+
+
+def life_folders(method_dir: Path) -> list[Path]:
+    """A method's life folders ``seed<k>`` in the order of their seeds (``seed10`` after
+    ``seed9``)."""
+    def seed(p: Path) -> tuple[int, str]:
+        tail = p.name.removeprefix("seed")
+        return (int(tail), "") if tail.isdigit() else (1 << 62, p.name)
+
+    return sorted(Path(method_dir).glob("seed*"), key=seed)
 
 
 def read_life(folder: Path) -> dict[str, Any]:

@@ -26,6 +26,7 @@ import numpy as np
 from cogrun.experiments.common import (
     base_config,
     crossable_seeds,
+    life_folders,
     lives_of,
     markdown_table,
     read_life,
@@ -100,7 +101,7 @@ def speed_table(out: Path) -> str:
     Rational-Agent's share of the steps."""
     table = []
     for method in METHODS:
-        runs = [r for r in (read_life(p) for p in sorted((out / method).glob("seed*")))
+        runs = [r for r in (read_life(p) for p in life_folders(out / method))
                 if r["rows"]]
         rows = [row for r in runs for row in r["rows"]]
         clear = [r for r in rows if float(r["dead_zone_encounters"]) == 0]
@@ -114,7 +115,7 @@ def speed_table(out: Path) -> str:
                          "a dead zone (s)", "first trip faster than the Rational-Agent alone "
                          "(per seed)", "rational"], table)
     refs = [r["reference"] for m in METHODS[:1]
-            for r in (read_life(p) for p in sorted((out / m).glob("seed*")))
+            for r in (read_life(p) for p in life_folders(out / m))
             if r["reference"]]
     if refs:
         alone = ", ".join("–" if r.get("time_to_goal") is None else f"{r['time_to_goal']:.1f} s"
@@ -130,7 +131,7 @@ def report(out: Path) -> str:
     count, beside the paper's; then the time to goal (:func:`speed_table`)."""
     table = []
     for method in METHODS:
-        runs = [read_life(p) for p in sorted((out / method).glob("seed*"))]
+        runs = [read_life(p) for p in life_folders(out / method)]
         runs = [r for r in runs if r["rows"]]
         per_seed = [counts(r["rows"]) for r in runs]
         trips = sorted({len(r["rows"]) for r in runs})

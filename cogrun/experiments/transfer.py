@@ -20,6 +20,7 @@ import numpy as np
 from cogrun.experiments.common import (
     base_config,
     crossable_seeds,
+    life_folders,
     lives_of,
     markdown_table,
     read_life,
@@ -73,7 +74,7 @@ def report(out: Path) -> str:
     against the Rational-Agent's in the same world."""
     parts = []
     for method in METHODS:
-        folders = [p for p in sorted((out / method).glob("seed*")) if (p / "metrics.csv").exists()]
+        folders = [p for p in life_folders(out / method) if (p / "metrics.csv").exists()]
         runs = [read_life(p) for p in folders]
         refs = [references(out, p) for p in folders]
         n = max((len(r["rows"]) for r in runs), default=0)

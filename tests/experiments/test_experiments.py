@@ -254,3 +254,12 @@ def test_the_forest_experiments_run_in_forests_their_safety_set_can_cross():
     assert sorted({life.config.seed for life in EXPERIMENTS["transfer"].lives()}) == [0, 1, 2]
     with pytest.raises(ValueError, match=r"only 0 of the first 4 forests .* d_min >= 11\.2 m"):
         crossable_seeds(1, "quadruped", ["stones"], margin=10.0, max_seed=4)
+
+
+def test_life_folders_come_in_the_order_of_their_seeds(tmp_path):
+    from cogrun.experiments.common import life_folders
+
+    for name in ("seed10", "seed2", "seed0", "seed1", "seedx"):
+        (tmp_path / name).mkdir()
+    assert [p.name for p in life_folders(tmp_path)] == ["seed0", "seed1", "seed2", "seed10",
+                                                          "seedx"]
