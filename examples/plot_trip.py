@@ -31,12 +31,6 @@ parser.add_argument("--run", type=Path, required=True, help="a ForestNav life's 
 parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
 
 
-def position(base) -> list[float]:
-    """The robot's world (x, y): its odometry plus the forest's home."""
-    s = base._state_vector()
-    return [float(s[0] + base._origin[0]), float(s[1] + base._origin[1])]
-
-
 def learned_trip(learner: RuntimeLearner) -> tuple[np.ndarray, dict]:
     """``[steps, 3]`` (x, y, Rational-Agent in control) and the trip's summary."""
     policy, env, path = learner.policy[0], learner.env, []
@@ -46,7 +40,7 @@ def learned_trip(learner: RuntimeLearner) -> tuple[np.ndarray, dict]:
             with torch.no_grad():
                 td = policy(td)
             td = env.step(td)
-            path.append([*position(learner.base), float(td["next", "rational"].any())])
+            path.append([*learner.base.position(), float(td["next", "rational"].any())])
             learner.replay.set_query(td.exclude("collector"))  # as in cogrun eval
             if bool(td["next", "done"]):
                 break
@@ -66,7 +60,7 @@ def rational_trip(config: RunConfig) -> tuple[np.ndarray, dict, object]:
     while True:
         td.set("action", torch.zeros(base.action_spec.shape))
         td = base.step(td)
-        path.append([*position(base), 1.0])
+        path.append([*base.position(), 1.0])
         if bool(td["next", "done"]):
             break
         td = step_mdp(td)

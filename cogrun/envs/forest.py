@@ -427,6 +427,19 @@ class ForestNav(EnvBase):
         """The goal in the odometry frame (what the robot's mission gives it)."""
         return self._goal_odom
 
+    def position(self) -> np.ndarray:
+        """The robot's ``(x, y)`` in the forest's own frame (``world.trees``, ``world.home``,
+        ``world.goal``): odometry plus home, for plotting where a trip went.
+
+        Examples:
+            >>> env = ForestNav(robot="vehicle", max_steps=5, seed=0)
+            >>> _ = env.reset()
+            >>> bool(np.allclose(env.position(), env.world.home, atol=0.05))
+            True
+        """
+        s = self._state_vector()
+        return np.array([s[0] + self._origin[0], s[1] + self._origin[1]])
+
     def set_supervisor(self, fn) -> None:
         """``fn(safety_state, state, learning_action) -> applied_action`` at every fast step."""
         self.supervisor = fn
