@@ -54,10 +54,41 @@ def stepwise(row: dict[str, Any]) -> float:
     return float(row["return"]) / max(float(row["steps"]), 1.0)
 
 
+def ordering(bands: dict[str, tuple[float, float]]) -> str:
+    """The paper's ordering read off the last-window bands ``{method: (mean, half-width)}``:
+    for cogrun > cognition and cognition > random, whether the first's band lies wholly above
+    the second's ("beyond the bands"), the means are in that order with the bands overlapping
+    ("within the bands"), or the order is reversed.
+
+    Examples:
+        >>> text = ordering({"random": (-3.0, 0.1), "cognition": (-2.5, 0.1),
+        ...                  "cogrun": (-2.4, 0.2)})
+        >>> for part in text.split("; "):
+        ...     print(part)
+        cogrun > cognition: within the bands (-2.400 ± 0.200 vs -2.500 ± 0.100)
+        cognition > random: beyond the bands (-2.500 ± 0.100 vs -3.000 ± 0.100)
+    """
+    parts = []
+    for hi, lo in (("cogrun", "cognition"), ("cognition", "random")):
+        if hi not in bands or lo not in bands:
+            continue
+        (m1, h1), (m2, h2) = bands[hi], bands[lo]
+        if not (np.isfinite(m1) and np.isfinite(m2)):
+            continue
+        if m1 - h1 > m2 + h2:
+            verdict = "beyond the bands"
+        elif m1 > m2:
+            verdict = "within the bands"
+        else:
+            verdict = "reversed"
+        parts.append(f"{hi} > {lo}: {verdict} ({m1:.3f} ± {h1:.3f} vs {m2:.3f} ± {h2:.3f})")
+    return "; ".join(parts)
+
+
 def report(out: Path) -> str:
     """``ablation.png`` and the markdown of the table (from the life folders in ``out``)."""
     data = {m: [read_life(p) for p in life_folders(out / m)] for m in METHODS}
-    table, curves, refs = [], {}, []
+    table, curves, refs, bands = [], {}, [], {}
     for method in METHODS:
         runs = [r for r in data[method] if r["rows"]]
         refs += [stepwise(r["reference"]) for r in runs if r["reference"]]
@@ -72,6 +103,8 @@ def report(out: Path) -> str:
         ttg = [float(x["time_to_goal"]) for r in runs for x in r["rows"][-WINDOW:]
                if x["time_to_goal"] is not None]
         mean, half = ci95(last)
+        if runs:
+            bands[method] = (mean, half)
         table.append([method, f"{sum(r['done'] for r in runs)}/{len(data[method])}", len(rows),
                       int(sum(x["collisions"] for x in rows)),
                       int(sum(x["loss_of_balance"] for x in rows)),
@@ -89,6 +122,9 @@ def report(out: Path) -> str:
     if ref_ttg:
         md += (f"\n\nThe Rational-Agent alone (the same worlds): time to goal "
                f"{np.mean(ref_ttg):.1f} s, stepwise reward {np.mean(refs):.3f}.")
+    order = ordering(bands)
+    if order:
+        md += f"\n\nThe paper's ordering over the last {WINDOW} trips: {order}."
     return md
 
 

@@ -134,6 +134,7 @@ def test_comparison_time_to_goal_table_on_made_up_lives(tmp_path):
 def test_ablation_band_is_the_t_interval_over_seeds(quick):
     root, reports = quick
     module = EXPERIMENTS["ablation"]
+    bands = {}
     for method in module.METHODS:
         per_seed = []
         for seed in range(module.QUICK_SIZE["seeds"]):
@@ -145,6 +146,16 @@ def test_ablation_band_is_the_t_interval_over_seeds(quick):
         line = next(x for x in reports["ablation"].splitlines()
                     if x.startswith(f"| {method} |"))
         assert line.rstrip(" |").endswith(f"{mean:.3f} ± {half:.3f}")
+        bands[method] = (mean, half)
+    # the ordering sentence, recounted from the same bands
+    for hi, lo in (("cogrun", "cognition"), ("cognition", "random")):
+        (m1, h1), (m2, h2) = bands[hi], bands[lo]
+        verdict = ("beyond the bands" if m1 - h1 > m2 + h2 else
+                   "within the bands" if m1 > m2 else "reversed")
+        assert f"{hi} > {lo}: {verdict} ({m1:.3f} ± {h1:.3f} vs {m2:.3f} ± {h2:.3f})" in \
+            reports["ablation"]
+    assert module.ordering({"cogrun": (1.0, 0.1), "cognition": (2.0, 0.1)}) == \
+        "cogrun > cognition: reversed (1.000 ± 0.100 vs 2.000 ± 0.100)"
     png = root / "ablation" / "ablation.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
