@@ -21,52 +21,22 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torchrl.envs.utils import step_mdp
 
 from cogrun.runtime import RunConfig
-from cogrun.runtime.loop import RuntimeLearner, make_env
+from cogrun.runtime.loop import RuntimeLearner, rational_reference
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--run", type=Path, required=True, help="a ForestNav life's folder")
 parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
 
 
-def learned_trip(learner: RuntimeLearner) -> tuple[np.ndarray, dict]:
-    """``[steps, 3]`` (x, y, Rational-Agent in control) and the trip's summary."""
-    policy, env, path = learner.policy[0], learner.env, []
-    td = env.reset()
-    try:
-        while True:
-            with torch.no_grad():
-                td = policy(td)
-            td = env.step(td)
-            path.append([*learner.base.position(), float(td["next", "rational"].any())])
-            learner.replay.set_query(td.exclude("collector"))  # as in cogrun eval
-            if bool(td["next", "done"]):
-                break
-            td = step_mdp(td)
-    finally:
-        learner.replay.set_query(None)
-    return np.array(path), learner.base.summary()
-
-
-def rational_trip(config: RunConfig) -> tuple[np.ndarray, dict, object]:
-    """The Rational-Agent alone in the life's forest (as ``reference.json``): its path, its
-    summary and the forest."""
-    base, _, _ = make_env(config)
-    agent = base.rational_agent()
-    base.set_supervisor(lambda safety_state, state, action: agent.control(state))
-    td, path = base.reset(), []
-    while True:
-        td.set("action", torch.zeros(base.action_spec.shape))
-        td = base.step(td)
-        path.append([*base.position(), 1.0])
-        if bool(td["next", "done"]):
-            break
-        td = step_mdp(td)
-    summary, world = base.summary(), base.world
-    base.close(raise_if_closed=False)
-    return np.array(path), summary, world
+def tracer(path: list, summary: dict):
+    """An ``on_step`` hook: appends (x, y, Rational-Agent in control) to ``path`` and keeps the
+    env's trip summary (collisions, closest tree, ...) in ``summary``."""
+    def on_step(env, td) -> None:
+        path.append([*env.position(), float(td["next"].get("rational", torch.ones(1)).any())])
+        summary.update(env.summary(), world=env.world)
+    return on_step
 
 
 def draw(out: Path, world, learned: np.ndarray, alone: np.ndarray, title: str) -> None:
@@ -105,11 +75,15 @@ def main(argv=None) -> dict[str, dict]:
     if config.env.name != "forest-nav":
         raise SystemExit(f"{args.run} is a {config.env.name} life; this draws ForestNav forests")
     learner = RuntimeLearner(config, args.run, resume=True, record=False)
-    try:
-        learned, summary = learned_trip(learner)
+    learned, summary = [], {}
+    alone, reference = [], {}
+    try:  # the evaluation trip `cogrun eval` drives, and the life's reference trip
+        learner.trip(learn=False, on_step=tracer(learned, summary))
+        rational_reference(config, on_step=tracer(alone, reference))
     finally:
         learner.close()
-    alone, reference, world = rational_trip(config)
+    learned, alone, world = np.array(learned), np.array(alone), reference.pop("world")
+    summary.pop("world")
     S = learner.base.safety_set
     bound = float(S.lower[S.names.index("d_min")])
     widest = world.widest_route()

@@ -99,10 +99,12 @@ def speed_table(out: Path) -> str:
     """Time to goal (markdown): per method over every seed's goal trips, over those that met
     no dead zone, the first trip faster than the Rational-Agent alone (per seed) and the
     Rational-Agent's share of the steps."""
-    table = []
+    table, refs = [], []
     for method in METHODS:
         runs = [r for r in (read_life(p) for p in life_folders(out / method))
                 if r["rows"]]
+        if method == METHODS[0]:  # the Rational-Agent alone in each of its forests
+            refs = [r["reference"] for r in runs if r["reference"]]
         rows = [row for r in runs for row in r["rows"]]
         clear = [r for r in rows if float(r["dead_zone_encounters"]) == 0]
         firsts = [first_below(r["rows"], r["reference"]) for r in runs]
@@ -114,9 +116,6 @@ def speed_table(out: Path) -> str:
     md = markdown_table(["method", "goals", "time to goal (s)", "time to goal, trips without "
                          "a dead zone (s)", "first trip faster than the Rational-Agent alone "
                          "(per seed)", "rational"], table)
-    refs = [r["reference"] for m in METHODS[:1]
-            for r in (read_life(p) for p in life_folders(out / m))
-            if r["reference"]]
     if refs:
         alone = ", ".join("–" if r.get("time_to_goal") is None else f"{r['time_to_goal']:.1f} s"
                           for r in refs)

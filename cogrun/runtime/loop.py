@@ -46,6 +46,7 @@ import random
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +64,9 @@ from cogrun.runtime.checkpoint import latest_checkpoint, read_checkpoint, write_
 from cogrun.runtime.config import RunConfig
 from cogrun.runtime.learner import DDPGLearner, make_replay
 from cogrun.runtime.recording import EpisodeRecorder, RerunLogger
+
+# called after every step of an evaluation or reference trip: (base env, the step's tensordict)
+StepHook = Callable[[Any, TensorDictBase], None]
 
 __all__ = ["RuntimeLearner", "TripStats", "make_env", "rational_reference", "resolve_device",
            "summarize", "world_for_trip"]
@@ -183,10 +187,12 @@ def world_for_trip(config: RunConfig, trip: int) -> str:
     return schedule[-1][0]
 
 
-def rational_reference(config: RunConfig) -> dict[str, Any]:
+def rational_reference(config: RunConfig, on_step: StepHook | None = None) -> dict[str, Any]:
     """The life's first trip driven by the Rational-Agent alone (no learning, no switching:
     the verified controller at every fast step), in the same world: the reference line of the
-    paper's Fig. meanreward. Returns its :class:`TripStats` row (``rational_fraction`` 1)."""
+    paper's Fig. meanreward. Returns its :class:`TripStats` row (``rational_fraction`` 1).
+    ``on_step(env, td)`` is called after every step with the env and the step's tensordict
+    (``examples/plot_trip.py`` draws the path from it)."""
     base, _, _ = make_env(config)
     agent = base.rational_agent()
     base.set_supervisor(lambda safety_state, state, action: agent.control(state))
@@ -197,6 +203,8 @@ def rational_reference(config: RunConfig) -> dict[str, Any]:
         td.set("action", torch.zeros(base.action_spec.shape))
         td = base.step(td)
         stats.add(td)
+        if on_step is not None:
+            on_step(base, td)
         if bool(td["next", "done"]):
             break
         td = step_mdp(td)
@@ -311,7 +319,7 @@ class RuntimeLearner:
         with self._params_lock, torch.no_grad():
             self._acting_params.update_(self.loss.actor_network_params.data)
 
-    def trip(self, *, learn: bool = True) -> dict[str, Any]:
+    def trip(self, *, learn: bool = True, on_step: StepHook | None = None) -> dict[str, Any]:
         """One trip: act (the coordinator guarding every fast step), store, learn. With
         ``learn=False`` (evaluation): no exploration noise, nothing stored, no update, no
         checkpoint, and the life's counters stay as they are.
@@ -320,9 +328,13 @@ class RuntimeLearner:
         (at most ``updates_per_step`` per stored step, never ahead of the data);
         ``"sync"`` runs them after each step in the acting thread (deterministic: a resumed
         life is bit-identical). Each step's wall time is measured against the learning
-        period ``1 / learning_hz``: a step slower than it is a control-deadline miss."""
+        period ``1 / learning_hz``: a step slower than it is a control-deadline miss.
+        ``on_step(env, td)`` (evaluation only) is called after every step with the base env
+        and the step's tensordict."""
         if not learn:
-            return self._evaluate_trip()
+            return self._evaluate_trip(on_step)
+        if on_step is not None:
+            raise ValueError("on_step is for evaluation trips (learn=False)")
         self._enter_world(self.trips + 1)
         start = time.perf_counter()
         td = self.env.reset()
@@ -457,7 +469,7 @@ class RuntimeLearner:
             self.recorder.close()
             self.recorder = None
 
-    def _evaluate_trip(self) -> dict[str, Any]:
+    def _evaluate_trip(self, on_step: StepHook | None = None) -> dict[str, Any]:
         start = time.perf_counter()
         policy = self.policy[0]  # the (blended) actor, without the exploration noise
         td = self.env.reset()
@@ -468,6 +480,8 @@ class RuntimeLearner:
                     td = policy(td)
                 td = self.env.step(td)
                 stats.add(td)
+                if on_step is not None:
+                    on_step(self.base, td)
                 # nothing is stored, but the experience action is ranked against the newest
                 # transition, as in a learning trip
                 self.replay.set_query(td.exclude("collector"))

@@ -283,3 +283,13 @@ def test_a_world_schedule_moves_one_learner_through_the_worlds(tmp_path):
     assert second.base.world.seed == whole.base.world.seed
     with (tmp_path / "split" / "metrics.csv").open() as f:
         assert [r["world"] for r in csv.DictReader(f)] == worlds
+
+
+def test_an_evaluation_trip_calls_on_step_once_per_step(tmp_path):
+    learner = RuntimeLearner(tiny(), tmp_path / "run")
+    learner.run(episodes=1)
+    seen = []
+    row = learner.trip(learn=False, on_step=lambda env, td: seen.append(bool(td["next", "done"])))
+    assert len(seen) == row["steps"] and seen[-1] and not any(seen[:-1])
+    with pytest.raises(ValueError, match="on_step is for evaluation trips"):
+        learner.trip(on_step=lambda env, td: None)
