@@ -52,5 +52,7 @@ def run_experiment(name: str, out: str | Path, *, quick: bool = False, jobs: int
     run_lives(lives, out, jobs=jobs, log=log)
     text = module.report(out)
     (out / "report.md").write_text(text + "\n")
-    write_record(out, name, sizes, done=True)
+    # complete only at the experiment's own size: fewer seeds or trips is a part of it
+    write_record(out, name, sizes, done=sizes["seeds"] >= size["seeds"]
+                 and sizes["trips"] >= size["trips"])
     return text

@@ -40,8 +40,16 @@ def _section(name: str, folder: Path, docs: Path, notes: Path) -> list[str]:
     else:
         record = json.loads(record_path.read_text())
         m, sizes = record["machine"], record["sizes"]
-        state = "complete" if record.get("complete") else "**in progress**: the tables show " \
-            "the trips stored so far; the same command continues it"
+        full = module.QUICK_SIZE if sizes.get("quick") else module.FULL_SIZE
+        if record.get("complete"):
+            state = "complete"
+        elif sizes["seeds"] < full["seeds"] or sizes["trips"] < full["trips"]:
+            state = (f"**part of it**: {sizes['seeds']} of its {full['seeds']} seeds, "
+                     f"{sizes['trips']} of {full['trips']} trips; `{COMMANDS[name]} --jobs 2` "
+                     f"runs the rest")
+        else:
+            state = ("**in progress**: the tables show the trips stored so far; the same "
+                     "command continues it")
         lines += [f"- command: `{record['command']}` ({state})",
                   f"- size: {sizes['seeds']} seeds x {sizes['trips']} trips x "
                   f"{len(sizes['methods'])} methods" + (" (**--quick**: a smoke-test size, "

@@ -274,3 +274,17 @@ def test_life_folders_come_in_the_order_of_their_seeds(tmp_path):
         (tmp_path / name).mkdir()
     assert [p.name for p in life_folders(tmp_path)] == ["seed0", "seed1", "seed2", "seed10",
                                                           "seedx"]
+
+
+def test_a_run_smaller_than_the_experiment_is_recorded_as_a_part_of_it(tmp_path):
+    # the cart-pole's quick size is 1 seed x 3 trips: 2 trips is a part, 3 the whole
+    out = tmp_path / "results" / "cartpole"
+    run_experiment("cartpole", out, quick=True, trips=2, log=None)
+    record = json.loads((out / "experiment.json").read_text())
+    assert record["sizes"]["trips"] == 2 and record["complete"] is False
+    page = write_results(tmp_path / "results", tmp_path / "docs" / "RESULTS.md").read_text()
+    assert "**part of it**: 1 of its 1 seeds, 2 of 3 trips; `cogrun cartpole --jobs 2`" in page
+    run_experiment("cartpole", out, quick=True, log=None)  # the rest: one more trip per life
+    assert json.loads((out / "experiment.json").read_text())["complete"] is True
+    page = write_results(tmp_path / "results", tmp_path / "docs" / "RESULTS.md").read_text()
+    assert "(complete)" in page and "part of it" not in page
