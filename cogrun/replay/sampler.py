@@ -735,12 +735,19 @@ class CognitiveSampler(Sampler):
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, Any]:
+        """The sampler's state. The per-slot arrays are saved up to the last slot ever touched
+        (written, or queued by ``mark_update``), with ``size`` their length: the slots above
+        hold the unwritten fills, and the arrays are sized to the storage's capacity, so a
+        buffer a few % full saves a few % of them."""
         pending = torch.cat(self._pending) if self._pending else torch.empty(0, dtype=torch.int64)
+        touched = (self._family != _UNWRITTEN).nonzero()
+        high = max(self._high, int(touched.max()) + 1 if touched.numel() else 0)
         return {
             "config": self._config(),
-            "write_step": self._write_step.cpu().clone(),
-            "family": self._family.cpu().clone(),
-            "sqnorm": self._sqnorm.cpu().clone(),
+            "size": self._write_step.numel(),
+            "write_step": self._write_step[:high].cpu().clone(),
+            "family": self._family[:high].cpu().clone(),
+            "sqnorm": self._sqnorm[:high].cpu().clone(),
             "pending": pending.cpu(),
             "count": self._count,
             "high": self._high,
@@ -762,9 +769,24 @@ class CognitiveSampler(Sampler):
                 f"{config}, this sampler {self._config()}"
             )
         device = self._write_step.device
-        self._write_step = state_dict["write_step"].to(device)
-        self._family = state_dict["family"].to(device)
-        self._sqnorm = state_dict["sqnorm"].to(device)
+        high = int(state_dict["high"])
+        rows = {name: state_dict[name] for name in ("write_step", "family", "sqnorm")}
+        saved = {t.numel() for t in rows.values()}
+        # "size": the compact state (rows [0, high)); without it, an older full-length one
+        size = int(state_dict.get("size", next(iter(saved))))
+        if len(saved) != 1 or not high <= saved.pop() <= size:
+            raise ValueError(
+                f"CognitiveSampler state is inconsistent: per-slot arrays of "
+                f"{[t.numel() for t in rows.values()]} rows for {high} slots written and a "
+                f"length of {size}"
+            )
+        fills = {"write_step": -1, "family": _UNWRITTEN, "sqnorm": 0.0}
+        full = {}
+        for name, saved_rows in rows.items():
+            full[name] = torch.full((size,), fills[name], dtype=saved_rows.dtype, device=device)
+            full[name][: saved_rows.numel()] = saved_rows.to(device)
+        self._write_step, self._family, self._sqnorm = (
+            full["write_step"], full["family"], full["sqnorm"])
         pending = state_dict["pending"].to(device)
         self._pending = [pending] if pending.numel() else []
         self._pending_count = pending.numel()

@@ -399,3 +399,46 @@ def test_the_direct_pass_error_bound_holds_for_every_instance():
     assert bool((exact <= bounds.double()).all())
     # and it is tight: within a few float32 roundings of the rank itself
     assert float((bounds.double() - exact).max()) < 1e-4
+
+
+def test_saved_state_holds_the_written_slots_only_and_loads_to_the_same_sampler(tmp_path):
+    rb, sampler = make_rb(100_000)  # arrays sized to the capacity at the first draw
+    rb.extend(transitions(300, seed=30))
+    rb.sample(16)
+    rb.extend(transitions(7, seed=31))  # queued, not yet featurised
+    state = sampler.state_dict()
+    assert sampler._write_step.numel() == 100_000
+    assert [state[k].numel() for k in ("write_step", "family", "sqnorm")] == [307] * 3
+    assert state["size"] == 100_000
+    rb.dumps(tmp_path / "rb")
+    saved = (tmp_path / "rb" / "sampler" / "cognitive_sampler.pt").stat().st_size
+    assert saved < 16 * 100_000 / 50  # the full arrays would be 1.6 MB
+    rb2, sampler2 = make_rb(100_000)
+    rb2.loads(tmp_path / "rb")
+    for name in ("_write_step", "_family", "_sqnorm"):  # every slot, the unwritten ones too
+        assert torch.equal(getattr(sampler, name), getattr(sampler2, name)), name
+    for more in (None, transitions(40, seed=32)):
+        if more is not None:
+            rb.extend(more)
+            rb2.extend(more)
+        a, b = rb.sample(32), rb2.sample(32)
+        assert torch.equal(a["index"], b["index"]) and torch.equal(a["rank"], b["rank"])
+
+
+def test_a_full_length_state_from_before_the_compact_one_still_loads():
+    rb, sampler = make_rb(500)
+    rb.extend(transitions(120, seed=33))
+    rb.sample(8)
+    old = sampler.state_dict()
+    for name, fill in (("write_step", -1), ("family", -2), ("sqnorm", 0.0)):
+        full = torch.full((500,), fill, dtype=old[name].dtype)
+        full[:120] = old[name]
+        old[name] = full
+    del old["size"]  # the earlier format: the arrays as they were, no length
+    rb2, sampler2 = make_rb(500)
+    rb2.storage.load_state_dict(rb.storage.state_dict())
+    sampler2.load_state_dict(old)
+    assert torch.equal(rb.sample(24)["index"], rb2.sample(24)["index"])
+    old["family"] = old["family"][:50]  # fewer rows than the slots it says were written
+    with pytest.raises(ValueError, match="inconsistent: per-slot arrays"):
+        make_rb(500)[1].load_state_dict(old)
