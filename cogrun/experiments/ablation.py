@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from cogrun.envs.forest_robots import ROBOTS
 from cogrun.experiments.common import (
     base_config,
     ci95,
@@ -37,6 +38,7 @@ METHODS = ["random", "cognition", "cogrun"]
 FULL_SIZE = {"seeds": 5, "trips": 60}
 QUICK_SIZE = {"seeds": 2, "trips": 2}
 WINDOW = 10  # the last trips over which the ordering is read
+GOAL_WEIGHT = ROBOTS["vehicle"].reward_weights["goaldistance"]  # ξ₃ of the paper's vehicle
 
 
 def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
@@ -52,6 +54,18 @@ def lives(quick: bool = False, seeds: int | None = None, trips: int | None = Non
 def stepwise(row: dict[str, Any]) -> float:
     """A trip's stepwise reward: its return over its steps."""
     return float(row["return"]) / max(float(row["steps"]), 1.0)
+
+
+def goal_share(row: dict[str, Any], weight: float) -> float:
+    """The goal-reaching term's part of a trip's stepwise reward: ``ξ₃ · mean(R_gr) / stepwise``
+    with ``R_gr = −‖p − p_goal‖²`` (paper eq. goaldistance) and ``weight`` its ξ₃.
+
+    Examples:
+        >>> goal_share({"return": -300.0, "steps": 100, "mean_goaldistance": -294.0}, 0.01)
+        0.98
+    """
+    total = stepwise(row)
+    return weight * float(row["mean_goaldistance"]) / total if total else float("nan")
 
 
 def ordering(bands: dict[str, tuple[float, float]]) -> str:
@@ -102,6 +116,7 @@ def report(out: Path) -> str:
         last = [np.mean([stepwise(x) for x in r["rows"][-WINDOW:]]) for r in runs]
         ttg = [float(x["time_to_goal"]) for r in runs for x in r["rows"][-WINDOW:]
                if x["time_to_goal"] is not None]
+        shares = [goal_share(x, GOAL_WEIGHT) for r in runs for x in r["rows"][-WINDOW:]]
         mean, half = ci95(last)
         if runs:
             bands[method] = (mean, half)
@@ -112,10 +127,13 @@ def report(out: Path) -> str:
                       f"{100 * np.mean([x['rational_fraction'] for x in rows]):.1f}%"
                       if rows else None,
                       float(np.mean(ttg)) if ttg else None,
+                      f"{100 * np.nanmean(shares):.0f}%" if np.isfinite(shares).any()
+                      else None,
                       f"{mean:.3f} ± {half:.3f}" if runs else None])
     _plot(out / "ablation.png", curves, float(np.mean(refs)) if refs else None)
     md = markdown_table(["method", "lives done", "trips", "collisions", "losses of balance",
                          "goals", "rational", f"time to goal, last {WINDOW} (s)",
+                         f"goal-reaching term's share of the stepwise reward, last {WINDOW}",
                          f"stepwise reward, last {WINDOW} (95% CI)"], table)
     ref_ttg = [r["reference"]["time_to_goal"] for m in METHODS for r in data[m]
                if r["reference"] and r["reference"]["time_to_goal"] is not None]

@@ -146,6 +146,12 @@ def test_ablation_band_is_the_t_interval_over_seeds(quick):
         line = next(x for x in reports["ablation"].splitlines()
                     if x.startswith(f"| {method} |"))
         assert line.rstrip(" |").endswith(f"{mean:.3f} ± {half:.3f}")
+        # the goal-reaching term's share: xi_3 = 0.01 times its per-step mean, over the trip's
+        # stepwise reward, averaged over the last trips of every seed
+        shares = [0.01 * float(r["mean_goaldistance"]) * float(r["steps"]) / float(r["return"])
+                  for seed in range(module.QUICK_SIZE["seeds"])
+                  for r in metrics(root / "ablation" / method / f"seed{seed}")[-module.WINDOW:]]
+        assert line.split("|")[-3].strip() == f"{100 * np.mean(shares):.0f}%"
         bands[method] = (mean, half)
     # the ordering sentence, recounted from the same bands
     for hi, lo in (("cogrun", "cognition"), ("cognition", "random")):
