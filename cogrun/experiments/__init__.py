@@ -49,10 +49,12 @@ def run_experiment(name: str, out: str | Path, *, quick: bool = False, jobs: int
     sizes = {"quick": quick, "seeds": seeds or size["seeds"], "trips": trips or size["trips"],
              "methods": module.METHODS, "lives": len(lives)}
     write_record(out, name, sizes, done=False)
-    run_lives(lives, out, jobs=jobs, log=log)
+    summaries = run_lives(lives, out, jobs=jobs, log=log)
     text = module.report(out)
     (out / "report.md").write_text(text + "\n")
-    # complete only at the experiment's own size: fewer seeds or trips is a part of it
+    # complete only at the experiment's own size (fewer seeds or trips is a part of it) and
+    # with no life left to another process still running it
     write_record(out, name, sizes, done=sizes["seeds"] >= size["seeds"]
-                 and sizes["trips"] >= size["trips"])
+                 and sizes["trips"] >= size["trips"]
+                 and not any("busy" in s for s in summaries))
     return text

@@ -5,7 +5,9 @@ An experiment is a list of :class:`Life` (a folder name and a :class:`~cogrun.ru
 (``metrics.csv``, ``summary.json``, checkpoints): a life whose ``summary.json`` holds all its
 trips is skipped, one with a checkpoint is resumed from it (the ``sync`` learner makes a resumed
 life the uninterrupted one), anything else starts afresh. So an experiment killed at any moment
-(a session ending) continues where it stopped when the same command runs again. ``jobs > 1``
+(a session ending) continues where it stopped when the same command runs again. A life another
+process is driving (it holds the folder's lock, :mod:`cogrun.runtime.lock`) is skipped, with
+``{"busy": holder}`` for its summary, so two commands can share an experiment's folder. ``jobs > 1``
 runs lives in that many spawned processes, one torch thread each.
 
 Examples:
@@ -35,6 +37,7 @@ from typing import Any
 
 from cogrun.runtime.checkpoint import latest_checkpoint
 from cogrun.runtime.config import RunConfig
+from cogrun.runtime.lock import LOCK_FILE, RunDirBusyError, RunDirLock
 
 __all__ = ["Life", "life_state", "run_lives"]
 
@@ -76,20 +79,29 @@ def _live(folder: str, config: dict[str, Any], label: str, echo: bool) -> dict[s
     torch.set_num_threads(1)
     cfg = RunConfig.from_dict(config)
     path = Path(folder)
-    state = life_state(path, cfg)
-    if state == "done":
-        return json.loads((path / "summary.json").read_text())
-    if state == "new" and path.exists():  # died before its first checkpoint: nothing kept
-        shutil.rmtree(path)
-    learner = RuntimeLearner(cfg, path, resume=state == "resume")
     try:
-        while learner.trips < cfg.loop.episodes:
-            row = learner.trip()
-            if echo:
-                print(f"[{label}] {trip_line(row)}", flush=True)
-        learner.run()  # the final checkpoint, summary.json and the plot
+        lock = RunDirLock(path)  # before the folder is read or cleared
+    except RunDirBusyError as busy:
+        return {"busy": busy.holder, "trips": 0}
+    try:
+        state = life_state(path, cfg)
+        if state == "done":
+            return json.loads((path / "summary.json").read_text())
+        if state == "new":  # died before its first checkpoint: nothing kept (but the lock)
+            for child in path.iterdir():
+                if child.name != LOCK_FILE:
+                    shutil.rmtree(child) if child.is_dir() else child.unlink()
+        learner = RuntimeLearner(cfg, path, resume=state == "resume")
+        try:
+            while learner.trips < cfg.loop.episodes:
+                row = learner.trip()
+                if echo:
+                    print(f"[{label}] {trip_line(row)}", flush=True)
+            learner.run()  # the final checkpoint, summary.json and the plot
+        finally:
+            learner.close()
     finally:
-        learner.close()
+        lock.release()
     return learner.summary()
 
 
@@ -114,7 +126,10 @@ def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int = 1,
 
     def finished(name: str, summary: dict[str, Any]) -> None:
         results[name] = summary
-        if log is not None and states[name] != "done":
+        if log is not None and "busy" in summary:
+            log(f"[{len(results)}/{len(lives)}] {name}: skipped, in use by another process "
+                f"({summary['busy']})")
+        elif log is not None and states[name] != "done":
             t = summary.get("totals", {})
             log(f"[{len(results)}/{len(lives)}] {name}: {summary['trips']} trips, "
                 f"{t.get('collisions', 0)} collisions, {t.get('loss_of_balance', 0)} falls, "

@@ -15,6 +15,7 @@ from cogrun.runtime.config import (
     ReplayConfig,
     RunConfig,
 )
+from cogrun.runtime.lock import RunDirBusyError, RunDirLock
 from cogrun.runtime.presets import PRESETS, apply_preset, register_preset
 from cogrun.runtime.recording import EpisodeRecorder
 
@@ -28,6 +29,8 @@ __all__ = [
     "LoopConfig",
     "ReplayConfig",
     "RunConfig",
+    "RunDirBusyError",
+    "RunDirLock",
     "apply_preset",
     "latest_checkpoint",
     "read_checkpoint",

@@ -63,6 +63,7 @@ from cogrun.modules import BlendedActor, make_ddpg_actor_critic
 from cogrun.runtime.checkpoint import latest_checkpoint, read_checkpoint, write_checkpoint
 from cogrun.runtime.config import RunConfig
 from cogrun.runtime.learner import DDPGLearner, make_replay
+from cogrun.runtime.lock import RunDirLock
 from cogrun.runtime.recording import EpisodeRecorder, RerunLogger
 
 # called after every step of an evaluation or reference trip: (base env, the step's tensordict)
@@ -232,7 +233,16 @@ class RuntimeLearner:
                  progress: bool = False, record: bool | None = None) -> None:
         self.config = config.validate()
         self.run_dir = Path(run_dir)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._dir_lock: RunDirLock | None = RunDirLock(self.run_dir)  # or RunDirBusyError
+        try:
+            self._setup(config, resume, progress, record)
+        except BaseException:
+            self._dir_lock.release()
+            self._dir_lock = None
+            raise
+
+    def _setup(self, config: RunConfig, resume: bool, progress: bool,
+               record: bool | None) -> None:
         torch.manual_seed(config.seed)
         np.random.seed(config.seed)
         random.seed(config.seed)
@@ -461,13 +471,17 @@ class RuntimeLearner:
         return self._worker
 
     def close(self) -> None:
-        """Stops the learner process (if any) and closes the recording."""
+        """Stops the learner process (if any), closes the recording and lets the run folder's
+        lock go."""
         if self._worker is not None:
             self._worker.close()
             self._worker = None
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None
+        if self._dir_lock is not None:
+            self._dir_lock.release()
+            self._dir_lock = None
 
     def _evaluate_trip(self, on_step: StepHook | None = None) -> dict[str, Any]:
         start = time.perf_counter()
