@@ -12,6 +12,7 @@ with its 95% confidence band, and the Rational-Agent alone as a dashed line.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -72,7 +73,8 @@ def ordering(bands: dict[str, tuple[float, float]]) -> str:
     """The paper's ordering read off the last-window bands ``{method: (mean, half-width)}``:
     for cogrun > cognition and cognition > random, whether the first's band lies wholly above
     the second's ("beyond the bands"), the means are in that order with the bands overlapping
-    ("within the bands"), or the order is reversed.
+    ("within the bands"), or the order is reversed. A half-width of NaN (one seed, no
+    interval) reads the means alone, and says so ("no band yet").
 
     Examples:
         >>> text = ordering({"random": (-3.0, 0.1), "cognition": (-2.5, 0.1),
@@ -81,6 +83,8 @@ def ordering(bands: dict[str, tuple[float, float]]) -> str:
         ...     print(part)
         cogrun > cognition: within the bands (-2.400 ± 0.200 vs -2.500 ± 0.100)
         cognition > random: beyond the bands (-2.500 ± 0.100 vs -3.000 ± 0.100)
+        >>> ordering({"cognition": (-2.9, math.nan), "random": (-2.8, math.nan)})
+        'cognition > random: reversed, no band yet (-2.900 vs -2.800)'
     """
     parts = []
     for hi, lo in (("cogrun", "cognition"), ("cognition", "random")):
@@ -88,6 +92,10 @@ def ordering(bands: dict[str, tuple[float, float]]) -> str:
             continue
         (m1, h1), (m2, h2) = bands[hi], bands[lo]
         if not (np.isfinite(m1) and np.isfinite(m2)):
+            continue
+        if not (np.isfinite(h1) and np.isfinite(h2)):  # a method with one seed: no band
+            verdict = "in that order, no band yet" if m1 > m2 else "reversed, no band yet"
+            parts.append(f"{hi} > {lo}: {verdict} ({m1:.3f} vs {m2:.3f})")
             continue
         if m1 - h1 > m2 + h2:
             verdict = "beyond the bands"
@@ -119,7 +127,7 @@ def report(out: Path) -> str:
         shares = [goal_share(x, GOAL_WEIGHT) for r in runs for x in r["rows"][-WINDOW:]]
         mean, half = ci95(last)
         if runs:
-            bands[method] = (mean, half)
+            bands[method] = (mean, half if len(runs) > 1 else math.nan)  # one seed: no band
         table.append([method, f"{sum(r['done'] for r in runs)}/{len(data[method])}", len(rows),
                       int(sum(x["collisions"] for x in rows)),
                       int(sum(x["loss_of_balance"] for x in rows)),
@@ -129,7 +137,8 @@ def report(out: Path) -> str:
                       float(np.mean(ttg)) if ttg else None,
                       f"{100 * np.nanmean(shares):.0f}%" if np.isfinite(shares).any()
                       else None,
-                      f"{mean:.3f} ± {half:.3f}" if runs else None])
+                      (f"{mean:.3f} ± {half:.3f}" if len(runs) > 1 else f"{mean:.3f} (one seed)")
+                      if runs else None])
     _plot(out / "ablation.png", curves, float(np.mean(refs)) if refs else None)
     md = markdown_table(["method", "lives done", "trips", "collisions", "losses of balance",
                          "goals", "rational", f"time to goal, last {WINDOW} (s)",
