@@ -1,5 +1,6 @@
 """What of a life's folder lands in git: every file docs/RESULTS.md is built from is tracked, the
-checkpoints are not (the repository's .gitignore, asked through ``git check-ignore``)."""
+checkpoints (and the folder's lock) are not (the repository's .gitignore, asked through
+``git check-ignore``)."""
 
 from __future__ import annotations
 
@@ -44,7 +45,8 @@ def test_a_finished_life_lands_and_its_checkpoints_stay_local(tmp_path):
 
     assert landed >= RESULT_FILES, f"result files git would not track: {RESULT_FILES - landed}"
     assert local, "the life wrote no checkpoint"
-    assert all(f == "LATEST" or f.startswith("ckpt-") for f in local), local
+    # the checkpoints, the pointer to the current one and the folder's lock (cogrun.runtime.lock)
+    assert all(f in ("LATEST", ".lock") or f.startswith("ckpt-") for f in local), local
     assert all(not f.startswith("ckpt-") for f in landed), landed
     # the experiment's record lands; a command's console log does not
     assert ignored(["results/exp/experiment.json", "results/compare.log"]) == \
