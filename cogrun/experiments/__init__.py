@@ -22,7 +22,7 @@ from types import ModuleType
 from typing import Any
 
 from cogrun.experiments import ablation, cartpole, comparison, transfer
-from cogrun.experiments.common import write_record
+from cogrun.experiments.common import machine, write_record
 from cogrun.experiments.runner import Life, run_lives
 
 __all__ = ["EXPERIMENTS", "Life", "run_experiment", "run_lives"]
@@ -48,7 +48,8 @@ def run_experiment(name: str, out: str | Path, *, quick: bool = False, jobs: int
     size = module.QUICK_SIZE if quick else module.FULL_SIZE
     sizes = {"quick": quick, "seeds": seeds or size["seeds"], "trips": trips or size["trips"],
              "methods": module.METHODS, "lives": len(lives)}
-    write_record(out, name, sizes, done=False)
+    ran = machine()  # the code this command runs: its commit now, not when it ends
+    write_record(out, name, sizes, done=False, ran=ran)
     summaries = run_lives(lives, out, jobs=jobs, log=log)
     text = module.report(out)
     (out / "report.md").write_text(text + "\n")
@@ -56,5 +57,5 @@ def run_experiment(name: str, out: str | Path, *, quick: bool = False, jobs: int
     # with no life left to another process still running it
     write_record(out, name, sizes, done=sizes["seeds"] >= size["seeds"]
                  and sizes["trips"] >= size["trips"]
-                 and not any("busy" in s for s in summaries))
+                 and not any("busy" in s for s in summaries), ran=ran)
     return text

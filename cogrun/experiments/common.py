@@ -124,13 +124,21 @@ def machine() -> dict[str, Any]:
             "commit": commit}
 
 
-def write_record(out: Path, experiment: str, sizes: dict[str, Any], *, done: bool) -> None:
+def write_record(out: Path, experiment: str, sizes: dict[str, Any], *, done: bool,
+                 ran: dict[str, Any] | None = None) -> None:
     """``experiment.json``: the command line, the machine, when it started and last ran, the
-    sizes (the first run's start is kept across resumes)."""
+    sizes (the first run's start is kept across resumes), and ``commits``: the commit of the
+    code of every command that ran it, in order. ``ran`` is :func:`machine` as the command
+    started (default: now); a commit made while a command runs is not the code it runs."""
     path = out / "experiment.json"
     record = json.loads(path.read_text()) if path.exists() else {}
     now = time.strftime("%Y-%m-%d %H:%M:%S %Z")
-    record.update({"experiment": experiment, "sizes": sizes, "machine": machine(),
+    ran = machine() if ran is None else ran
+    commits = record.get("commits") or ([record["machine"].get("commit")]
+                                        if "machine" in record else [])
+    if ran.get("commit") not in commits:
+        commits.append(ran.get("commit"))
+    record.update({"experiment": experiment, "sizes": sizes, "machine": ran, "commits": commits,
                    "command": "cogrun " + " ".join(sys.argv[1:]) if Path(
                        sys.argv[0]).name == "cogrun" else " ".join(sys.argv)})
     record.setdefault("started", now)

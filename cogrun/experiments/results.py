@@ -57,7 +57,8 @@ def _section(name: str, folder: Path, docs: Path, notes: Path) -> list[str]:
                                                         if sizes.get("quick") else ""),
                   f"- machine: {m['platform']}, {m['cpus']} CPUs, Python {m['python']}, torch "
                   f"{m['torch']}, GPU {m['cuda'] or 'none'}; code at commit "
-                  f"{m.get('commit') or 'unknown'}",
+                  + ", then ".join(c or "unknown" for c in record.get("commits")
+                                   or [m.get("commit")]),
                   f"- started {record['started']}, last ran {record['last_run']}", "",
                   module.report(folder), ""]
         figure = FIGURES.get(name)

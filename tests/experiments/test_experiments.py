@@ -282,7 +282,13 @@ def test_life_folders_come_in_the_order_of_their_seeds(tmp_path):
                                                           "seedx"]
 
 
-def test_a_run_smaller_than_the_experiment_is_recorded_as_a_part_of_it(tmp_path):
+def test_a_run_smaller_than_the_experiment_is_recorded_as_a_part_of_it(tmp_path, monkeypatch):
+    import cogrun.experiments as experiments
+    from cogrun.experiments.common import machine
+
+    here = machine()
+    commit = iter(["aaa1111", "bbb2222"])  # each command's code, taken as it starts
+    monkeypatch.setattr(experiments, "machine", lambda: {**here, "commit": next(commit)})
     # the cart-pole's quick size is 1 seed x 3 trips: 2 trips is a part, 3 the whole
     out = tmp_path / "results" / "cartpole"
     run_experiment("cartpole", out, quick=True, trips=2, log=None)
@@ -291,6 +297,9 @@ def test_a_run_smaller_than_the_experiment_is_recorded_as_a_part_of_it(tmp_path)
     page = write_results(tmp_path / "results", tmp_path / "docs" / "RESULTS.md").read_text()
     assert "**part of it**: 1 of its 1 seeds, 2 of 3 trips; `cogrun cartpole --jobs 2`" in page
     run_experiment("cartpole", out, quick=True, log=None)  # the rest: one more trip per life
-    assert json.loads((out / "experiment.json").read_text())["complete"] is True
+    record = json.loads((out / "experiment.json").read_text())
+    assert record["complete"] is True
+    assert record["commits"] == ["aaa1111", "bbb2222"]  # one per command, as each started
     page = write_results(tmp_path / "results", tmp_path / "docs" / "RESULTS.md").read_text()
     assert "(complete)" in page and "part of it" not in page
+    assert "code at commit aaa1111, then bbb2222" in page
