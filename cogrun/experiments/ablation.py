@@ -121,13 +121,15 @@ def report(out: Path) -> str:
             curve.append((*ci95(values), len(values)))
         curves[method] = curve
         rows = [row for r in runs for row in r["rows"]]
-        last = [np.mean([stepwise(x) for x in r["rows"][-WINDOW:]]) for r in runs]
-        ttg = [float(x["time_to_goal"]) for r in runs for x in r["rows"][-WINDOW:]
+        # the last trips of finished lives only: a life under way has not reached them
+        ended = [r for r in runs if r["done"]]
+        last = [np.mean([stepwise(x) for x in r["rows"][-WINDOW:]]) for r in ended]
+        ttg = [float(x["time_to_goal"]) for r in ended for x in r["rows"][-WINDOW:]
                if x["time_to_goal"] is not None]
-        shares = [goal_share(x, GOAL_WEIGHT) for r in runs for x in r["rows"][-WINDOW:]]
+        shares = [goal_share(x, GOAL_WEIGHT) for r in ended for x in r["rows"][-WINDOW:]]
         mean, half = ci95(last)
-        if runs:
-            bands[method] = (mean, half if len(runs) > 1 else math.nan)  # one seed: no band
+        if ended:
+            bands[method] = (mean, half if len(ended) > 1 else math.nan)  # one seed: no band
         table.append([method, f"{sum(r['done'] for r in runs)}/{len(data[method])}", len(rows),
                       int(sum(x["collisions"] for x in rows)),
                       int(sum(x["loss_of_balance"] for x in rows)),
@@ -137,8 +139,8 @@ def report(out: Path) -> str:
                       float(np.mean(ttg)) if ttg else None,
                       f"{100 * np.nanmean(shares):.0f}%" if np.isfinite(shares).any()
                       else None,
-                      (f"{mean:.3f} ± {half:.3f}" if len(runs) > 1 else f"{mean:.3f} (one seed)")
-                      if runs else None])
+                      (f"{mean:.3f} ± {half:.3f}" if len(ended) > 1 else
+                       f"{mean:.3f} (one seed)") if ended else None])
     _plot(out / "ablation.png", curves, float(np.mean(refs)) if refs else None)
     md = markdown_table(["method", "lives done", "trips", "collisions", "losses of balance",
                          "goals", "rational", f"time to goal, last {WINDOW} (s)",
@@ -152,6 +154,9 @@ def report(out: Path) -> str:
     order = ordering(bands)
     if order:
         md += f"\n\nThe paper's ordering over the last {WINDOW} trips: {order}."
+    if any(not r["done"] for m in METHODS for r in data[m] if r["rows"]):
+        md += (f"\n\nThe last-{WINDOW} columns read the finished lives only; the other "
+               f"columns count every trip stored, lives under way included.")
     return md
 
 

@@ -303,3 +303,32 @@ def test_a_run_smaller_than_the_experiment_is_recorded_as_a_part_of_it(tmp_path,
     page = write_results(tmp_path / "results", tmp_path / "docs" / "RESULTS.md").read_text()
     assert "(complete)" in page and "part of it" not in page
     assert "code at commit aaa1111, then bbb2222" in page
+
+
+def test_ablation_reads_the_last_trips_of_finished_lives_only(tmp_path):
+    """A life under way has not reached its last trips: the band and the last-window columns
+    leave it out, the trip counts keep it."""
+    module = EXPERIMENTS["ablation"]
+    header = ["trip", "steps", "return", "goal_reached", "time_to_goal", "collisions",
+              "loss_of_balance", "rational_fraction", "mean_goaldistance"]
+    # (seed, stepwise reward of every trip, trips, finished)
+    lives = [(0, -2.0, 12, True), (1, -3.0, 12, True), (2, -9.0, 5, False)]
+    for seed, per_step, n, done in lives:
+        folder = tmp_path / "cogrun" / f"seed{seed}"
+        folder.mkdir(parents=True)
+        with (folder / "metrics.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(header)
+            for i in range(1, n + 1):
+                w.writerow([i, 100, per_step * 100, True, 30.0, 0, False, 0.1, per_step * 90])
+        if done:
+            (folder / "summary.json").write_text(json.dumps({"trips": n}))
+    md = module.report(tmp_path)
+    line = next(x for x in md.splitlines() if x.startswith("| cogrun |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    half = student.ppf(0.975, 1) * np.std([-2.0, -3.0], ddof=1) / math.sqrt(2)
+    # lives done 2/3, every stored trip counted (29), the band over seeds 0 and 1 only;
+    # the goal term: 0.01 * 90 * per_step / per_step = 90% of every trip's stepwise reward
+    assert cells[1:3] == ["2/3", "29"]
+    assert cells[-2:] == ["90%", f"-2.500 ± {half:.3f}"]
+    assert "read the finished lives only" in md
