@@ -109,7 +109,12 @@ def ordering(bands: dict[str, tuple[float, float]]) -> str:
 
 def report(out: Path) -> str:
     """``ablation.png`` and the markdown of the table (from the life folders in ``out``)."""
-    data = {m: [read_life(p) for p in life_folders(out / m)] for m in METHODS}
+    data = {m: [{**read_life(p), "seed": p.name} for p in life_folders(out / m)]
+            for m in METHODS}
+    # the last-window band compares methods on the same forests: the seeds every method with a
+    # finished life has finished
+    finished = [{r["seed"] for r in data[m] if r["done"]} for m in METHODS]
+    paired = set.intersection(*[f for f in finished if f]) if any(finished) else set()
     table, curves, refs, bands = [], {}, [], {}
     for method in METHODS:
         runs = [r for r in data[method] if r["rows"]]
@@ -121,8 +126,9 @@ def report(out: Path) -> str:
             curve.append((*ci95(values), len(values)))
         curves[method] = curve
         rows = [row for r in runs for row in r["rows"]]
-        # the last trips of finished lives only: a life under way has not reached them
-        ended = [r for r in runs if r["done"]]
+        # the last trips of finished lives only (a life under way has not reached them), of
+        # the seeds every method has finished
+        ended = [r for r in runs if r["done"] and r["seed"] in paired]
         last = [np.mean([stepwise(x) for x in r["rows"][-WINDOW:]]) for r in ended]
         ttg = [float(x["time_to_goal"]) for r in ended for x in r["rows"][-WINDOW:]
                if x["time_to_goal"] is not None]
@@ -154,9 +160,12 @@ def report(out: Path) -> str:
     order = ordering(bands)
     if order:
         md += f"\n\nThe paper's ordering over the last {WINDOW} trips: {order}."
-    if any(not r["done"] for m in METHODS for r in data[m] if r["rows"]):
-        md += (f"\n\nThe last-{WINDOW} columns read the finished lives only; the other "
-               f"columns count every trip stored, lives under way included.")
+    if any(not (r["done"] and r["seed"] in paired) for m in METHODS for r in data[m]
+           if r["rows"]):
+        seeds = ", ".join(sorted(paired, key=lambda name: int(name.removeprefix("seed"))))
+        md += (f"\n\nThe last-{WINDOW} columns read the seeds every method has finished "
+               f"({seeds or 'none yet'}); the other columns count every trip stored, lives "
+               f"under way included.")
     return md
 
 

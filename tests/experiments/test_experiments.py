@@ -306,8 +306,9 @@ def test_a_run_smaller_than_the_experiment_is_recorded_as_a_part_of_it(tmp_path,
 
 
 def test_ablation_reads_the_last_trips_of_finished_lives_only(tmp_path):
-    """A life under way has not reached its last trips: the band and the last-window columns
-    leave it out, the trip counts keep it."""
+    """A life under way has not reached its last trips, and a seed not every method has
+    finished is not a paired comparison: the band and the last-window columns leave them out,
+    the trip counts keep them."""
     module = EXPERIMENTS["ablation"]
     header = ["trip", "steps", "return", "goal_reached", "time_to_goal", "collisions",
               "loss_of_balance", "rational_fraction", "mean_goaldistance"]
@@ -331,4 +332,13 @@ def test_ablation_reads_the_last_trips_of_finished_lives_only(tmp_path):
     # the goal term: 0.01 * 90 * per_step / per_step = 90% of every trip's stepwise reward
     assert cells[1:3] == ["2/3", "29"]
     assert cells[-2:] == ["90%", f"-2.500 ± {half:.3f}"]
-    assert "read the finished lives only" in md
+    assert "read the seeds every method has finished (seed0, seed1)" in md
+    # a second method that has finished seed 0 only: the band is over seed 0 for both
+    other = tmp_path / "random" / "seed0"
+    other.mkdir(parents=True)
+    (other / "metrics.csv").write_text((tmp_path / "cogrun" / "seed0" / "metrics.csv").read_text())
+    (other / "summary.json").write_text(json.dumps({"trips": 12}))
+    md = module.report(tmp_path)
+    line = next(x for x in md.splitlines() if x.startswith("| cogrun |"))
+    assert line.rstrip(" |").endswith("-2.000 (one seed)")
+    assert "(seed0); the other columns" in md
