@@ -69,6 +69,29 @@ def goal_share(row: dict[str, Any], weight: float) -> float:
     return weight * float(row["mean_goaldistance"]) / total if total else float("nan")
 
 
+def speed_and_score(rows: list[dict[str, Any]]) -> tuple[float, float, int]:
+    """Spearman's rank correlation of the time to goal with the stepwise reward over the trips
+    in ``rows`` that reached the goal: ``(rho, two-sided p-value, trips)``; NaNs under 3 trips or
+    when either is the same in every trip (no ranking).
+    A positive rho says the slower trips score higher on the paper's metric.
+
+    Examples:
+        >>> rows = [{"return": -300.0 + k, "steps": 100, "time_to_goal": 20.0 + k}
+        ...         for k in range(5)] + [{"return": 0.0, "steps": 1, "time_to_goal": None}]
+        >>> rho, p, n = speed_and_score(rows)
+        >>> round(rho, 6), n
+        (1.0, 5)
+    """
+    from scipy.stats import spearmanr
+
+    goal = [(float(x["time_to_goal"]), stepwise(x)) for x in rows
+            if x["time_to_goal"] is not None]
+    if len(goal) < 3 or len({t for t, _ in goal}) < 2 or len({s for _, s in goal}) < 2:
+        return math.nan, math.nan, len(goal)
+    result = spearmanr([t for t, _ in goal], [s for _, s in goal])
+    return float(result.statistic), float(result.pvalue), len(goal)
+
+
 def ordering(bands: dict[str, tuple[float, float]]) -> str:
     """The paper's ordering read off the last-window bands ``{method: (mean, half-width)}``:
     for cogrun > cognition and cognition > random, whether the first's band lies wholly above
@@ -115,7 +138,7 @@ def report(out: Path) -> str:
     # finished life has finished
     finished = [{r["seed"] for r in data[m] if r["done"]} for m in METHODS]
     paired = set.intersection(*[f for f in finished if f]) if any(finished) else set()
-    table, curves, refs, bands = [], {}, [], {}
+    table, curves, refs, bands, trips_read = [], {}, [], {}, {}
     for method in METHODS:
         runs = [r for r in data[method] if r["rows"]]
         refs += [stepwise(r["reference"]) for r in runs if r["reference"]]
@@ -129,6 +152,7 @@ def report(out: Path) -> str:
         # the last trips of finished lives only (a life under way has not reached them), of
         # the seeds every method has finished
         ended = [r for r in runs if r["done"] and r["seed"] in paired]
+        trips_read[method] = [x for r in ended for x in r["rows"]]
         last = [np.mean([stepwise(x) for x in r["rows"][-WINDOW:]]) for r in ended]
         ttg = [float(x["time_to_goal"]) for r in ended for x in r["rows"][-WINDOW:]
                if x["time_to_goal"] is not None]
@@ -160,6 +184,14 @@ def report(out: Path) -> str:
     order = ordering(bands)
     if order:
         md += f"\n\nThe paper's ordering over the last {WINDOW} trips: {order}."
+    rho, p, n = speed_and_score([x for rows in trips_read.values() for x in rows])
+    if math.isfinite(rho):  # 3 goal trips or more, not all tied
+        per = {m: speed_and_score(trips_read[m]) for m in METHODS}
+        each = ", ".join(f"{m} {v[0]:+.2f}" for m, v in per.items() if math.isfinite(v[0]))
+        md += (f"\n\nTime to goal against the stepwise reward, over the {n} goal trips of "
+               f"the lives the last-{WINDOW} columns read (every trip of them): Spearman's "
+               f"rho {rho:+.2f} (p = {p:.1g}); "
+               f"per method: {each}. A positive rho: the slower trip scores higher.")
     if any(not (r["done"] and r["seed"] in paired) for m in METHODS for r in data[m]
            if r["rows"]):
         seeds = ", ".join(sorted(paired, key=lambda name: int(name.removeprefix("seed"))))

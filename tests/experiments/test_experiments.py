@@ -342,3 +342,47 @@ def test_ablation_reads_the_last_trips_of_finished_lives_only(tmp_path):
     line = next(x for x in md.splitlines() if x.startswith("| cogrun |"))
     assert line.rstrip(" |").endswith("-2.000 (one seed)")
     assert "(seed0); the other columns" in md
+
+
+def test_ablation_reports_how_time_to_goal_ranks_against_the_stepwise_reward(tmp_path):
+    """The report's rank correlation of time to goal with the stepwise reward, over the goal
+    trips of the lives it reads, against the no-ties closed form 1 − 6Σd² / (n(n² − 1)); a
+    trip without a goal is left out, and tied times give no correlation (and no sentence)."""
+    module = EXPERIMENTS["ablation"]
+    header = ["trip", "steps", "return", "goal_reached", "time_to_goal", "collisions",
+              "loss_of_balance", "rational_fraction", "mean_goaldistance"]
+    rng = np.random.default_rng(0)
+    # 12 goal trips a method, every time and score distinct across methods too (no ties)
+    times = {m: rng.permutation(12) + 20.0 + 0.25 * k for k, m in enumerate(module.METHODS)}
+    scores = {m: -3.0 + rng.permutation(12) / 100 + 0.001 * k
+              for k, m in enumerate(module.METHODS)}
+
+    def write(same_time: bool) -> None:
+        for method in module.METHODS:
+            folder = tmp_path / method / "seed0"
+            folder.mkdir(parents=True, exist_ok=True)
+            with (folder / "metrics.csv").open("w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(header)
+                for i, (t, s) in enumerate(zip(times[method], scores[method], strict=True)):
+                    w.writerow([i + 1, 100, float(s) * 100, True,
+                                30.0 if same_time else float(t), 0, False, 0.1,
+                                float(s) * 95])
+                w.writerow([13, 100, -500.0, False, "", 0, False, 0.1, -480.0])  # no goal
+            (folder / "summary.json").write_text(json.dumps({"trips": 13}))
+
+    def closed_form(t, s):
+        d = np.argsort(np.argsort(t)) - np.argsort(np.argsort(s))
+        return 1 - 6 * float(np.sum(d ** 2)) / (len(t) * (len(t) ** 2 - 1))
+
+    write(same_time=False)
+    md = module.report(tmp_path)
+    pooled = closed_form(np.concatenate([times[m] for m in module.METHODS]),
+                         np.concatenate([scores[m] for m in module.METHODS]))
+    each = ", ".join(f"{m} {closed_form(times[m], scores[m]):+.2f}" for m in module.METHODS)
+    assert "over the 36 goal trips" in md
+    assert f"Spearman's rho {pooled:+.2f} (p = " in md
+    assert f"per method: {each}." in md
+    # every trip the same time to goal: nothing to rank, and the report says nothing
+    write(same_time=True)
+    assert "Spearman" not in module.report(tmp_path)
