@@ -92,6 +92,35 @@ def speed_and_score(rows: list[dict[str, Any]]) -> tuple[float, float, int]:
     return float(result.statistic), float(result.pvalue), len(goal)
 
 
+def paired_differences(last: dict[str, dict[str, float]]) -> str:
+    """The paper's two orderings read as paired differences: for cogrun − cognition and
+    cognition − random, the mean over the seeds both have (the same forest) of the difference
+    of their last-window stepwise rewards ``last[method][seed]``, with the 95% t-interval of
+    that mean. An interval wholly above 0 is the ordering beyond the paired band. The seeds
+    being shared forests, this is the sharper test of the same claim; the figure's bands (one
+    per method) are :func:`ordering`'s.
+
+    Examples:
+        >>> last = {"random": {"seed0": -3.0, "seed1": -2.0, "seed2": -4.0},
+        ...         "cognition": {"seed0": -2.9, "seed1": -1.8, "seed2": -3.8},
+        ...         "cogrun": {"seed0": -3.0}}
+        >>> paired_differences(last)
+        'cognition − random: +0.167 ± 0.143 over 3 seeds, above 0 beyond the band'
+    """
+    parts = []
+    for hi, lo in (("cogrun", "cognition"), ("cognition", "random")):
+        seeds = sorted(set(last.get(hi, {})) & set(last.get(lo, {})))
+        if len(seeds) < 2:
+            continue
+        mean, half = ci95([last[hi][k] - last[lo][k] for k in seeds])
+        verdict = ("above 0 beyond the band" if mean - half > 0 else
+                   "below 0 beyond the band" if mean + half < 0 else
+                   "above 0 within the band" if mean > 0 else "below 0 within the band")
+        parts.append(f"{hi} − {lo}: {mean:+.3f} ± {half:.3f} over {len(seeds)} seeds, "
+                     f"{verdict}")
+    return "; ".join(parts)
+
+
 def ordering(bands: dict[str, tuple[float, float]]) -> str:
     """The paper's ordering read off the last-window bands ``{method: (mean, half-width)}``:
     for cogrun > cognition and cognition > random, whether the first's band lies wholly above
@@ -138,7 +167,7 @@ def report(out: Path) -> str:
     # finished life has finished
     finished = [{r["seed"] for r in data[m] if r["done"]} for m in METHODS]
     paired = set.intersection(*[f for f in finished if f]) if any(finished) else set()
-    table, curves, refs, bands, trips_read = [], {}, [], {}, {}
+    table, curves, refs, bands, trips_read, last_by_seed = [], {}, [], {}, {}, {}
     for method in METHODS:
         runs = [r for r in data[method] if r["rows"]]
         refs += [stepwise(r["reference"]) for r in runs if r["reference"]]
@@ -154,6 +183,7 @@ def report(out: Path) -> str:
         ended = [r for r in runs if r["done"] and r["seed"] in paired]
         trips_read[method] = [x for r in ended for x in r["rows"]]
         last = [np.mean([stepwise(x) for x in r["rows"][-WINDOW:]]) for r in ended]
+        last_by_seed[method] = {r["seed"]: float(v) for r, v in zip(ended, last, strict=True)}
         ttg = [float(x["time_to_goal"]) for r in ended for x in r["rows"][-WINDOW:]
                if x["time_to_goal"] is not None]
         shares = [goal_share(x, GOAL_WEIGHT) for r in ended for x in r["rows"][-WINDOW:]]
@@ -184,6 +214,10 @@ def report(out: Path) -> str:
     order = ordering(bands)
     if order:
         md += f"\n\nThe paper's ordering over the last {WINDOW} trips: {order}."
+    paired_text = paired_differences(last_by_seed)
+    if paired_text:
+        md += (f"\n\nThe same, paired by forest (the mean over seeds of each seed's difference, "
+               f"95% CI): {paired_text}.")
     rho, p, n = speed_and_score([x for rows in trips_read.values() for x in rows])
     if math.isfinite(rho):  # 3 goal trips or more, not all tied
         per = {m: speed_and_score(trips_read[m]) for m in METHODS}

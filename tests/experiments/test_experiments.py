@@ -342,6 +342,39 @@ def test_ablation_reads_the_last_trips_of_finished_lives_only(tmp_path):
     line = next(x for x in md.splitlines() if x.startswith("| cogrun |"))
     assert line.rstrip(" |").endswith("-2.000 (one seed)")
     assert "(seed0); the other columns" in md
+    assert "paired by forest" not in md  # one shared seed: no paired interval
+
+
+def test_ablation_pairs_the_methods_by_forest(tmp_path):
+    """The paired reading: per seed, the difference of two methods' last-window stepwise
+    rewards, their mean and t-interval over the seeds both finished (a seed only one method
+    has is left out), against a hand computation."""
+    module = EXPERIMENTS["ablation"]
+    header = ["trip", "steps", "return", "goal_reached", "time_to_goal", "collisions",
+              "loss_of_balance", "rational_fraction", "mean_goaldistance"]
+    # per-step reward of every trip of a life: the forests differ by far more than the
+    # methods, and cognition is ahead of random in every one of them
+    per_step = {"random": {0: -3.0, 1: -2.0, 2: -4.0, 3: -1.0},
+                "cognition": {0: -2.9, 1: -1.8, 2: -3.85}}
+    for method, lives in per_step.items():
+        for seed, value in lives.items():
+            folder = tmp_path / method / f"seed{seed}"
+            folder.mkdir(parents=True)
+            with (folder / "metrics.csv").open("w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(header)
+                for i in range(1, 13):
+                    # the first two trips fall outside the last 10 and must not count
+                    v = -50.0 if i <= 2 else value
+                    w.writerow([i, 100, v * 100, True, 30.0 + i, 0, False, 0.1, v * 90])
+            (folder / "summary.json").write_text(json.dumps({"trips": 12}))
+    md = module.report(tmp_path)
+    diffs = np.array([0.1, 0.2, 0.15])
+    half = student.ppf(0.975, 2) * diffs.std(ddof=1) / math.sqrt(3)
+    assert (f"cognition − random: {diffs.mean():+.3f} ± {half:.3f} over 3 seeds, "
+            "above 0 beyond the band") in md
+    # the per-method bands overlap: unpaired, the same lives read "within the bands"
+    assert "cognition > random: within the bands" in md
 
 
 def test_ablation_reports_how_time_to_goal_ranks_against_the_stepwise_reward(tmp_path):
