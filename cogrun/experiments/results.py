@@ -40,6 +40,8 @@ def _section(name: str, folder: Path, docs: Path, notes: Path) -> list[str]:
     else:
         record = json.loads(record_path.read_text())
         m, sizes = record["machine"], record["sizes"]
+        text = module.report(folder)  # the experiment's own report.md, refreshed with the page
+        (folder / "report.md").write_text(text + "\n")
         full = module.QUICK_SIZE if sizes.get("quick") else module.FULL_SIZE
         if record.get("complete"):
             state = "complete"
@@ -60,7 +62,7 @@ def _section(name: str, folder: Path, docs: Path, notes: Path) -> list[str]:
                   + ", then ".join(c or "unknown" for c in record.get("commits")
                                    or [m.get("commit")]),
                   f"- started {record['started']}, last ran {record['last_run']}", "",
-                  module.report(folder), ""]
+                  text, ""]
         figure = FIGURES.get(name)
         if figure and (folder / figure).exists():
             target = docs / "figures" / f"{name}.png"

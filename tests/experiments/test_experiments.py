@@ -230,9 +230,12 @@ def test_results_page_is_generated_from_the_stored_results(quick, tmp_path):
         "Why the ordering holds: a note written by people.\n![a path](trip.png) and "
         "![remote](https://example.org/x.png)")
     (root.parent / "empty").mkdir(exist_ok=True)
+    (root / "ablation" / "report.md").write_text("a report from older code\n")
     page = write_results(root, tmp_path / "docs" / "RESULTS.md").read_text()
     for name in EXPERIMENTS:
         assert reports[name].strip() in page  # every table, regenerated
+        # and each experiment's own report.md with it
+        assert (root / name / "report.md").read_text().strip() == reports[name].strip()
     assert page.count("(**--quick**: a smoke-test size") == len(EXPERIMENTS)
     assert "![ablation](figures/ablation.png)" in page
     assert (tmp_path / "docs" / "figures" / "ablation.png").exists()
