@@ -35,6 +35,25 @@ def metrics(folder):
         return list(csv.DictReader(f))
 
 
+ABLATION_COLUMNS = ["trip", "steps", "return", "goal_reached", "time_to_goal", "collisions",
+                    "loss_of_balance", "rational_fraction", "mean_goaldistance"]
+
+
+def write_ablation_life(folder, trips, finished=True):
+    """A made-up ablation life in ``folder``: one ``metrics.csv`` row per trip, given as
+    ``(return, time to goal or None for no goal, mean goal distance term)``, each trip 100 steps
+    with no collision, no fall and 10% rational steps; ``summary.json`` when ``finished``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with (folder / "metrics.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(ABLATION_COLUMNS)
+        for i, (ret, time_to_goal, goal_term) in enumerate(trips, start=1):
+            w.writerow([i, 100, ret, time_to_goal is not None,
+                        "" if time_to_goal is None else time_to_goal, 0, False, 0.1, goal_term])
+    if finished:
+        (folder / "summary.json").write_text(json.dumps({"trips": len(trips)}))
+
+
 @pytest.mark.parametrize("name", sorted(EXPERIMENTS))
 def test_every_life_is_stored_with_its_methods_config(quick, name):
     root, _ = quick
@@ -313,20 +332,11 @@ def test_ablation_reads_the_last_trips_of_finished_lives_only(tmp_path):
     finished is not a paired comparison: the band and the last-window columns leave them out,
     the trip counts keep them."""
     module = EXPERIMENTS["ablation"]
-    header = ["trip", "steps", "return", "goal_reached", "time_to_goal", "collisions",
-              "loss_of_balance", "rational_fraction", "mean_goaldistance"]
     # (seed, stepwise reward of every trip, trips, finished)
     lives = [(0, -2.0, 12, True), (1, -3.0, 12, True), (2, -9.0, 5, False)]
     for seed, per_step, n, done in lives:
-        folder = tmp_path / "cogrun" / f"seed{seed}"
-        folder.mkdir(parents=True)
-        with (folder / "metrics.csv").open("w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(header)
-            for i in range(1, n + 1):
-                w.writerow([i, 100, per_step * 100, True, 30.0, 0, False, 0.1, per_step * 90])
-        if done:
-            (folder / "summary.json").write_text(json.dumps({"trips": n}))
+        write_ablation_life(tmp_path / "cogrun" / f"seed{seed}",
+                            [(per_step * 100, 30.0, per_step * 90)] * n, finished=done)
     md = module.report(tmp_path)
     line = next(x for x in md.splitlines() if x.startswith("| cogrun |"))
     cells = [c.strip() for c in line.strip("|").split("|")]
@@ -353,24 +363,16 @@ def test_ablation_pairs_the_methods_by_forest(tmp_path):
     rewards, their mean and t-interval over the seeds both finished (a seed only one method
     has is left out), against a hand computation."""
     module = EXPERIMENTS["ablation"]
-    header = ["trip", "steps", "return", "goal_reached", "time_to_goal", "collisions",
-              "loss_of_balance", "rational_fraction", "mean_goaldistance"]
     # per-step reward of every trip of a life: the forests differ by far more than the
     # methods, and cognition is ahead of random in every one of them
     per_step = {"random": {0: -3.0, 1: -2.0, 2: -4.0, 3: -1.0},
                 "cognition": {0: -2.9, 1: -1.8, 2: -3.85}}
     for method, lives in per_step.items():
         for seed, value in lives.items():
-            folder = tmp_path / method / f"seed{seed}"
-            folder.mkdir(parents=True)
-            with (folder / "metrics.csv").open("w", newline="") as f:
-                w = csv.writer(f)
-                w.writerow(header)
-                for i in range(1, 13):
-                    # the first two trips fall outside the last 10 and must not count
-                    v = -50.0 if i <= 2 else value
-                    w.writerow([i, 100, v * 100, True, 30.0 + i, 0, False, 0.1, v * 90])
-            (folder / "summary.json").write_text(json.dumps({"trips": 12}))
+            # the first two trips fall outside the last 10 and must not count
+            v = [-50.0 if i <= 2 else value for i in range(1, 13)]
+            write_ablation_life(tmp_path / method / f"seed{seed}",
+                                [(x * 100, 30.0 + i, x * 90) for i, x in enumerate(v, start=1)])
     md = module.report(tmp_path)
     diffs = np.array([0.1, 0.2, 0.15])
     half = student.ppf(0.975, 2) * diffs.std(ddof=1) / math.sqrt(3)
@@ -385,8 +387,6 @@ def test_ablation_reports_how_time_to_goal_ranks_against_the_stepwise_reward(tmp
     trips of the lives it reads, against the no-ties closed form 1 − 6Σd² / (n(n² − 1)); a
     trip without a goal is left out, and tied times give no correlation (and no sentence)."""
     module = EXPERIMENTS["ablation"]
-    header = ["trip", "steps", "return", "goal_reached", "time_to_goal", "collisions",
-              "loss_of_balance", "rational_fraction", "mean_goaldistance"]
     rng = np.random.default_rng(0)
     # 12 goal trips a method, every time and score distinct across methods too (no ties)
     times = {m: rng.permutation(12) + 20.0 + 0.25 * k for k, m in enumerate(module.METHODS)}
@@ -395,17 +395,10 @@ def test_ablation_reports_how_time_to_goal_ranks_against_the_stepwise_reward(tmp
 
     def write(same_time: bool) -> None:
         for method in module.METHODS:
-            folder = tmp_path / method / "seed0"
-            folder.mkdir(parents=True, exist_ok=True)
-            with (folder / "metrics.csv").open("w", newline="") as f:
-                w = csv.writer(f)
-                w.writerow(header)
-                for i, (t, s) in enumerate(zip(times[method], scores[method], strict=True)):
-                    w.writerow([i + 1, 100, float(s) * 100, True,
-                                30.0 if same_time else float(t), 0, False, 0.1,
-                                float(s) * 95])
-                w.writerow([13, 100, -500.0, False, "", 0, False, 0.1, -480.0])  # no goal
-            (folder / "summary.json").write_text(json.dumps({"trips": 13}))
+            trips = [(float(s) * 100, 30.0 if same_time else float(t), float(s) * 95)
+                     for t, s in zip(times[method], scores[method], strict=True)]
+            trips.append((-500.0, None, -480.0))  # no goal
+            write_ablation_life(tmp_path / method / "seed0", trips)
 
     def closed_form(t, s):
         d = np.argsort(np.argsort(t)) - np.argsort(np.argsort(s))
