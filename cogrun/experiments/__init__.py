@@ -17,12 +17,13 @@ assembles ``docs/RESULTS.md`` from them.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 from cogrun.experiments import ablation, cartpole, comparison, transfer
-from cogrun.experiments.common import machine, write_record
+from cogrun.experiments.common import machine, version_drift, write_record
 from cogrun.experiments.runner import Life, run_lives
 
 __all__ = ["EXPERIMENTS", "Life", "run_experiment", "run_lives"]
@@ -49,6 +50,13 @@ def run_experiment(name: str, out: str | Path, *, quick: bool = False, jobs: int
     sizes = {"quick": quick, "seeds": seeds or size["seeds"], "trips": trips or size["trips"],
              "methods": module.METHODS, "lives": len(lives)}
     ran = machine()  # the code this command runs: its commit now, not when it ends
+    record = out / "experiment.json"
+    drift = version_drift(json.loads(record.read_text()), ran["versions"]) \
+        if record.exists() else []
+    if drift and log is not None:
+        log(f"warning: {out} was last run with other package versions ({', '.join(drift)}); "
+            "its new lives will not be the same computation as its stored ones "
+            "(`make install` installs the versions of constraints.txt)")
     write_record(out, name, sizes, done=False, ran=ran)
     summaries = run_lives(lives, out, jobs=jobs, log=log)
     text = module.report(out)

@@ -102,9 +102,50 @@ def lives_of(methods: list[str], base: RunConfig, seeds: int | list[int],
             for seed in chosen for method in methods]
 
 
+#: The packages a life's numbers depend on. MuJoCo 4.1.0 changed the ablation's Rational-Agent
+#: reference trip from 4.0.1's in the 7th digit (return −3505.924834 against −3505.925426),
+#: and a learning life diverges from there; ``constraints.txt`` holds the set the stored results
+#: ran with.
+NUMERIC_PACKAGES = ("mujoco", "torch", "torchrl", "tensordict", "numpy", "scipy", "cvxpy",
+                    "clarabel")
+
+
+def versions() -> dict[str, str | None]:
+    """The installed version of each of :data:`NUMERIC_PACKAGES` (``None``: not installed).
+
+    >>> import mujoco
+    >>> versions()["mujoco"] == mujoco.__version__
+    True
+    """
+    from importlib import metadata
+
+    found: dict[str, str | None] = {}
+    for name in NUMERIC_PACKAGES:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = None
+    return found
+
+
+def version_drift(record: dict[str, Any], now: dict[str, str | None]) -> list[str]:
+    """The packages whose version differs between an experiment's ``experiment.json`` (the
+    versions of the command that last ran it) and ``now``, as ``"name a -> b"``; empty when
+    the record names no versions (written before they were kept) or all agree.
+
+    >>> version_drift({"machine": {"versions": {"mujoco": "4.0.1", "numpy": "2.4.6"}}},
+    ...               {"mujoco": "4.1.0", "numpy": "2.4.6"})
+    ['mujoco 4.0.1 -> 4.1.0']
+    """
+    before = record.get("machine", {}).get("versions") or {}
+    return [f"{name} {before[name]} -> {now.get(name)}" for name in before
+            if before[name] != now.get(name)]
+
+
 def machine() -> dict[str, Any]:
-    """What ran it, for the record next to every figure: the machine, the versions and the
-    commit of the code (with ``+dirty`` when the working tree had changes)."""
+    """What ran it, for the record next to every figure: the machine, the versions of
+    :data:`NUMERIC_PACKAGES` and the commit of the code (with ``+dirty`` when the working tree
+    had changes)."""
     import subprocess
 
     import torch
@@ -121,7 +162,7 @@ def machine() -> dict[str, Any]:
     return {"platform": platform.platform(), "python": platform.python_version(),
             "cpus": os.cpu_count(), "torch": torch.__version__,
             "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-            "commit": commit}
+            "versions": versions(), "commit": commit}
 
 
 def write_record(out: Path, experiment: str, sizes: dict[str, Any], *, done: bool,

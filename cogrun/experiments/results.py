@@ -40,6 +40,8 @@ def _section(name: str, folder: Path, docs: Path, notes: Path) -> list[str]:
     else:
         record = json.loads(record_path.read_text())
         m, sizes = record["machine"], record["sizes"]
+        packages = "".join(f"{k} {v}, " for k, v in (m.get("versions") or {}).items()
+                           if k != "torch" and v)  # (records before 2026-12-16 have none)
         text = module.report(folder)  # the experiment's own report.md, refreshed with the page
         (folder / "report.md").write_text(text + "\n")
         full = module.QUICK_SIZE if sizes.get("quick") else module.FULL_SIZE
@@ -58,7 +60,7 @@ def _section(name: str, folder: Path, docs: Path, notes: Path) -> list[str]:
                                                         "not the experiment)"
                                                         if sizes.get("quick") else ""),
                   f"- machine: {m['platform']}, {m['cpus']} CPUs, Python {m['python']}, torch "
-                  f"{m['torch']}, GPU {m['cuda'] or 'none'}; code at commit "
+                  f"{m['torch']}, {packages}GPU {m['cuda'] or 'none'}; code at commit "
                   + ", then ".join(c or "unknown" for c in record.get("commits")
                                    or [m.get("commit")]),
                   f"- started {record['started']}, last ran {record['last_run']}", "",

@@ -209,6 +209,28 @@ def test_a_finished_experiment_is_not_rerun(quick):
     assert (folder / "metrics.csv").stat().st_mtime_ns == stamp
 
 
+def test_an_experiment_run_under_other_package_versions_is_flagged(quick):
+    """experiment.json keeps the versions a life's numbers depend on; continuing the
+    experiment under another MuJoCo says so before any life runs, and the record then names
+    the versions of the command that ran last."""
+    import mujoco
+
+    root, _ = quick
+    path = root / "cartpole" / "experiment.json"
+    record = json.loads(path.read_text())
+    assert record["machine"]["versions"]["mujoco"] == mujoco.__version__
+    record["machine"]["versions"]["mujoco"] = "0.0.0"
+    path.write_text(json.dumps(record))
+    said = []
+    run_experiment("cartpole", root / "cartpole", quick=True, log=said.append)
+    assert said[0].startswith("warning: ")
+    assert f"(mujoco 0.0.0 -> {mujoco.__version__})" in said[0]
+    assert json.loads(path.read_text())["machine"]["versions"]["mujoco"] == mujoco.__version__
+    said.clear()
+    run_experiment("cartpole", root / "cartpole", quick=True, log=said.append)
+    assert not any(line.startswith("warning") for line in said)
+
+
 def tiny_life(seed, episodes=2):
     return RunConfig.from_dict({
         "env": {"name": "forest-nav", "max_steps": 15}, "agent": {"hidden": [16]},
