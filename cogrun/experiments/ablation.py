@@ -108,17 +108,27 @@ def paired_differences(last: dict[str, dict[str, float]]) -> str:
         'cognition − random: +0.167 ± 0.143 over 3 seeds, above 0 beyond the band'
     """
     parts = []
-    for hi, lo in (("cogrun", "cognition"), ("cognition", "random")):
-        seeds = sorted(set(last.get(hi, {})) & set(last.get(lo, {})))
-        if len(seeds) < 2:
-            continue
-        mean, half = ci95([last[hi][k] - last[lo][k] for k in seeds])
+    for hi, lo, mean, half, n in _paired(last):
         verdict = ("above 0 beyond the band" if mean - half > 0 else
                    "below 0 beyond the band" if mean + half < 0 else
                    "above 0 within the band" if mean > 0 else "below 0 within the band")
-        parts.append(f"{hi} − {lo}: {mean:+.3f} ± {half:.3f} over {len(seeds)} seeds, "
-                     f"{verdict}")
+        parts.append(f"{hi} − {lo}: {mean:+.3f} ± {half:.3f} over {n} seeds, {verdict}")
     return "; ".join(parts)
+
+
+STEPS = (("cogrun", "cognition"), ("cognition", "random"))  # the paper's ordering, step by step
+
+
+def _paired(last: dict[str, dict[str, float]]) -> list[tuple[str, str, float, float, int]]:
+    """``(hi, lo, mean, half-width, seeds)`` of each step's paired difference (two seeds or
+    more in common)."""
+    steps = []
+    for hi, lo in STEPS:
+        seeds = sorted(set(last.get(hi, {})) & set(last.get(lo, {})))
+        if len(seeds) >= 2:
+            steps.append((hi, lo, *ci95([last[hi][k] - last[lo][k] for k in seeds]),
+                          len(seeds)))
+    return steps
 
 
 def ordering(bands: dict[str, tuple[float, float]]) -> str:
@@ -139,7 +149,7 @@ def ordering(bands: dict[str, tuple[float, float]]) -> str:
         'cognition > random: reversed, no band yet (-2.900 vs -2.800)'
     """
     parts = []
-    for hi, lo in (("cogrun", "cognition"), ("cognition", "random")):
+    for hi, lo in STEPS:
         if hi not in bands or lo not in bands:
             continue
         (m1, h1), (m2, h2) = bands[hi], bands[lo]
@@ -159,14 +169,60 @@ def ordering(bands: dict[str, tuple[float, float]]) -> str:
     return "; ".join(parts)
 
 
-def report(out: Path) -> str:
-    """``ablation.png`` and the markdown of the table (from the life folders in ``out``)."""
+def _lives(out: Path) -> tuple[dict[str, list[dict[str, Any]]], set[str]]:
+    """Each method's lives in ``out`` (:func:`read_life` with its ``seed`` folder name), and
+    the seeds the last-window columns read: the last-window band compares methods on the same
+    forests, so the seeds every method with a finished life has finished."""
     data = {m: [{**read_life(p), "seed": p.name} for p in life_folders(out / m)]
             for m in METHODS}
-    # the last-window band compares methods on the same forests: the seeds every method with a
-    # finished life has finished
     finished = [{r["seed"] for r in data[m] if r["done"]} for m in METHODS]
-    paired = set.intersection(*[f for f in finished if f]) if any(finished) else set()
+    return data, set.intersection(*[f for f in finished if f]) if any(finished) else set()
+
+
+def last_score(rows: list[dict[str, Any]]) -> float:
+    """A life's mean stepwise reward over its last :data:`WINDOW` trips (what the paper's
+    ordering is read on)."""
+    return float(np.mean([stepwise(x) for x in rows[-WINDOW:]]))
+
+
+def last_window(out: Path) -> dict[str, dict[str, float]]:
+    """``{method: {seed: last_score}}`` over the finished lives of the seeds every method has
+    finished: the values behind the report's last-window bands and its paired differences."""
+    data, paired = _lives(out)
+    return {m: {r["seed"]: last_score(r["rows"]) for r in data[m]
+                if r["done"] and r["seed"] in paired and r["rows"]} for m in METHODS}
+
+
+def verdict(last: dict[str, dict[str, float]]) -> tuple[bool, str]:
+    """Whether the paper's ordering (cogrun > cognition > random) holds beyond the bands over
+    ``last`` (:func:`last_window`): both of its steps beyond the per-method bands
+    (:func:`ordering`) or both above 0 beyond the paired band (:func:`paired_differences`);
+    and the two readings, as text.
+
+    Examples:
+        >>> last = {"random": {"seed0": -3.0, "seed1": -3.1}, "cognition": {"seed0": -2.5,
+        ...         "seed1": -2.6}, "cogrun": {"seed0": -2.0, "seed1": -2.1}}
+        >>> verdict(last)[0]
+        True
+        >>> last["cogrun"] = {"seed0": -2.8, "seed1": -2.2}
+        >>> verdict(last)[0]
+        False
+    """
+    bands = {m: ci95(list(v.values())) for m, v in last.items() if len(v) > 1}
+    by_bands = all(hi in bands and lo in bands and bands[hi][0] - bands[hi][1]
+                   > bands[lo][0] + bands[lo][1] for hi, lo in STEPS)
+    paired = _paired(last)
+    by_pairs = len(paired) == len(STEPS) and all(mean - half > 0
+                                                 for _, _, mean, half, _ in paired)
+    text = [t for t in (ordering(bands), paired_differences(last)) if t]
+    if len(text) == 2:
+        text[1] = f"paired by forest: {text[1]}"
+    return by_bands or by_pairs, "; ".join(text)
+
+
+def report(out: Path) -> str:
+    """``ablation.png`` and the markdown of the table (from the life folders in ``out``)."""
+    data, paired = _lives(out)
     table, curves, refs, bands, trips_read, last_by_seed = [], {}, [], {}, {}, {}
     for method in METHODS:
         runs = [r for r in data[method] if r["rows"]]
@@ -182,8 +238,8 @@ def report(out: Path) -> str:
         # the seeds every method has finished
         ended = [r for r in runs if r["done"] and r["seed"] in paired]
         trips_read[method] = [x for r in ended for x in r["rows"]]
-        last = [np.mean([stepwise(x) for x in r["rows"][-WINDOW:]]) for r in ended]
-        last_by_seed[method] = {r["seed"]: float(v) for r, v in zip(ended, last, strict=True)}
+        last = [last_score(r["rows"]) for r in ended]
+        last_by_seed[method] = {r["seed"]: v for r, v in zip(ended, last, strict=True)}
         ttg = [float(x["time_to_goal"]) for r in ended for x in r["rows"][-WINDOW:]
                if x["time_to_goal"] is not None]
         shares = [goal_share(x, GOAL_WEIGHT) for r in ended for x in r["rows"][-WINDOW:]]

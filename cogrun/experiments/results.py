@@ -1,8 +1,10 @@
 """``docs/RESULTS.md`` from the stored result files: every table and figure regenerated from the
 life folders, with the command, the machine and the dates that produced them, beside the paper.
 
-The analysis (why an ordering or a number does or does not reproduce) is written by people in
-``docs/results-notes/<experiment>.md`` and included as it is; everything else is generated.
+The page opens with the targets' table (:mod:`cogrun.experiments.targets`). The analysis (why
+an ordering or a number does or does not reproduce, why a target is or is not met) is written
+by people in ``docs/results-notes/<experiment>.md`` and ``targets.md``, and included as it is;
+everything else is generated.
 
     cogrun results                     # results/<experiment> -> docs/RESULTS.md
 """
@@ -17,6 +19,7 @@ import time
 from pathlib import Path
 
 from cogrun.experiments import EXPERIMENTS
+from cogrun.experiments.targets import scorecard
 
 __all__ = ["write_results"]
 
@@ -101,6 +104,13 @@ def write_results(results: str | Path = "results", out: str | Path = "docs/RESUL
              f"files under `{results}/` (one folder per method and seed: `metrics.csv`, "
              f"`summary.json`, `config.yaml`). Each experiment's command continues it where it "
              f"stopped; rerun `cogrun results` to refresh this page.", ""]
+    lines += ["## Against the targets", "",
+              "What the stored lives measure against each target the experiments are held to "
+              "(`cogrun.experiments.targets`); \"so far\" while an experiment it reads is not "
+              "complete.", "", scorecard(results), ""]
+    note = notes / "targets.md"
+    if note.exists():
+        lines += [_relink(note.read_text().strip(), os.path.relpath(notes, out.parent)), ""]
     for name in EXPERIMENTS:
         lines += _section(name, results / name, out.parent, notes)
     out.write_text("\n".join(lines).rstrip() + "\n")

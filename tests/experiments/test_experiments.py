@@ -15,8 +15,10 @@ from scipy.stats import t as student
 
 from cogrun.experiments import EXPERIMENTS, Life, run_experiment, run_lives
 from cogrun.experiments.results import write_results
+from cogrun.experiments.targets import scorecard
 from cogrun.runtime import RunConfig
 from cogrun.runtime.presets import PRESETS
+from tests.experiments.helpers import write_ablation_life, write_life
 
 TIMINGS = {"wall_seconds", "control_hz", "step_ms_p99", "deadline_misses", "updates_per_s"}
 
@@ -33,25 +35,6 @@ def quick(tmp_path_factory):
 def metrics(folder):
     with (folder / "metrics.csv").open() as f:
         return list(csv.DictReader(f))
-
-
-ABLATION_COLUMNS = ["trip", "steps", "return", "goal_reached", "time_to_goal", "collisions",
-                    "loss_of_balance", "rational_fraction", "mean_goaldistance"]
-
-
-def write_ablation_life(folder, trips, finished=True):
-    """A made-up ablation life in ``folder``: one ``metrics.csv`` row per trip, given as
-    ``(return, time to goal or None for no goal, mean goal distance term)``, each trip 100 steps
-    with no collision, no fall and 10% rational steps; ``summary.json`` when ``finished``."""
-    folder.mkdir(parents=True, exist_ok=True)
-    with (folder / "metrics.csv").open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(ABLATION_COLUMNS)
-        for i, (ret, time_to_goal, goal_term) in enumerate(trips, start=1):
-            w.writerow([i, 100, ret, time_to_goal is not None,
-                        "" if time_to_goal is None else time_to_goal, 0, False, 0.1, goal_term])
-    if finished:
-        (folder / "summary.json").write_text(json.dumps({"trips": len(trips)}))
 
 
 @pytest.mark.parametrize("name", sorted(EXPERIMENTS))
@@ -131,16 +114,11 @@ def test_comparison_time_to_goal_table_on_made_up_lives(tmp_path):
     lives = {0: ([(True, 80.0, 1, 0.5), (True, 50.0, 0, 0.3), (False, None, 0, 0.1)], 60.0),
              1: ([(True, 30.0, 0, 0.2), (True, 40.0, 2, 0.4)], 35.0)}
     for seed, (trips, alone) in lives.items():
-        folder = tmp_path / "cogrun" / f"seed{seed}"
-        folder.mkdir(parents=True)
-        with (folder / "metrics.csv").open("w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["trip", "goal_reached", "time_to_goal", "dead_zone_encounters",
-                        "rational_fraction"])
-            for i, (goal, t, dz, rational) in enumerate(trips, 1):
-                w.writerow([i, goal, "" if t is None else t, dz, rational])
-        (folder / "reference.json").write_text(json.dumps(
-            {"time_to_goal": alone, "dead_zone_encounters": seed}))
+        rows = [{"trip": i, "goal_reached": goal, "time_to_goal": t,
+                 "dead_zone_encounters": dz, "rational_fraction": rational}
+                for i, (goal, t, dz, rational) in enumerate(trips, 1)]
+        write_life(tmp_path / "cogrun" / f"seed{seed}", rows,
+                   {"time_to_goal": alone, "dead_zone_encounters": seed}, finished=False)
     md = module.speed_table(tmp_path)
     line = next(x for x in md.splitlines() if x.startswith("| cogrun |"))
     cells = [c.strip() for c in line.strip("|").split("|")]
@@ -286,6 +264,16 @@ def test_results_page_is_generated_from_the_stored_results(quick, tmp_path):
     assert "![remote](https://example.org/x.png)" in page
     assert "CogRun 0 / 0 / 1 / 19" in page  # the paper's numbers beside ours
     assert re.search(r"code at commit \S+", page)
+    # the page opens with the targets, recounted here from the quick lives' metrics.csv
+    assert page.index("## Against the targets") < page.index("## Ablation")
+    assert scorecard(root) in page
+    for name in ("ablation", "comparison", "transfer", "cartpole"):
+        rows = [r for p in sorted((root / name / "cogrun").glob("seed*")) for r in metrics(p)]
+        hit = sum(float(r["collisions"]) > 0 for r in rows)
+        fell = sum(r["loss_of_balance"] == "True" for r in rows)
+        unit = "episodes" if name == "cartpole" else "trips"
+        assert (f"{name}: {hit} with a collision, {fell} with a loss of balance, in "
+                f"{len(rows)} {unit}") in page
     empty = write_results(root.parent / "empty", tmp_path / "other" / "RESULTS.md").read_text()
     assert empty.count("Not run yet") == len(EXPERIMENTS)
 
