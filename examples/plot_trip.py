@@ -24,6 +24,7 @@ import torch
 
 from cogrun.runtime import RunConfig
 from cogrun.runtime.loop import RuntimeLearner, rational_reference
+from cogrun.runtime.plots import draw_forest
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--run", type=Path, required=True, help="a ForestNav life's folder")
@@ -46,20 +47,12 @@ def draw(out: Path, world, learned: np.ndarray, alone: np.ndarray, title: str) -
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(12, 5))
-    for discs, colour, alpha, label in ((world.trees, "forestgreen", 1.0, "tree"),
-                                        (world.holes, "saddlebrown", 0.4, "leaf-covered hole"),
-                                        (world.dead_zones, "orange", 0.4, "dead zone")):
-        for i, (x, y, r) in enumerate(discs):
-            ax.add_patch(plt.Circle((x, y), r, color=colour, alpha=alpha,
-                                    label=label if i == 0 else None))
+    draw_forest(ax, world)
     ax.plot(alone[:, 0], alone[:, 1], color="grey", lw=1.5, label="Rational-Agent alone")
     ax.plot(learned[:, 0], learned[:, 1], color="tab:blue", lw=1.0, label="learned policy")
     rational = learned[:, 2] > 0.5
     ax.scatter(learned[rational, 0], learned[rational, 1], s=4, color="red",
                label="learned: Rational-Agent in control", zorder=3)
-    ax.plot(*world.home, "ks", label="home")
-    ax.plot(*world.goal, "k*", ms=14, label="goal")
-    ax.set_aspect("equal")
     ax.set_title(title)
     ax.legend(loc="upper right", fontsize=7)
     fig.tight_layout()

@@ -25,7 +25,7 @@ import json
 import math
 from pathlib import Path
 
-__all__ = ["PANELS", "plot_run", "read_metrics"]
+__all__ = ["PANELS", "draw_forest", "plot_run", "read_metrics"]
 
 # (column of metrics.csv, panel title): the paper's four reward panels first
 PANELS = [("mean_sta", "body stability (sta)"), ("mean_pathsafety", "path safety"),
@@ -103,3 +103,21 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def draw_forest(ax, world) -> None:
+    """A ForestNav forest on the matplotlib axes ``ax``: its trees, leaf-covered holes and
+    dead zones (discs ``(x, y, r)`` of :class:`~cogrun.envs.forest_world.World`), home and the
+    goal, at equal scale. Paths drawn over it are in the same metres."""
+    import matplotlib.pyplot as plt
+
+    for discs, colour, alpha, label in ((world.trees, "forestgreen", 1.0, "tree"),
+                                        (world.holes, "saddlebrown", 0.4, "leaf-covered hole"),
+                                        (world.dead_zones, "orange", 0.4, "dead zone")):
+        for i, (x, y, r) in enumerate(discs):
+            ax.add_patch(plt.Circle((x, y), r, color=colour, alpha=alpha,
+                                    label=label if i == 0 else None))
+    ax.plot(*world.home, "ks", label="home")
+    ax.plot(*world.goal, "k*", ms=14, label="goal")
+    ax.set_aspect("equal")
+
