@@ -120,4 +120,3 @@ def draw_forest(ax, world) -> None:
     ax.plot(*world.home, "ks", label="home")
     ax.plot(*world.goal, "k*", ms=14, label="goal")
     ax.set_aspect("equal")
-
