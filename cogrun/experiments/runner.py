@@ -133,7 +133,8 @@ def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int = 1,
             t = summary.get("totals", {})
             log(f"[{len(results)}/{len(lives)}] {name}: {summary['trips']} trips, "
                 f"{t.get('collisions', 0)} collisions, {t.get('loss_of_balance', 0)} falls, "
-                f"{t.get('goals', 0)} goals ({time.perf_counter() - start:.0f} s)")
+                f"{t.get('goals', 0)} goals ({time.perf_counter() - start:.0f} s into this "
+                f"command)")
 
     args = {life.name: (str(out / life.name), life.config.to_dict(), life.name,
                         log is not None) for life in lives}
