@@ -124,6 +124,8 @@ def test_plot_trip_draws_both_paths_and_redrives_the_reference_trip(tmp_path, ca
 def test_replay_trips_replays_a_life_exactly_and_stops_where_it_does_not(tmp_path, capsys):
     import shutil
 
+    from cogrun.runtime.plots import read_metrics
+
     run = _tiny_forest_life(tmp_path / "life", episodes=2)
     before = _tree_digest(run)
     found = load_example("replay_trips").main(["--run", str(run), "--trips", "2", "--out",
@@ -136,7 +138,7 @@ def test_replay_trips_replays_a_life_exactly_and_stops_where_it_does_not(tmp_pat
     assert 0.0 <= found[2]["eta"] <= 1.0 and found[2]["experience"] >= 0.0
     # the replay's own metrics are the stored ones, row for row (bar the timings)
     timing = {"wall_seconds", "control_hz", "step_ms_p99", "deadline_misses", "updates_per_s"}
-    replayed, stored = (_metrics(p / "metrics.csv") for p in (tmp_path / "work", run))
+    replayed, stored = (read_metrics(p / "metrics.csv") for p in (tmp_path / "work", run))
     assert [{k: v for k, v in r.items() if k not in timing} for r in replayed] == \
         [{k: v for k, v in r.items() if k not in timing} for r in stored]
     assert _tree_digest(run) == before  # the life is untouched
@@ -149,14 +151,8 @@ def test_replay_trips_replays_a_life_exactly_and_stops_where_it_does_not(tmp_pat
     (other / "metrics.csv").write_text("\n".join([rows[0], ",".join(first), *rows[2:]]) + "\n")
     with pytest.raises(SystemExit, match="trip 1 does not replay"):
         load_example("replay_trips").main(["--run", str(other), "--trips", "2", "--out",
-                                           str(tmp_path / "x.png")])
+                                           str(tmp_path / "x.png"),
+                                           "--work", str(tmp_path / "work-other")])
     with pytest.raises(SystemExit, match="stored trips 1-2"):
         load_example("replay_trips").main(["--run", str(run), "--trips", "3", "--out",
                                            str(tmp_path / "x.png")])
-
-
-def _metrics(path: Path) -> list[dict[str, str]]:
-    import csv
-
-    with path.open(newline="") as f:
-        return list(csv.DictReader(f))

@@ -23,10 +23,9 @@ from cogrun.experiments.common import (
     base_config,
     ci95,
     crossable_seeds,
-    life_folders,
     lives_of,
     markdown_table,
-    read_life,
+    read_lives,
     sizes,
 )
 from cogrun.experiments.runner import Life
@@ -170,11 +169,10 @@ def ordering(bands: dict[str, tuple[float, float]]) -> str:
 
 
 def _lives(out: Path) -> tuple[dict[str, list[dict[str, Any]]], set[str]]:
-    """Each method's lives in ``out`` (:func:`read_life` with its ``seed`` folder name), and
-    the seeds the last-window columns read: the last-window band compares methods on the same
-    forests, so the seeds every method with a finished life has finished."""
-    data = {m: [{**read_life(p), "seed": p.name} for p in life_folders(out / m)]
-            for m in METHODS}
+    """Each method's lives in ``out`` (:func:`read_lives`), and the seeds the last-window
+    columns read: the last-window band compares methods on the same forests, so the seeds
+    every method with a finished life has finished."""
+    data = {m: read_lives(out / m) for m in METHODS}
     finished = [{r["seed"] for r in data[m] if r["done"]} for m in METHODS]
     return data, set.intersection(*[f for f in finished if f]) if any(finished) else set()
 

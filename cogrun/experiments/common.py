@@ -20,7 +20,8 @@ from cogrun.runtime.plots import read_metrics
 from cogrun.runtime.presets import apply_preset
 
 __all__ = ["base_config", "ci95", "crossable_seeds", "crossing_margin", "life_config",
-           "life_folders", "lives_of", "machine", "markdown_table", "read_life", "sizes",
+           "life_folders", "lives_of", "machine", "markdown_table", "read_life", "read_lives",
+           "sizes",
            "write_record"]
 
 # the paper's learner (Table specs), deterministic and resumable, one core per life
@@ -209,6 +210,12 @@ def read_life(folder: Path) -> dict[str, Any]:
     return {"rows": rows, "reference": json.loads(reference.read_text())
             if reference.exists() else None,
             "episodes": episodes, "done": (folder / "summary.json").exists()}
+
+
+def read_lives(method_dir: Path) -> list[dict[str, Any]]:
+    """:func:`read_life` of each of a method's life folders (:func:`life_folders`), with the
+    folder's name as ``seed`` (``"seed3"``)."""
+    return [{**read_life(p), "seed": p.name} for p in life_folders(method_dir)]
 
 
 def ci95(values) -> tuple[float, float]:

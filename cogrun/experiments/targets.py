@@ -25,7 +25,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from cogrun.experiments import ablation, comparison
-from cogrun.experiments.common import life_folders, markdown_table, read_life
+from cogrun.experiments.common import markdown_table, read_lives
 
 __all__ = ["TARGETS", "scorecard"]
 
@@ -41,8 +41,7 @@ def _unit(experiment: str) -> str:
 
 def _lives(results: Path, experiment: str, method: str) -> list[dict]:
     """``method``'s lives in ``experiment`` with at least one trip, with their ``seed``."""
-    lives = [{**read_life(p), "seed": p.name} for p in life_folders(results / experiment / method)]
-    return [life for life in lives if life["rows"]]
+    return [life for life in read_lives(results / experiment / method) if life["rows"]]
 
 
 def _complete(results: Path, experiments: tuple[str, ...]) -> bool:
