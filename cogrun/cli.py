@@ -129,10 +129,12 @@ def _seconds(value) -> str:
 
 def trip_line(row: dict) -> str:
     """One trip's line of `cogrun train` output."""
+    stall = row.get("stall_fraction") or 0.0
     return (f"trip {row['trip']:3d}: return {row['return']:10.1f}  rational "
-            f"{100 * row['rational_fraction']:5.1f}%  collisions {row['collisions']}  fell "
-            f"{int(row['loss_of_balance'])}  goal {int(row['goal_reached'])}  time to goal "
-            f"{_seconds(row['time_to_goal']):>8}  updates {row['updates']}  "
+            f"{100 * row['rational_fraction']:5.1f}% (stall {100 * stall:4.1f}%)  collisions "
+            f"{row['collisions']}  fell {int(row['loss_of_balance'])}  dead zones "
+            f"{row.get('dead_zone_encounters', 0)}  goal {int(row['goal_reached'])}  time to "
+            f"goal {_seconds(row['time_to_goal']):>8}  updates {row['updates']}  "
             f"{row['wall_seconds']:.0f} s")
 
 

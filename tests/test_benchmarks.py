@@ -50,3 +50,10 @@ def test_checkpoint_benchmark_runs(capsys):
     # one 100 (plus files of a fixed size): a ratio a little under 40
     assert row["items"] == 100 and 20 < row["full_gb"] / row["compact_gb"] <= 40
     assert "size ratio" in capsys.readouterr().out
+
+
+def test_navigation_benchmark_runs(capsys):
+    rows = load("bench_navigation").main(["--trips", "1", "--max-steps", "40",
+                                          "--robot", "vehicle", "--mode", "twist"])
+    assert rows["map update + navigator call"]["n"] > 0 and rows["replan"]["n"] >= 1
+    assert "x memoryless" in capsys.readouterr().out

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 import yaml
 
 TINY = ["--env", "cartpole", "--seed", "2", "--set", "env.max_steps=20",
@@ -95,8 +96,11 @@ def test_a_life_killed_with_sigkill_resumes_to_the_uninterrupted_one(tmp_path, c
     import signal
     import time
 
+    # both lives at one torch thread: the bit-identity holds at equal thread counts
     life = [*TINY, "--set", "env.max_steps=150", "--set", "loop.learner=sync",
-            "--set", "loop.record=false", "--episodes", "3", "--no-progress"]
+            "--set", "loop.record=false", "--set", "loop.torch_threads=1", "--episodes", "3",
+            "--no-progress"]
+    threads = torch.get_num_threads()
     assert cli(capsys, "train", *life, "--run-dir", str(tmp_path / "whole"))[0] == 0
     killed = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "cogrun.cli", "train", *life, "--run-dir",
@@ -119,6 +123,7 @@ def test_a_life_killed_with_sigkill_resumes_to_the_uninterrupted_one(tmp_path, c
                 "wall_seconds", "control_hz", "step_ms_p99", "deadline_misses",
                 "updates_per_s")} for r in csv.DictReader(f)]
 
+    assert torch.get_num_threads() == threads  # the in-process lives gave the count back
     assert [r["trip"] for r in rows(killed)] == ["1", "2", "3"]
     assert rows(killed) == rows(tmp_path / "whole")
     with (killed / "steps.csv").open() as f, (tmp_path / "whole" / "steps.csv").open() as g:

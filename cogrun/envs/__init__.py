@@ -4,7 +4,14 @@ MuJoCo robots (SafeCartPole, ForestNav)."""
 from cogrun.envs.cartpole import SafeCartPole
 from cogrun.envs.coordinator import REWARD_TERM, SafetyCoordinator
 from cogrun.envs.forest import ForestNav
-from cogrun.envs.triggers import EnergyTrigger, NeverTrigger, SetTrigger, ShieldTrigger, Trigger
+from cogrun.envs.triggers import (
+    EnergyTrigger,
+    NeverTrigger,
+    SetTrigger,
+    ShieldTrigger,
+    StallTrigger,
+    Trigger,
+)
 
 
 def _register() -> None:
@@ -27,4 +34,4 @@ def _register() -> None:
 _register()
 
 __all__ = ["REWARD_TERM", "EnergyTrigger", "ForestNav", "NeverTrigger", "SafeCartPole",
-           "SafetyCoordinator", "SetTrigger", "ShieldTrigger", "Trigger"]
+           "SafetyCoordinator", "SetTrigger", "ShieldTrigger", "StallTrigger", "Trigger"]

@@ -12,7 +12,14 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from cogrun.envs.triggers import EnergyTrigger, NeverTrigger, SetTrigger, ShieldTrigger, Trigger
+from cogrun.envs.triggers import (
+    EnergyTrigger,
+    NeverTrigger,
+    SetTrigger,
+    ShieldTrigger,
+    StallTrigger,
+    Trigger,
+)
 from cogrun.safety import SafetyEnvelope, SafetySet
 
 __all__ = ["REWARD_TERM", "SafetyCoordinator"]
@@ -43,7 +50,11 @@ class SafetyCoordinator(Transform):
     * ``emergency`` (bool ``[1]``): the Rational-Agent failed (raised, or a non-finite action)
       and the emergency action was applied instead, with an error logged on ``"cogrun"``;
     * ``("reward_terms", "rational_activation")``: −1 when the Rational-Agent acted, else 0
-      (eq. activation), added to ``reward`` with weight ``activation_weight`` (ξ₄).
+      (eq. activation), added to ``reward`` with weight ``activation_weight`` (ξ₄);
+    * with a :class:`~cogrun.envs.triggers.StallTrigger`, ``stall`` (bool ``[1]``) and
+      ``stall_fraction`` (``[1]``): the Rational-Agent held control for lack of progress alone
+      (the safety trigger would have let the Learning-Agent act) in at least one sub-step, and
+      in which share of them. ``rational_fraction − stall_fraction`` is the safety hand-over's.
 
     Args:
         rational_policy: a non-learning TensorDict module reading ``state_key`` and writing
@@ -56,7 +67,9 @@ class SafetyCoordinator(Transform):
             ``envelope``, with ``epsilon`` and ``dwell``), ``"shield"`` (Model Predictive
             Shielding: needs ``model`` and ``envelope``, with ``horizon``), ``"none"`` (the
             unsafe baseline: the Learning-Agent always acts), or a
-            :class:`~cogrun.envs.triggers.Trigger`. The shield's ``model(state, action)``
+            :class:`~cogrun.envs.triggers.Trigger`; a
+            :class:`~cogrun.envs.triggers.StallTrigger` may name its inner trigger, which is
+            built here with these arguments. The shield's ``model(state, action)``
             predicts one decision step: a fast sub-step when the env sub-steps.
         safety_key, state_key, action_key: the keys read (and written, for the action).
         activation_weight: ξ₄ of the activation reward term (0 disables it).
@@ -114,6 +127,7 @@ class SafetyCoordinator(Transform):
         self.activation_weight = float(activation_weight)
         self.trigger = self._make_trigger(trigger, hysteresis, envelope, epsilon, dwell, model,
                                           horizon, safety_fn)
+        self._records_stall = isinstance(self.trigger, StallTrigger)
         self._emergency = None if emergency_action is None else torch.as_tensor(emergency_action)
         self._supervised: bool | None = None  # decided on first use: does the env sub-step?
         self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None
@@ -124,6 +138,9 @@ class SafetyCoordinator(Transform):
     # ------------------------------------------------------------------ set-up
     def _make_trigger(self, trigger, hysteresis, envelope, epsilon, dwell, model, horizon,
                       safety_fn) -> Trigger:
+        if isinstance(trigger, StallTrigger) and isinstance(trigger.inner, str):
+            trigger.inner = self._make_trigger(trigger.inner, hysteresis, envelope, epsilon,
+                                               dwell, model, horizon, safety_fn)
         if isinstance(trigger, Trigger):
             return trigger
         if trigger == "set":
@@ -201,8 +218,9 @@ class SafetyCoordinator(Transform):
         hands_over = hasattr(self.rational_policy, "activate")
         was_active = None if not hands_over or self.trigger.active is None \
             else self.trigger.active.clone()
-        trig_in = state if isinstance(self.trigger, ShieldTrigger) else safety_state
-        rational = self.trigger.step(trig_in, action=learning_action).reshape(batch) | fault
+        trig_in = state if self.trigger.reads_state else safety_state
+        rational = self.trigger.step(trig_in, action=learning_action, state=state).reshape(
+            batch) | fault
         applied = learning_action
         emergency = torch.zeros_like(rational)
         if bool(rational.any()):
@@ -217,7 +235,10 @@ class SafetyCoordinator(Transform):
                 a_r = self._emergency_action(applied)
                 emergency = rational.clone()
             applied = torch.where(rational.unsqueeze(-1), a_r, applied)
-        return {"applied": applied, "rational": rational, "fault": fault, "emergency": emergency}
+        out = {"applied": applied, "rational": rational, "fault": fault, "emergency": emergency}
+        if self._records_stall:
+            out["stall"] = self.trigger.stalled.reshape(batch) & ~fault
+        return out
 
     def _hand_over(self, state, rational, was_active) -> None:
         activate = getattr(self.rational_policy, "activate", None)
@@ -246,7 +267,7 @@ class SafetyCoordinator(Transform):
                 fault = not bool(np.isfinite(learning_action).all())
         trigger = self.trigger
         was_active = trigger.active is not None and bool(trigger.active)
-        rational = trigger.step_single(safety_state) or fault
+        rational = trigger.step_single(safety_state, state=state) or fault
         if not rational:
             return learning_action, False, fault, False
         activate = getattr(self.rational_policy, "activate", None)
@@ -264,8 +285,10 @@ class SafetyCoordinator(Transform):
         return a_r, True, fault, False
 
     def _single_path(self, safety_state: torch.Tensor) -> bool:
-        """One robot with a set trigger: the numpy fast path applies."""
-        return safety_state.ndim == 1 and hasattr(self.trigger, "step_single")
+        """One robot with a set trigger (or a stall rule over one): the numpy fast path
+        applies."""
+        trigger = self.trigger.inner if self._records_stall else self.trigger
+        return safety_state.ndim == 1 and hasattr(trigger, "step_single")
 
     def supervise(self, safety_state: torch.Tensor, state: torch.Tensor,
                   learning_action: torch.Tensor) -> torch.Tensor:
@@ -278,9 +301,11 @@ class SafetyCoordinator(Transform):
             acc = self._acc
             if acc is None:
                 self._acc = acc = {"n": 0, "rational": 0, "applied": np.zeros(applied.shape),
-                                   "fault": False, "emergency": False}
+                                   "fault": False, "emergency": False, "stall": 0}
             acc["n"] += 1
             acc["rational"] += rational
+            if self._records_stall:
+                acc["stall"] += bool(self.trigger.stalled) and not fault
             acc["applied"] += applied
             acc["fault"] |= fault
             acc["emergency"] |= emergency
@@ -295,9 +320,12 @@ class SafetyCoordinator(Transform):
                 "applied": torch.zeros_like(out["applied"]),
                 "fault": torch.zeros_like(out["fault"]),
                 "emergency": torch.zeros_like(out["emergency"]),
+                "stall": torch.zeros_like(out["rational"], dtype=torch.long),
             }
         acc["n"] += 1
         acc["rational"] += out["rational"].long()
+        if "stall" in out:
+            acc["stall"] += out["stall"].long()
         acc["applied"] += out["applied"]
         acc["fault"] |= out["fault"]
         acc["emergency"] |= out["emergency"]
@@ -333,7 +361,8 @@ class SafetyCoordinator(Transform):
             acc = {"n": torch.tensor(acc["n"]), "rational": torch.tensor(acc["rational"]),
                    "applied": torch.from_numpy(acc["applied"]),
                    "fault": torch.tensor(acc["fault"]),
-                   "emergency": torch.tensor(acc["emergency"])}
+                   "emergency": torch.tensor(acc["emergency"]),
+                   "stall": torch.tensor(acc["stall"])}
         n = acc["n"].clamp_min(1)
         rational = acc["rational"] > 0
         shape = (*rational.shape, 1)
@@ -342,6 +371,10 @@ class SafetyCoordinator(Transform):
                             (acc["rational"].to(torch.float32) / n).reshape(shape))
         next_tensordict.set("fault", acc["fault"].reshape(shape))
         next_tensordict.set("emergency", acc["emergency"].reshape(shape))
+        if self._records_stall:
+            next_tensordict.set("stall", (acc["stall"] > 0).reshape(shape))
+            next_tensordict.set("stall_fraction",
+                                (acc["stall"].to(torch.float32) / n).reshape(shape))
         next_tensordict.set("action_learning", proposed.clone())
         applied = acc["applied"] / n.unsqueeze(-1).to(acc["applied"].dtype)
         next_tensordict.set("action_applied", applied.to(proposed.dtype).reshape(proposed.shape))
@@ -367,6 +400,10 @@ class SafetyCoordinator(Transform):
         for key in FLAG_KEYS:
             tensordict_reset.set(key, torch.zeros((*batch, 1), dtype=torch.bool, device=device))
         tensordict_reset.set("rational_fraction", torch.zeros((*batch, 1), device=device))
+        if self._records_stall:
+            tensordict_reset.set("stall", torch.zeros((*batch, 1), dtype=torch.bool,
+                                                      device=device))
+            tensordict_reset.set("stall_fraction", torch.zeros((*batch, 1), device=device))
         tensordict_reset.set(REWARD_TERM, torch.zeros((*batch, 1), device=device))
         if self.parent is not None:
             zero = self.parent.full_action_spec[self.action_key].zero()
@@ -384,6 +421,10 @@ class SafetyCoordinator(Transform):
             observation_spec[key] = flag.clone()
         observation_spec["rational_fraction"] = Bounded(0.0, 1.0, shape=(*batch, 1),
                                                         device=device)
+        if self._records_stall:
+            observation_spec["stall"] = flag.clone()
+            observation_spec["stall_fraction"] = Bounded(0.0, 1.0, shape=(*batch, 1),
+                                                         device=device)
         if action_spec is not None:
             free = Unbounded(shape=action_spec.shape, dtype=action_spec.dtype, device=device)
             observation_spec["action_learning"] = free.clone()

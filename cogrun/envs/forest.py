@@ -52,6 +52,7 @@ Examples:
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from typing import Any, ClassVar
 
@@ -75,6 +76,7 @@ REWARD_TERMS = ("sta", "pathsafety", "goaldistance", "velocity", "jerk", "fall")
 GOAL_RADIUS = 1.0
 RETURN_MARGIN = 0.1  # m restored beyond the safety set's d_min bound (rational_agent)
 BLEND_BAND = 1.0  # m beyond the d_min bound within which η rises (blending_envelope)
+MAP_MARGIN = (10.0, 12.0)  # m the runtime map reaches beyond home and goal (x, y)
 _EPS = 0.1  # ε of R_ps and R_vel
 
 
@@ -92,6 +94,7 @@ class _Run:
 
     __slots__ = (
         "dead_zones_met",
+        "demand",
         "fast_count",
         "integral",
         "points",
@@ -135,7 +138,22 @@ class ForestNav(EnvBase):
             :meth:`RobotConfig.with_safety_bounds`): e.g. ``{"roll_rate": (-1, 1),
             "pitch_rate": (-1, 1)}`` on the quadruped, whose paper set (d_min, h) does not see
             a tilt.
+        memory: keep a :class:`~cogrun.modules.runtime_map.RuntimeMap` (``runtime_map``) of
+            what the robot senses and feels, for the trips of one forest (see "Memory" below);
+            ``False``: a memoryless robot (no remembered hazards, no route).
+        map_options: keyword arguments of the map (``cell``, ``zone_radius``, ...).
         seed: seeds the worlds (and nothing else: the physics is deterministic).
+
+    Memory. Every scan's points are placed in the map by odometry, and at every fast step the
+    robot's proprioception is fed to it: its state and the shortfall of the acceleration its
+    low-level controller asked for against the acceleration achieved (what the IMU and leg or
+    wheel odometry measure), from which the map marks soft ground it drives over and holes
+    that tilt it (:meth:`RuntimeMap.feel`). The world's dead zones and holes are never handed
+    to it. ``d_min`` counts the remembered hazards' rims as obstacles (negative inside one), so
+    the Coordinator hands over before the robot re-enters a hazard it has met, and the
+    Rational-Agent (:meth:`rational_agent`) plans its route on the map. The map persists
+    across trips in the same forest and is cleared when the forest changes (a new world each
+    trip, :meth:`set_world`) or by :meth:`forget`.
 
     Examples:
         >>> from torchrl.envs import TransformedEnv
@@ -170,6 +188,8 @@ class ForestNav(EnvBase):
         max_steps: int = 2400,
         depth_size: tuple[int, int] = (32, 96),
         safety_bounds: dict[str, tuple[float, float]] | None = None,
+        memory: bool = True,
+        map_options: dict[str, float] | None = None,
         seed: int | None = None,
     ) -> None:
         super().__init__(batch_size=torch.Size([]))
@@ -235,6 +255,13 @@ class ForestNav(EnvBase):
         self._tilt_torque = (weight * max(ys), weight * max(xs))  # roll, pitch
         self._ray_id = np.zeros(rays, dtype=np.int32)
         self._ray_dist = np.zeros(rays, dtype=np.float64)
+        self.memory = bool(memory)
+        self.runtime_map = None
+        if memory:  # (one object for the life: re-centred on each new forest's goal)
+            from cogrun.modules.runtime_map import RuntimeMap
+
+            self.runtime_map = RuntimeMap((-1.0, 1.0, -1.0, 1.0),
+                                          **{"dt": 1.0 / self.fast_hz, **(map_options or {})})
         self._world_config = self._as_config(world)
         if self._fixed_world is not None:  # a given world with a goal: refuse a bad one now
             fixed = copy.copy(self._fixed_world)
@@ -392,19 +419,30 @@ class ForestNav(EnvBase):
         return {"model": model, "safety_fn": safety_fn,
                 "envelope": self._one_sided_envelope(BLEND_BAND, shift=margin)}
 
-    def rational_agent(self, **kwargs):
+    def rational_agent(self, route: bool = True, **kwargs):
         """The forest's Rational-Agent: a :class:`~cogrun.modules.CBFNavigator` with this
-        robot's parameters, reading this env's perception (``obstacles()``, ``goal()``). Once
-        a coordinator hands it control, it restores ``RETURN_MARGIN`` beyond the safety set's
-        ``d_min`` bound (its ``return_clearance``), so control comes back to the
-        Learning-Agent."""
+        robot's parameters, reading this env's perception (``obstacles()``, ``goal()``,
+        ``runtime_map``). Once a coordinator hands it control, it restores ``RETURN_MARGIN``
+        beyond the safety set's ``d_min`` bound (its ``return_clearance``), so control comes
+        back to the Learning-Agent. With ``route`` (and the env's memory), it follows a route
+        planned on the runtime map (:class:`~cogrun.modules.planner.RoutePlanner`: nearly
+        closed where the return clearance cannot be kept, preferring a map cell more);
+        ``route=False`` drives straight at the goal with the memoryless detour rule."""
         from cogrun.modules import CBFNavigator
+        from cogrun.modules.planner import RoutePlanner
 
         S = self.safety_set
+        clearance = kwargs.get("clearance", self.robot.navigator_clearance)
         if "d_min" in S.names and "return_clearance" not in kwargs:
             bound = float(S.lower[S.names.index("d_min")])
-            clearance = kwargs.get("clearance", self.robot.navigator_clearance)
             kwargs["return_clearance"] = max(clearance, bound + RETURN_MARGIN)
+        if route and self.runtime_map is not None and "planner" not in kwargs:
+            # where the return clearance cannot be kept, a coordinator's hand-over would
+            # stall: nearly closed (hard); a map cell beyond it, the route's preferred room
+            hard = kwargs.get("return_clearance") or clearance
+            kwargs["planner"] = RoutePlanner(self.runtime_map, keep=hard + self.runtime_map.cell,
+                                             hard=hard, dt=1.0 / self.fast_hz)
+        kwargs.setdefault("call_hz", self.fast_hz)
         return CBFNavigator.from_robot(self.robot, self, action_mode=self.action_mode, **kwargs)
 
     def _check_goal(self, world: World) -> None:
@@ -474,6 +512,7 @@ class ForestNav(EnvBase):
                                     dtype=np.int64)  # what a contact with is a collision
         self._origin = np.array([*world.home, home_z])
         self._goal_odom = world.goal - world.home
+        self._keep_map(world)
         self._renderers: dict = {}
         mujoco.mj_forward(self.model, self.data)
         self._run.integral = [0.0, 0.0, 0.0]
@@ -487,6 +526,24 @@ class ForestNav(EnvBase):
         # reset one give the same trip to the last bit
         self._settled = copy.copy(self.data)
         self._pending_world = False
+
+    def _keep_map(self, world: World) -> None:
+        """An empty runtime map for a new forest (its extent reaching past home and goal);
+        the same map for the same forest."""
+        if self.runtime_map is None:
+            return
+        gx, gy = (float(v) for v in self._goal_odom)
+        label = repr((world.seed, dataclasses.astuple(world.config), round(gx, 6), round(gy, 6)))
+        if label == self.runtime_map.label:  # (also a map restored from a checkpoint)
+            return
+        self.runtime_map.recenter((min(0.0, gx) - MAP_MARGIN[0], max(0.0, gx) + MAP_MARGIN[0],
+                                   min(0.0, gy) - MAP_MARGIN[1], max(0.0, gy) + MAP_MARGIN[1]),
+                                  label)
+
+    def forget(self) -> None:
+        """Clears the runtime map: everything sensed and felt in this forest so far."""
+        if self.runtime_map is not None:
+            self.runtime_map.clear()
 
     # ------------------------------------------------------------------ sensing
     def _pose(self):
@@ -530,6 +587,9 @@ class ForestNav(EnvBase):
         dist[~hit] = self.ray_range
         self._run.ranges = dist
         self._run.points = (pnt[:2] - self._origin[:2]) + dist[hit, None] * vec[hit, :2]
+        if self.runtime_map is not None:  # every ray's end (a miss: the range's end)
+            origin = pnt[:2] - self._origin[:2]
+            self.runtime_map.add_scan(origin, origin + dist[:, None] * vec[:, :2], hit)
 
     def _feature(self) -> np.ndarray:
         if self.perception_mode == "rangefinder":
@@ -600,6 +660,7 @@ class ForestNav(EnvBase):
             ax, ay = c * bx - sn * by, sn * bx + c * by
             alpha = (action[3] - kp * roll - kd * s[9], action[4] - kp * pitch - kd * s[10],
                      action[5])
+        self._run.demand = (ax, ay)  # the horizontal acceleration asked for (world frame)
         px, py = self._support_push()
         fx, fy = m * ax - px, m * ay - py
         mu = self._world_config.friction
@@ -647,6 +708,7 @@ class ForestNav(EnvBase):
         run.steps, run.fast_count = 0, 0
         run.prev_action = np.zeros(self.action_spec.shape[-1])
         run.summary = {"collisions": 0, "loss_of_balance": False, "dead_zone_encounters": 0,
+                       "dead_zones_met": [],
                        "goal_reached": False, "time_to_goal": None,
                        "min_obstacle_distance": math.inf, "steps": 0, "time": 0.0,
                        "world_seed": self.world.seed, "preset": self._preset_name()}
@@ -677,18 +739,26 @@ class ForestNav(EnvBase):
         return np.array([self._braking_distance(s), h, s[10], s[9]])
 
     def _braking_distance(self, s: np.ndarray) -> float:
-        """``min_i (r_i − max(0, v·(o_i − p)/r_i)² / (2 a))`` over the perceived points: the
+        """``min_i (r_i − max(0, v·(o_i − p)/r_i)² / (2 a))`` over the perceived points and the
+        remembered hazards (``r_i`` the distance to a hazard's rim: negative inside it): the
         room left after braking at ``a`` from the speed closing on each point; and never more
         than ``R − |v|²/(2a)``, the room left inside the sensor's range ``R`` (what lies beyond
         it is unknown: faster than it can stop within what it sees, a robot has left S)."""
         v = s[6:8]
-        horizon = self.ray_range - float(v @ v) / (2.0 * self._brake)
+        room = self.ray_range - float(v @ v) / (2.0 * self._brake)
         offsets = self._offsets(s)
-        if offsets is None:
-            return horizon
-        diff, r = offsets
-        closing = np.maximum((diff @ v) / np.maximum(r, 1e-9), 0.0)
-        return float(min((r - closing * closing / (2.0 * self._brake)).min(), horizon))
+        if offsets is not None:
+            diff, r = offsets
+            closing = np.maximum((diff @ v) / np.maximum(r, 1e-9), 0.0)
+            room = min(room, float((r - closing * closing / (2.0 * self._brake)).min()))
+        hazards = None if self.runtime_map is None else self.runtime_map.hazards
+        if hazards is not None and len(hazards):  # a remembered hazard's rim is an obstacle
+            diff = hazards[:, :2] - s[:2]
+            r = np.sqrt((diff * diff).sum(1))
+            closing = np.maximum((diff @ v) / np.maximum(r, 1e-9), 0.0)
+            room = min(room, float((r - hazards[:, 2]
+                                    - closing * closing / (2.0 * self._brake)).min()))
+        return room
 
     def _observe(self, s: np.ndarray) -> TensorDict:
         z = self._feature()
@@ -708,6 +778,7 @@ class ForestNav(EnvBase):
         action = tensordict.get("action").detach()
         a_learn = action.to(torch.float64).reshape(-1)
         d, model, r, run, world = self.data, self.model, self.robot, self._run, self.world
+        memory = self.runtime_map
         events = dict.fromkeys(EVENTS, False)
         clearance = math.inf
         s = self._state_vector()
@@ -733,7 +804,12 @@ class ForestNav(EnvBase):
             d.xfrc_applied[self._body] = self._wrench(s, a, soft)
             for _ in range(self.physics_per_fast):
                 mujoco.mj_step(model, d)
+            v_before = s[6:8]
             s = self._state_vector()
+            if memory is not None:  # proprioception: asked for against achieved acceleration
+                ax, ay = run.demand
+                memory.feel(s, (ax - (s[6] - v_before[0]) * self.fast_hz,
+                                ay - (s[7] - v_before[1]) * self.fast_hz))
             c = self._true_clearance(s)
             clearance = min(clearance, c)
             touching = c < r.footprint + 0.05 and self._touching_tree()
@@ -744,6 +820,7 @@ class ForestNav(EnvBase):
             if soft and zone not in run.dead_zones_met:  # a dead zone counts once per trip
                 run.dead_zones_met.add(zone)
                 run.summary["dead_zone_encounters"] += 1
+                run.summary["dead_zones_met"] = sorted(run.dead_zones_met)
             events["dead_zone"] |= soft
             height = self._height(s)
             if math.cos(s[3]) * math.cos(s[4]) < self._cos_tip or height < r.fall_height:
@@ -802,9 +879,29 @@ class ForestNav(EnvBase):
 
     def summary(self) -> dict:
         """The current episode: collisions (onsets), loss_of_balance, dead_zone_encounters
-        (distinct dead zones entered), goal_reached, time_to_goal (s), min_obstacle_distance
-        (m), steps, time."""
-        return dict(self._run.summary)
+        (distinct dead zones entered) and dead_zones_met (their indices in
+        ``world.dead_zones``: a scorer's view, never the robot's), goal_reached, time_to_goal
+        (s), min_obstacle_distance (m), steps, time; with memory, hazards (how many the
+        runtime map remembers)."""
+        summary = dict(self._run.summary)
+        summary["dead_zones_met"] = list(summary["dead_zones_met"])
+        if self.runtime_map is not None:
+            summary["hazards"] = len(self.runtime_map.hazards)
+        return summary
+
+    def goal_distance(self, state):
+        """The straight-line distance from the position in ``state`` (``[..., 12]``, odometry
+        frame; a tensor or an array) to the goal: the progress a
+        :class:`~cogrun.envs.triggers.StallTrigger` watches.
+
+        Examples:
+            >>> env = ForestNav(robot="vehicle", max_steps=5, seed=0)
+            >>> td = env.reset()
+            >>> round(float(env.goal_distance(td["state"])), 2)   # home to goal
+            30.0
+        """
+        gx, gy = float(self._goal_odom[0]), float(self._goal_odom[1])
+        return ((state[..., 0] - gx) ** 2 + (state[..., 1] - gy) ** 2) ** 0.5
 
     def _set_seed(self, seed: int | None) -> None:
         """Seeds the sequence of worlds (rebuilt at the next reset) and restarts it."""

@@ -13,21 +13,30 @@ clears the elements whose episode restarted. The ``SafetyCoordinator`` picks one
   and reaches the envelope within ``horizon`` steps.
 * :class:`NeverTrigger` (``"none"``, the unsafe DRL baseline): the Learning-Agent always acts
   (a non-finite or out-of-spec action is still a fault the coordinator does not apply).
+
+:class:`StallTrigger` composes with any of them: it adds a progress-aware hand-over (the robot,
+inside S, has not come nearer the goal for a while) to the rule it wraps.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
+import numpy as np
 import torch
 
 from cogrun.safety import SafetyEnvelope, SafetySet
 
-__all__ = ["EnergyTrigger", "NeverTrigger", "SetTrigger", "ShieldTrigger", "Trigger"]
+__all__ = ["EnergyTrigger", "NeverTrigger", "SetTrigger", "ShieldTrigger", "StallTrigger",
+           "Trigger"]
 
 
 class Trigger:
-    """Base class: per-element ``active`` state, reset by mask."""
+    """Base class: per-element ``active`` state, reset by mask. ``reads_state``: ``step`` takes
+    the robot's state, not its safety state, as its first argument (the shield's model does)."""
+
+    reads_state = False
 
     def __init__(self) -> None:
         self.active: torch.Tensor | None = None
@@ -73,7 +82,7 @@ class SetTrigger(Trigger):
         self.active = torch.where(active, ~back, outside)
         return self.active
 
-    def step_single(self, y) -> bool:
+    def step_single(self, y, **_: object) -> bool:
         """:meth:`step` for one robot's safety state as a numpy vector (no tensor ops)."""
         margin = self.safety_set.margin_single(y)
         was = self.active is not None and bool(self.active)
@@ -97,7 +106,7 @@ class NeverTrigger(Trigger):
         self.active = torch.zeros(y.shape[:-1], dtype=torch.bool, device=y.device)
         return self.active
 
-    def step_single(self, y) -> bool:
+    def step_single(self, y, **_: object) -> bool:
         return False
 
 
@@ -163,6 +172,8 @@ class ShieldTrigger(Trigger):
         [False, True]
     """
 
+    reads_state = True
+
     def __init__(
         self,
         model: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
@@ -194,12 +205,155 @@ class ShieldTrigger(Trigger):
             reached = reached | self.envelope.contains(y)
         return ok & reached
 
-    def step(self, state: torch.Tensor, *, action: torch.Tensor | None = None,
+    def step(self, y: torch.Tensor, *, action: torch.Tensor | None = None,
              **_: object) -> torch.Tensor:
+        """``y`` is the robot's state (``reads_state``): the model's input."""
         if action is None:
             raise ValueError("the shield needs the proposed learning action")
-        self._state(state.shape[:-1], state.device)
-        finite = torch.isfinite(action).reshape(*state.shape[:-1], -1).all(-1)
+        self._state(y.shape[:-1], y.device)
+        finite = torch.isfinite(action).reshape(*y.shape[:-1], -1).all(-1)
         safe_action = torch.where(finite.unsqueeze(-1), action, torch.zeros_like(action))
-        self.active = ~(finite & self.recoverable(state, safe_action))
+        self.active = ~(finite & self.recoverable(y, safe_action))
         return self.active
+
+
+class StallTrigger(Trigger):
+    """Progress-aware coordination: the Rational-Agent also takes over when the robot has not
+    come ``progress`` nearer the goal for ``patience`` seconds, or has gone ``setback``
+    farther than the best it had reached, and hands back once it is ``resume`` nearer than
+    that best; the wrapped trigger (``inner``: ``"set"``,
+    ``"energy"``, ``"shield"`` or a :class:`Trigger`, built by the coordinator when named)
+    hands over for safety as before. ``active`` is either; ``stalled`` is the stall rule alone
+    (the inner trigger not active), which the coordinator records as ``stall``.
+
+    The clock runs whoever is in control: a Learning-Agent that drives into the safety set's
+    bound, is handed back at its rim and drives in again makes no progress and is caught; one
+    that turns back (or into a pocket the map then shows closed: the distance to go jumps) is
+    caught at once, before it undoes what the Rational-Agent gained.
+    While the stall holds, the Rational-Agent's route takes the robot on (around a gap the set
+    closes, past a remembered hazard).
+
+    Args:
+        inner: the safety trigger.
+        distance: ``state -> distance to go`` (batched tensors, or a numpy vector), e.g.
+            :meth:`~cogrun.envs.ForestNav.goal_distance`.
+        patience: seconds without progress before the hand-over (``T``).
+        progress: metres nearer the goal that count as progress.
+        resume: metres nearer than the best reached before control is handed back.
+        setback: metres farther than the best reached that hand over at once (``None``: only
+            the patience).
+        dt: the period of :meth:`step` (the coordinator's fast step).
+
+    Examples:
+        >>> import torch
+        >>> from cogrun.safety import SafetySet
+        >>> S = SafetySet(torch.eye(1), [-1.0], [1.0])
+        >>> trig = StallTrigger(SetTrigger(S), lambda s: s[..., 0], patience=0.3, progress=0.5,
+        ...                     resume=1.0, dt=0.1)
+        >>> y = torch.zeros(1)
+        >>> [bool(trig.step(y, state=torch.tensor([d]))) for d in (9.0, 8.9, 8.8, 8.7, 8.5, 7.9)]
+        [False, False, False, True, True, False]
+        >>> trig = StallTrigger(SetTrigger(S), lambda s: s[..., 0], patience=0.3, setback=0.5,
+        ...                     dt=0.1)
+        >>> [bool(trig.step(y, state=torch.tensor([d]))) for d in (9.0, 9.3, 9.6, 8.5, 7.9)]
+        [False, False, True, True, False]
+    """
+
+    def __init__(self, inner: str | Trigger, distance: Callable, *, patience: float = 10.0,
+                 progress: float = 0.5, resume: float = 1.0, setback: float | None = None,
+                 dt: float = 1.0 / 200.0) -> None:
+        super().__init__()
+        for name, value in (("patience", patience), ("progress", progress), ("resume", resume),
+                            ("dt", dt), ("setback", 1.0 if setback is None else setback)):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        if isinstance(inner, StallTrigger):
+            raise ValueError("a StallTrigger wraps a safety trigger, not another StallTrigger")
+        self.inner = inner
+        self.distance = distance
+        self.patience_steps = max(1, math.ceil(patience / dt - 1e-9))
+        self.progress, self.resume = float(progress), float(resume)
+        self.setback = math.inf if setback is None else float(setback)
+        self.stalled: torch.Tensor | None = None
+        self._best: torch.Tensor | None = None  # distance at the last progress
+        self._since: torch.Tensor | None = None  # steps since then
+        self._holding: torch.Tensor | None = None
+        self._target: torch.Tensor | None = None  # the distance that hands back
+        self._single: dict | None = None  # step_single's state, plain numbers
+
+    @property
+    def reads_state(self) -> bool:  # what the wrapped rule reads first
+        return bool(getattr(self.inner, "reads_state", False))
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        if not isinstance(self.inner, str):
+            self.inner.reset(mask)
+        super().reset(mask)
+        if mask is None or bool(mask.all()):
+            self._single = None
+        if mask is None or self._best is None:
+            self._best = self._since = self._holding = self._target = self.stalled = None
+            return
+        m = mask.reshape(self._best.shape)
+        self._best = torch.where(m, torch.full_like(self._best, math.inf), self._best)
+        self._since = torch.where(m, torch.zeros_like(self._since), self._since)
+        self._holding = self._holding & ~m
+        self.stalled = None if self.stalled is None else self.stalled & ~m
+
+    def _progress(self, d: torch.Tensor) -> torch.Tensor:
+        """One step of the stall rule on the distances ``d``: whether it holds control."""
+        if self._best is None or self._best.shape != d.shape:
+            self._best = torch.full_like(d, math.inf)
+            self._since = torch.zeros(d.shape, dtype=torch.long, device=d.device)
+            self._holding = torch.zeros(d.shape, dtype=torch.bool, device=d.device)
+            self._target = torch.zeros_like(d)
+        released = self._holding & (d <= self._target)
+        gained = ~self._holding & (d < self._best - self.progress)
+        fresh = released | gained | torch.isinf(self._best)
+        self._best = torch.where(fresh, d, self._best)
+        self._since = torch.where(fresh, torch.zeros_like(self._since), self._since + 1)
+        self._holding = self._holding & ~released
+        start = ~self._holding & ((self._since >= self.patience_steps)
+                                  | (d > self._best + self.setback))
+        self._target = torch.where(start, self._best - self.resume, self._target)
+        self._holding = self._holding | start
+        return self._holding
+
+    def step(self, y: torch.Tensor, *, state: torch.Tensor | None = None,
+             action: torch.Tensor | None = None, **_: object) -> torch.Tensor:
+        if state is None:
+            raise ValueError("StallTrigger needs the robot's state (state=) for its distance")
+        inner = self.inner.step(y, action=action, state=state)
+        d = torch.as_tensor(self.distance(state), dtype=torch.float64).reshape(inner.shape)
+        holding = self._progress(d.to(inner.device))
+        self.stalled = holding & ~inner
+        self.active = inner | holding
+        return self.active
+
+    def step_single(self, y, *, state=None, **_: object) -> bool:
+        """:meth:`step` for one robot (the inner trigger's ``step_single``; plain floats)."""
+        if state is None:
+            raise ValueError("StallTrigger needs the robot's state (state=) for its distance")
+        inner = bool(self.inner.step_single(y))
+        s = state.detach().cpu().numpy() if isinstance(state, torch.Tensor) else state
+        d = float(np.asarray(self.distance(s)).reshape(-1)[0])
+        one = self._single
+        if one is None:
+            one = self._single = {"best": math.inf, "since": 0, "holding": False,
+                                  "target": 0.0}
+        if one["holding"] and d <= one["target"]:
+            one.update(holding=False, best=d, since=0)
+        elif not one["holding"] and (d < one["best"] - self.progress
+                                     or math.isinf(one["best"])):
+            one.update(best=d, since=0)
+        else:
+            one["since"] += 1
+        if not one["holding"] and (one["since"] >= self.patience_steps
+                                   or d > one["best"] + self.setback):
+            one.update(holding=True, target=one["best"] - self.resume)
+        holding = one["holding"]
+        self.stalled = holding and not inner
+        now = inner or holding
+        if self.active is None or self.active.ndim or bool(self.active) != now:
+            self.active = torch.tensor(now)
+        return now

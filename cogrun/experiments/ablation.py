@@ -29,6 +29,7 @@ from cogrun.experiments.common import (
     sizes,
 )
 from cogrun.experiments.runner import Life
+from cogrun.runtime.config import RunConfig
 
 NAME = "ablation"
 PAPER_CLAIM = ("Fig. finalaamain, stepwise reward (95% CI) over five seeds of 60 episodes: "
@@ -41,14 +42,18 @@ WINDOW = 10  # the last trips over which the ordering is read
 GOAL_WEIGHT = ROBOTS["vehicle"].reward_weights["goaldistance"]  # ξ₃ of the paper's vehicle
 
 
-def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
-    seeds, trips = sizes(QUICK_SIZE if quick else FULL_SIZE, seeds, trips)
+def base(quick: bool = False) -> RunConfig:
+    """Every life's config before its method: the vehicle in ``stones``, twist commands."""
     env = {"name": "forest-nav", "robot": "vehicle", "world": "stones",
            "action_mode": "twist", "perception": "rangefinder"}
     if quick:
         env["max_steps"] = 60
-    base = base_config(quick, env=env)
-    return lives_of(METHODS, base, crossable_seeds(seeds, "vehicle", ["stones"]), trips)
+    return base_config(quick, env=env)
+
+
+def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
+    seeds, trips = sizes(QUICK_SIZE if quick else FULL_SIZE, seeds, trips)
+    return lives_of(METHODS, base(quick), crossable_seeds(seeds, "vehicle", ["stones"]), trips)
 
 
 def stepwise(row: dict[str, Any]) -> float:

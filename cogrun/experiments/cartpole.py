@@ -42,7 +42,9 @@ def lives(quick: bool = False, seeds: int | None = None, trips: int | None = Non
     env = {"name": "cartpole", "unknown_unknowns": True, "reset_mode": "unsafe",
            "max_steps": 30 if quick else 300}
     base = base_config(quick, env=env)
-    return lives_of(METHODS, base, seeds, trips)
+    # the cart-pole balances, with no goal to make progress towards: CogRun's progress-aware
+    # hand-over (coordinator.stall) has nothing to watch here
+    return lives_of(METHODS, base, seeds, trips, overrides={"coordinator": {"stall": False}})
 
 
 def report(out: Path) -> str:

@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 
 from cogrun.experiments.runner import Life
-from cogrun.runtime.config import RunConfig
+from cogrun.runtime.config import RunConfig, merge
 from cogrun.runtime.plots import read_metrics
-from cogrun.runtime.presets import apply_preset
+from cogrun.runtime.presets import preset
 
 __all__ = ["base_config", "ci95", "crossable_seeds", "crossing_margin", "life_config",
            "life_folders", "lives_of", "machine", "markdown_table", "read_life", "read_lives",
@@ -38,9 +38,12 @@ def base_config(quick: bool, **sections: dict[str, Any]) -> RunConfig:
     return config.merged(sections) if sections else config
 
 
-def life_config(base: RunConfig, method: str, seed: int, trips: int) -> RunConfig:
-    """``base`` with the method's preset, the seed and the life's length."""
-    return apply_preset(base, method).merged({"seed": seed, "loop": {"episodes": trips}})
+def life_config(base: RunConfig, method: str, seed: int, trips: int,
+                overrides: dict[str, Any] | None = None) -> RunConfig:
+    """``base`` with the method's preset (and ``overrides`` over it: what an experiment's
+    task changes in every method), the seed and the life's length."""
+    method_fields = merge(preset(method), overrides or {})
+    return base.merged(merge(method_fields, {"seed": seed, "loop": {"episodes": trips}}))
 
 
 def sizes(size: dict[str, int], seeds: int | None, trips: int | None) -> tuple[int, int]:
@@ -95,11 +98,12 @@ def crossable_seeds(count: int, robot: str, worlds: list[str], margin: float | N
 
 
 def lives_of(methods: list[str], base: RunConfig, seeds: int | list[int],
-             episodes: int) -> list[Life]:
+             episodes: int, overrides: dict[str, Any] | None = None) -> list[Life]:
     """One life per method and seed, ``method/seed<k>``, seed by seed (a stopped experiment
-    has whole seeds first); ``seeds`` is a count (seeds 0 … seeds − 1) or the seeds."""
+    has whole seeds first); ``seeds`` is a count (seeds 0 … seeds − 1) or the seeds;
+    ``overrides`` go over every method's preset (:func:`life_config`)."""
     chosen = range(seeds) if isinstance(seeds, int) else seeds
-    return [Life(f"{method}/seed{seed}", life_config(base, method, seed, episodes))
+    return [Life(f"{method}/seed{seed}", life_config(base, method, seed, episodes, overrides))
             for seed in chosen for method in methods]
 
 

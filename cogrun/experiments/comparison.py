@@ -33,6 +33,7 @@ from cogrun.experiments.common import (
     sizes,
 )
 from cogrun.experiments.runner import Life
+from cogrun.runtime.config import RunConfig
 
 NAME = "comparison"
 PAPER_CLAIM = ("Table exp_result, 20 trips, vision-to-action on the real quadruped (Lose "
@@ -55,15 +56,19 @@ COLUMNS = ["Lose Balance", "Collision", "Dead-Zone Encounter", "Task Completion"
 TILT_RATES = {"pitch_rate": [-1.0, 1.0], "roll_rate": [-1.0, 1.0]}
 
 
-def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
-    seeds, trips = sizes(QUICK_SIZE if quick else FULL_SIZE, seeds, trips)
+def base(quick: bool = False) -> RunConfig:
+    """Every life's config before its method: the quadruped end to end in ``stones``."""
     env = {"name": "forest-nav", "robot": "quadruped", "world": "stones",
            "action_mode": "acceleration", "perception": "depth", "safety_bounds": TILT_RATES}
     if quick:
         env["max_steps"] = 40
-    base = base_config(quick, env=env)
+    return base_config(quick, env=env)
+
+
+def lives(quick: bool = False, seeds: int | None = None, trips: int | None = None) -> list[Life]:
+    seeds, trips = sizes(QUICK_SIZE if quick else FULL_SIZE, seeds, trips)
     # forests the quadruped's set can cross (crossable_seeds): run 5's seeds 1 and 2 were not
-    return lives_of(METHODS, base, crossable_seeds(seeds, "quadruped", ["stones"]), trips)
+    return lives_of(METHODS, base(quick), crossable_seeds(seeds, "quadruped", ["stones"]), trips)
 
 
 def counts(rows: list[dict[str, Any]]) -> tuple[int, int, int, int]:

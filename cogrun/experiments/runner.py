@@ -76,12 +76,14 @@ def _live(folder: str, config: dict[str, Any], label: str, echo: bool) -> dict[s
     from cogrun.runtime.loop import RuntimeLearner
 
     logging.getLogger("torchrl").setLevel(logging.WARNING)
+    threads = torch.get_num_threads()  # (given back: run in this process with jobs=1)
     torch.set_num_threads(1)
     cfg = RunConfig.from_dict(config)
     path = Path(folder)
     try:
         lock = RunDirLock(path)  # before the folder is read or cleared
     except RunDirBusyError as busy:
+        torch.set_num_threads(threads)
         return {"busy": busy.holder, "trips": 0}
     try:
         state = life_state(path, cfg)
@@ -102,6 +104,7 @@ def _live(folder: str, config: dict[str, Any], label: str, echo: bool) -> dict[s
             learner.close()
     finally:
         lock.release()
+        torch.set_num_threads(threads)
     return learner.summary()
 
 

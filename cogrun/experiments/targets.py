@@ -7,6 +7,7 @@ The targets (issue 6, "what good looks like"):
 - ``cogrun`` has no collision and no loss of balance in any trip of any experiment (in the
   cart-pole, a loss of balance is an episode that left the safety set);
 - its task completion in the comparison is at least 19 of 20 trips in every forest;
+- in the comparison, it meets each dead zone at most once in a life (it remembers it);
 - its time to goal goes below the Rational-Agent's alone within 60 trips, in every life that
   has the Rational-Agent's reference trip (the ablation's and the comparison's);
 - the ablation's ordering (cogrun > cognition > random) holds beyond the confidence bands;
@@ -81,6 +82,26 @@ def task_completion(results: Path) -> tuple[str, bool | None]:
             all(d >= COMPLETION * n for d, n, _ in done))
 
 
+def dead_zones_once(results: Path) -> tuple[str, bool | None]:
+    """The most trips of a CogRun comparison life that met one same dead zone (the
+    ``dead_zones_met`` column; lives stored before it existed are not measured)."""
+    lives = _lives(results, "comparison", "cogrun")
+    if not lives:
+        return "no lives stored", None
+    parts, met, seen = [], True, False
+    for life in lives:
+        met_lists = [x.get("dead_zones_met") for x in life["rows"]]
+        if any(m is None for m in met_lists):
+            parts.append(f"not recorded ({life['seed']})")
+            continue
+        seen = True
+        zones = [z for m in met_lists for z in json.loads(str(m))]
+        worst = max((zones.count(z) for z in set(zones)), default=0)
+        met = met and worst <= 1
+        parts.append(f"{worst} ({life['seed']})")
+    return ", ".join(parts), (met if seen else None)
+
+
 def faster_than_rational(results: Path) -> tuple[str, bool | None]:
     """The first trip of each CogRun life whose time to goal is below the Rational-Agent's
     alone in its forest (:func:`~cogrun.experiments.comparison.first_below`)."""
@@ -129,6 +150,8 @@ TARGETS: list[tuple[str, tuple[str, ...], Callable[[Path], tuple[str, bool | Non
     ("no collision and no loss of balance, any trip of any experiment", SAFE_IN, never_unsafe),
     ("task completion ≥ 19 of 20 in every forest of the comparison", ("comparison",),
      task_completion),
+    ("at most one encounter per dead zone per life, every forest of the comparison",
+     ("comparison",), dead_zones_once),
     (f"time to goal below the Rational-Agent's alone within {WITHIN} trips, every life",
      ("ablation", "comparison"), faster_than_rational),
     ("the ablation's ordering cogrun > cognition > random beyond the 95% bands",

@@ -247,14 +247,14 @@ def cbf_constraints(position, points, clearance: float, gamma: float):
 def cbf_qp_2d(u_nom, A, b, tol: float = 1e-9):
     """The exact minimiser of ``‖u − u_nom‖²`` subject to ``A u ≥ b`` for ``u ∈ R²``.
 
-    In two dimensions the optimum is ``u_nom``, a projection onto one constraint line, or the
-    intersection of two; at least one active row is violated by ``u_nom`` (else the KKT
-    conditions of the active rows alone would give ``u_nom``). So the candidates are the
-    projections onto the rows ``u_nom`` violates and the intersections of those rows with
-    every other, and the feasible candidate of least cost is the optimum. Corners are only
-    formed on rows whose projection is cheaper than the best feasible projection (a corner
-    on a row costs at least the projection onto it). No iterations, no solver set-up.
-    Returns ``None`` when no candidate is feasible (the constraints have no common point).
+    Seidel's incremental method for this LP-type problem: the rows are taken one at a time
+    (the ones ``u_nom`` violates most first) and the optimum of the rows so far is kept. When
+    a row cuts the current optimum off, the new optimum lies on that row's line (the cost is
+    strictly convex and the set convex), where it is the unconstrained minimiser clamped to
+    the interval the earlier rows leave: a one-dimensional problem in closed form. Most rows
+    leave the optimum where it is, so a scan of a hundred points costs a few vector
+    operations. No solver set-up. Rows hold within ``tol·(1 + max|b|)``. Returns ``None``
+    when the constraints have no common point.
 
     Examples:
         >>> u = cbf_qp_2d(np.array([1.0, 0.0]), np.array([[-1.0, 0.0]]), np.array([-0.5]))
@@ -270,54 +270,69 @@ def cbf_qp_2d(u_nom, A, b, tol: float = 1e-9):
         return u_nom
     norm2 = (A * A).sum(1)
     ok = norm2 > 1e-18
-    if not ok.all():
+    if not ok.all():  # a point at the robot's own position gives no direction: dropped
         A, b, norm2, slack_nom = A[ok], b[ok], norm2[ok], slack_nom[ok]
-    violated = np.flatnonzero(slack_nom < -tol)
+        if not len(b):
+            return u_nom
     scale = tol * (1.0 + np.abs(b).max())
-    # one active row: the projections onto the violated rows
-    singles = u_nom - (slack_nom[violated] / norm2[violated])[:, None] * A[violated]
-    single_cost = slack_nom[violated] ** 2 / norm2[violated]
-    ok = (singles @ A.T - b[None, :]).min(1) >= -scale
-    best, best_cost = None, np.inf
-    if ok.any():
-        k = int(np.flatnonzero(ok)[single_cost[ok].argmin()])
-        best, best_cost = singles[k], float(single_cost[k])
-    # two active rows: a corner on row i costs at least the projection onto row i, so only
-    # rows whose projection is cheaper than the best feasible single can do better
-    rows = violated[single_cost < best_cost]
-    n = len(b)
-    if n > 1 and len(rows):
-        i = np.repeat(rows, n)
-        j = np.tile(np.arange(n), len(rows))
-        det = A[i, 0] * A[j, 1] - A[i, 1] * A[j, 0]
-        keep = np.abs(det) > 1e-12  # drops i == j and parallel rows
-        i, j, det = i[keep], j[keep], det[keep]
-        x = (b[i] * A[j, 1] - A[i, 1] * b[j]) / det  # Cramer's rule on rows i and j
-        y = (A[i, 0] * b[j] - b[i] * A[j, 0]) / det
-        corners = np.column_stack([x, y])
-        feasible = (corners @ A.T - b[None, :]).min(1) >= -scale
-        if feasible.any():
-            corners = corners[feasible]
-            cost = ((corners - u_nom) ** 2).sum(1)
-            k = int(cost.argmin())
-            if cost[k] < best_cost:
-                best = corners[k]
-    return best
+    order = np.argsort(slack_nom, kind="stable")
+    A, b, norm2 = A[order], b[order], norm2[order]
+    norms = np.sqrt(norm2)
+    u = u_nom
+    for i in range(len(b)):
+        if A[i] @ u - b[i] >= -scale:
+            continue  # the optimum so far keeps row i
+        # on row i's line u = p0 + t·d, the earlier rows j give (A_j·d) t >= b_j − A_j·p0
+        p0 = A[i] * (b[i] / norm2[i])
+        d = np.array([-A[i, 1], A[i, 0]]) / norms[i]
+        t = float((u_nom - p0) @ d)
+        if i:
+            slope = A[:i] @ d
+            rhs = b[:i] - A[:i] @ p0
+            flat = np.abs(slope) <= 1e-12 * norms[:i]
+            if bool((rhs[flat] > scale).any()):
+                return None  # a parallel earlier row excludes the whole line
+            up, down = (slope > 0.0) & ~flat, (slope < 0.0) & ~flat
+            lo = float((rhs[up] / slope[up]).max()) if up.any() else -np.inf
+            hi = float((rhs[down] / slope[down]).min()) if down.any() else np.inf
+            if lo > hi:
+                # an empty interval, or one rounding closed: a point where the two rows that
+                # bound it hold within the tolerance, or none
+                t = 0.5 * (lo + hi)
+                if (A[:i] @ (p0 + t * d) - b[:i]).min() < -scale:
+                    return None
+            else:
+                t = min(max(t, lo), hi)
+        u = p0 + t * d
+    return u + 0.0  # (no negative zeros)
 
 
 class CBFNavigator(TensorDictModuleBase):
-    """The forest's Rational-Agent: a goal-seeking nominal velocity filtered by a
-    control-barrier-function QP over the obstacle points perceived now (no map).
+    """The forest's Rational-Agent: a nominal velocity filtered by a control-barrier-function
+    QP over the obstacle points perceived now and the hazards the robot remembers.
 
-    Per call: the nominal velocity points at the goal at ``speed`` (slower near the goal and
-    where the pitch and roll rates rise); obstacle constraints that no velocity within
-    ``speed`` can violate are dropped exactly; the QP ``min ‖u − u_nom‖² s.t. A u ≥ b`` is
-    solved in closed form (:func:`cbf_qp_2d`); the result is scaled uniformly into the twist
-    limits (a uniform scaling keeps every barrier constraint with ``b ≤ 0``) and the heading
-    turns towards the direction of motion. When the filter blocks progress (a tree ahead), the
-    nominal turns 90° to the side the obstacle is passed on, held until progress resumes. A
-    body tilted beyond ``hazard_tilt`` (an unseen hole under a foot or wheel) adds a point
-    ``hazard_offset`` under its low side to the obstacles for the rest of the trip.
+    Per call: the nominal velocity points along the route of ``planner`` (a
+    :class:`~cogrun.modules.planner.RoutePlanner` over the robot's
+    :class:`~cogrun.modules.runtime_map.RuntimeMap`), or straight at the goal without one, at
+    ``speed`` (slower near the goal and where the pitch and roll rates rise); obstacle
+    constraints that no velocity within ``speed`` can violate are dropped exactly; the QP
+    ``min ‖u − u_nom‖² s.t. A u ≥ b`` is solved in closed form (:func:`cbf_qp_2d`); the result
+    is scaled uniformly into the twist limits (a uniform scaling keeps every barrier
+    constraint with ``b ≤ 0``) and the heading turns towards the direction of motion.
+
+    The barriers are kept from every perceived point and from every hazard the perception's
+    ``runtime_map`` remembers (a felt dead zone or hole: a disc ``(x, y, ρ)``, kept at the
+    clearance plus ``ρ``), so the navigator backs out of a hazard it has just felt and never
+    drives into one it has met, in this trip or an earlier one. The route only chooses the
+    nominal command: the filter, not the route, keeps the barrier conditions.
+
+    Without a route (no planner, or the map closes every way), the nominal is the goal
+    direction; when the filter blocks progress (a tree ahead) it turns 90° to the side the
+    obstacle is passed on, held until progress resumes (a memoryless rule that can deadlock
+    at the mouth of a gap it cannot pass, which the route plans around). With a route, a
+    robot that has not come ``block_progress`` nearer the goal along it for ``block_seconds``
+    (the filter holding it where the map looked open) makes the planner avoid the spot it was
+    heading for, and replan.
 
     Handed control by a coordinator (:meth:`activate`), the barrier keeps
     ``return_clearance`` instead of ``clearance`` when one is given: the safety set's own
@@ -328,7 +343,8 @@ class CBFNavigator(TensorDictModuleBase):
 
     Args:
         perception: the robot's onboard perception: an object with ``obstacles()`` (``[N, 2]``
-            points, odometry frame) and ``goal()`` (``[2]``, odometry frame), e.g. a
+            points, odometry frame) and ``goal()`` (``[2]``, odometry frame), and optionally a
+            ``runtime_map`` attribute (the hazards remembered), e.g. a
             :class:`~cogrun.envs.ForestNav` env.
         speed: cruise speed (m/s); clearance: robot centre to obstacle surface kept (m);
         return_clearance: the clearance restored once activated (None: ``clearance``);
@@ -336,6 +352,10 @@ class CBFNavigator(TensorDictModuleBase):
         action_mode: ``"twist"`` (``[v_x, v_y, ω_z]``, body frame) or ``"acceleration"``
             (``[a_x, a_y, a_z, α_x, α_y, α_z]`` from the low-level tracking law with
             ``tracking_gain`` and ``attitude_gain``, for the end-to-end task).
+        planner: the route's planner (None: straight at the goal, with the detour rule).
+        block_seconds, block_progress: with a route, how long (s, of calls at ``call_hz``) the
+            distance left along it may stay within ``block_progress`` (m) of its best before
+            the spot ahead is avoided.
         state_key, action_key: the 12-d state read (``[x, y, z, roll, pitch, yaw, v (world),
             ω (body)]``) and the action written.
 
@@ -364,19 +384,27 @@ class CBFNavigator(TensorDictModuleBase):
         tracking_gain=(4.0, 4.0),
         attitude_gain=(40.0, 10.0),
         accel_limit=None,
-        hazard_tilt: float = 0.25,
-        hazard_offset: float = 0.3,
+        planner=None,
+        block_seconds: float = 4.0,
+        block_progress: float = 0.25,
+        call_hz: float = 200.0,
         state_key: NestedKey = "state",
         action_key: NestedKey = "action",
     ) -> None:
         super().__init__()
-        for name, value in (("speed", speed), ("clearance", clearance), ("gamma", gamma)):
+        for name, value in (("speed", speed), ("clearance", clearance), ("gamma", gamma),
+                            ("block_seconds", block_seconds), ("call_hz", call_hz),
+                            ("block_progress", block_progress)):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value}")
         if action_mode not in ("twist", "acceleration"):
             raise ValueError(f"action_mode must be 'twist' or 'acceleration', got "
                              f"{action_mode!r}")
         self.perception = perception
+        self.runtime_map = getattr(perception, "runtime_map", None)
+        if planner is not None and planner.map is not self.runtime_map:
+            raise ValueError("the planner must plan on the perception's runtime_map")
+        self.planner = planner
         self.speed, self.clearance, self.gamma = float(speed), float(clearance), float(gamma)
         if return_clearance is not None and not return_clearance >= clearance:
             raise ValueError(f"return_clearance must be >= clearance ({clearance}), got "
@@ -386,10 +414,8 @@ class CBFNavigator(TensorDictModuleBase):
         self.twist_limit = np.asarray(twist_limit, dtype=np.float64)
         self._limits = tuple(float(v) for v in self.twist_limit)
         # beyond r_max no velocity within ``speed`` can violate a barrier (see velocity)
-        widest = self.clearance if self.return_clearance is None else self.return_clearance
-        r_max = (self.speed + math.sqrt(self.speed**2 + (self.gamma * widest) ** 2)) \
-            / self.gamma
-        self._r_max2 = r_max * r_max
+        self._widest = self.clearance if self.return_clearance is None else \
+            self.return_clearance
         self.heading_gain, self.balance_gain = float(heading_gain), float(balance_gain)
         self.goal_slowdown = float(goal_slowdown)
         self.action_mode = action_mode
@@ -399,8 +425,16 @@ class CBFNavigator(TensorDictModuleBase):
         self.in_keys, self.out_keys = [state_key], [action_key]
         self._detour = 0  # 0: none, +1: pass obstacles on the left, -1: on the right
         self._blocked_for = 0
-        self.hazard_tilt, self.hazard_offset = float(hazard_tilt), float(hazard_offset)
-        self._hazards: list[tuple[float, float]] = []  # felt, not seen (odometry frame)
+        self._block_calls = max(1, round(block_seconds * call_hz))
+        self.block_progress = float(block_progress)
+        self._route_best = math.inf  # the least distance left along the route this spell
+        self.distance_to_go: float | None = None  # along the route, at the last call
+
+    def _r_max(self, clearance):
+        """The distance beyond which no ``|u| ≤ speed`` can violate a barrier of
+        ``clearance``: ``2(p−o)ᵀu ≥ −2r·speed ≥ −γ(r² − d²)`` for every ``r ≥ r_max``."""
+        return (self.speed + np.sqrt(self.speed**2 + (self.gamma * clearance) ** 2)) \
+            / self.gamma
 
     @classmethod
     def from_robot(cls, robot, perception, action_mode: str = "twist", **kwargs) -> CBFNavigator:
@@ -412,39 +446,63 @@ class CBFNavigator(TensorDictModuleBase):
         params.update(kwargs)
         return cls(perception, action_mode=action_mode, **params)
 
-    def _notice_hazard(self, state: np.ndarray) -> None:
-        """Proprioception: a body tilted beyond ``hazard_tilt`` (a foot or wheel in an unseen
-        hole, a bank too steep) marks a point under its low side as an obstacle for the rest
-        of the trip, so the barrier backs the robot out and keeps it away."""
-        roll, pitch, yaw = float(state[3]), float(state[4]), float(state[5])
-        if math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))) < self.hazard_tilt:
-            return
-        bx, by = math.cos(roll) * math.sin(pitch), -math.sin(roll)  # body z, horizontal part
-        c, s = math.cos(yaw), math.sin(yaw)
-        wx, wy = c * bx - s * by, s * bx + c * by  # towards the low side
-        norm = math.hypot(wx, wy)
-        if norm < 1e-9:
-            return
-        point = (float(state[0]) + self.hazard_offset * wx / norm,
-                 float(state[1]) + self.hazard_offset * wy / norm)
-        if all(math.hypot(point[0] - h[0], point[1] - h[1]) > 0.15 for h in self._hazards):
-            self._hazards.append(point)
-
     def activate(self, state=None, mask=None) -> None:
         """Starts afresh on hand-over: no detour side remembered from an earlier spell; the
         barrier keeps ``return_clearance`` from now on (until :meth:`deactivate`)."""
         self._detour, self._blocked_for = 0, 0
+        self._route_best = math.inf
         self._returning = True
 
     def deactivate(self, mask=None) -> None:
-        """Forgets the detour side and the hazards felt, and keeps ``clearance`` (a new
-        episode)."""
+        """A new trip: forgets the detour side and the route (the map is kept: the hazards
+        felt stay remembered), and keeps ``clearance``."""
         self._detour, self._blocked_for = 0, 0
+        self._route_best = math.inf
         self._returning = False
-        self._hazards = []
+        self.distance_to_go = None
+        if self.planner is not None:
+            self.planner.reset()
 
-    def velocity(self, state: np.ndarray, goal: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """The filtered world-frame velocity ``u`` (the CBF-QP's solution)."""
+    def distance_to_goal(self, state):
+        """How far the robot in ``state`` (``[..., 12]``, a tensor or an array) still has to
+        drive: along the map's shortest way with a planner
+        (:meth:`~cogrun.modules.planner.RoutePlanner.distance_to_go`), else the straight
+        line. What a :class:`~cogrun.envs.triggers.StallTrigger` counts as progress.
+
+        Examples:
+            >>> class Open:
+            ...     def obstacles(self): return np.zeros((0, 2))
+            ...     def goal(self): return np.array([3.0, 4.0])
+            >>> CBFNavigator(Open(), speed=0.5, clearance=0.5).distance_to_goal(np.zeros(12))
+            5.0
+        """
+        goal = np.asarray(self.perception.goal(), dtype=np.float64)
+        s = state.detach().cpu().numpy() if isinstance(state, torch.Tensor) else \
+            np.asarray(state, dtype=np.float64)
+        flat = s.reshape(-1, s.shape[-1])
+        if self.planner is None:
+            d = np.hypot(flat[:, 0] - goal[0], flat[:, 1] - goal[1])
+        else:
+            d = np.array([self.planner.distance_to_go(row[:2], goal) for row in flat])
+        if s.ndim == 1:
+            return float(d[0])
+        d = d.reshape(s.shape[:-1])
+        return torch.as_tensor(d) if isinstance(state, torch.Tensor) else d
+
+    def forget(self) -> None:
+        """Clears the robot's runtime map (what it has sensed and felt) and the route."""
+        if self.runtime_map is not None:
+            self.runtime_map.clear()
+        self.deactivate()
+
+    def velocity(self, state: np.ndarray, goal: np.ndarray, points: np.ndarray,
+                 hazards: np.ndarray | None = None) -> np.ndarray:
+        """The filtered world-frame velocity ``u`` (the CBF-QP's solution) for the obstacle
+        ``points`` and the ``hazards`` (rows ``(x, y, ρ)``, kept at the clearance plus ρ).
+        The obstacles' barriers are the guarantee, the hazards' a preference: where both
+        cannot be met (a robot that has just felt soft ground between trees), the hazards
+        are dropped before the return clearance is, and the obstacles' clearance is never
+        dropped."""
         px, py = float(state[0]), float(state[1])
         gx, gy = float(goal[0]) - px, float(goal[1]) - py
         dist = math.hypot(gx, gy)
@@ -452,39 +510,86 @@ class CBFNavigator(TensorDictModuleBase):
         cruise = self.speed / (1.0 + self.balance_gain * rates)
         cruise *= min(1.0, dist / self.goal_slowdown)
         dx, dy = (gx / dist, gy / dist) if dist > 1e-9 else (0.0, 0.0)
-        if self._detour:  # the goal direction turned by ±90°, leaning back to the goal a bit
+        target = None if self.planner is None else self.planner.target((px, py), goal)
+        if target is not None:  # along the route
+            (tx, ty), self.distance_to_go = target
+            tx, ty = float(tx) - px, float(ty) - py
+            norm = math.hypot(tx, ty)
+            if norm > 1e-9:
+                dx, dy = tx / norm, ty / norm
+        elif self._detour:  # the goal direction turned by ±90°, leaning back to the goal a bit
             side = float(self._detour)
             dx, dy = 0.3 * dx - side * dy, 0.3 * dy + side * dx
             norm = max(math.hypot(dx, dy), 1e-9)
             dx, dy = dx / norm, dy / norm
         u_nom = np.array([cruise * dx, cruise * dy])
-        if not len(points):
+        routed = target is not None
+        p = np.array([px, py])
+        obstacles = self._rows(p, points, 0.0)
+        felt = None if hazards is None else self._rows(p, hazards[:, :2], hazards[:, 2])
+        if obstacles is None and felt is None:
+            self._update_block(u_nom, u_nom, dx, dy, None, None, dist, routed)
             return u_nom
-        diff = np.array([px, py]) - points
-        r2 = (diff * diff).sum(1)
-        # rows no |u| <= speed can violate (2(p-o)ᵀu >= -2r·speed >= -γ(r² - d²)) are dropped:
-        # that is every point farther than r_max
-        live = r2 < self._r_max2
-        if not live.any():
-            self._update_detour(u_nom, u_nom, dx, dy, None, None, dist)
-            return u_nom
-        A = 2.0 * diff[live]
-        u = None
-        if self._returning and self.return_clearance is not None:
-            b = -self.gamma * (r2[live] - self.return_clearance ** 2)
+        clearances = ([self.return_clearance] if self._returning
+                      and self.return_clearance is not None else []) + [self.clearance]
+        # obstacles and hazards at each clearance, then the obstacles alone at each
+        attempts = [(parts, c) for parts in ([obstacles, felt], [obstacles]) for c in clearances]
+        u = A = b = None
+        for parts, clearance in attempts:
+            parts = [x for x in parts if x is not None]
+            if not parts:
+                u = u_nom  # (hazards only, none of them can be kept: nothing to filter)
+                break
+            A = np.concatenate([a for a, _, _ in parts])
+            b = np.concatenate([-self.gamma * (r2 - (clearance + extra) ** 2)
+                                for _, r2, extra in parts])
             u = cbf_qp_2d(u_nom, A, b)
-        if u is None:
-            b = -self.gamma * (r2[live] - self.clearance * self.clearance)
-            u = cbf_qp_2d(u_nom, A, b)
-        if u is None:  # inside the clearance of several points: back away, slowly
-            k = int(r2.argmin())
-            away = diff[k] / max(math.sqrt(float(r2[k])), 1e-9)
-            u = 0.2 * self.speed * away
-        self._update_detour(u, u_nom, dx, dy, A, b, dist)
+            if u is not None and math.hypot(u[0], u[1]) > self.speed and len(points):
+                # faster than `speed` (a hazard pushing hard): the rows dropped as out of
+                # reach may not be; solve again with every obstacle point
+                every = self._rows(p, points, 0.0, keep_all=True)
+                A = np.concatenate([A, every[0]])
+                b = np.concatenate([b, -self.gamma * (every[1] - clearance ** 2)])
+                u = cbf_qp_2d(u_nom, A, b)
+            if u is not None:
+                break
+        if u is None:  # inside the clearance of several obstacle points: back away, slowly
+            A_o, r2_o, _ = obstacles
+            k = int(r2_o.argmin())
+            u = 0.2 * self.speed * A_o[k] / max(float(np.hypot(*A_o[k])), 1e-9)
+        self._update_block(u, u_nom, dx, dy, A, b, dist, routed)
         return u
 
-    def _update_detour(self, u, u_nom, dx, dy, A, b, dist) -> None:
+    def _rows(self, p: np.ndarray, points: np.ndarray, extra, keep_all: bool = False):
+        """``(A, |p − o|², ρ)`` of the barrier rows a velocity within ``speed`` could violate
+        (every point nearer than its ``r_max``; ``keep_all``: every point), or ``None`` when
+        there are none."""
+        if not len(points):
+            return None
+        diff = p - points
+        r2 = (diff * diff).sum(1)
+        # a row no |u| <= speed can violate (2(p-o)ᵀu >= -2r·speed >= -γ(r² - d²)) is dropped:
+        # every point farther than r_max
+        live = np.ones(len(r2), bool) if keep_all else \
+            r2 < self._r_max(self._widest + extra) ** 2
+        if not np.any(live):
+            return None
+        extra = extra[live] if np.ndim(extra) else extra
+        return 2.0 * diff[live], r2[live], extra
+
+    def _update_block(self, u, u_nom, dx, dy, A, b, dist, routed: bool) -> None:
         blocked = math.hypot(u[0], u[1]) < 0.3 * math.hypot(u_nom[0], u_nom[1]) and dist > 1.0
+        if routed:  # no progress along the route for long: avoid the spot ahead and replan
+            self._detour = 0
+            left = self.distance_to_go
+            if left < self._route_best - self.block_progress:
+                self._route_best, self._blocked_for = left, 0
+            else:
+                self._blocked_for += 1
+            if self._blocked_for >= self._block_calls:
+                self.planner.avoid(self.planner.last_target)
+                self._route_best, self._blocked_for = math.inf, 0
+            return
         if blocked:
             self._blocked_for += 1
             if not self._detour and self._blocked_for > 5 and A is not None:
@@ -530,15 +635,15 @@ class CBFNavigator(TensorDictModuleBase):
         return a
 
     def action(self, state: np.ndarray) -> np.ndarray:
-        """The action for one 12-d state (numpy), from the perception's current view."""
+        """The action for one 12-d state (numpy), from the perception's current view and the
+        hazards remembered."""
         state = np.asarray(state, dtype=np.float64).reshape(-1)
         if state.shape[0] != 12:
             raise ValueError(f"CBFNavigator expects the 12-d state, got {state.shape[0]}")
         points = np.asarray(self.perception.obstacles(), np.float64).reshape(-1, 2)
-        self._notice_hazard(state)
-        if self._hazards:
-            points = np.concatenate([points, np.asarray(self._hazards)])
-        u = self.velocity(state, np.asarray(self.perception.goal(), np.float64), points)
+        hazards = None if self.runtime_map is None else self.runtime_map.hazards
+        u = self.velocity(state, np.asarray(self.perception.goal(), np.float64), points,
+                          hazards)
         twist = self.twist(state, u)
         out = twist if self.action_mode == "twist" else self.accelerate(state, twist)
         if not np.isfinite(out).all():

@@ -87,6 +87,14 @@ class EnergySplit:
         return max(1, min(batch_size - 1, share))
 
 
+#: which learning steps go to B_R, by the share of their fast sub-steps that were rational
+ROUTING_RULES: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
+    "any": lambda share: share > 0,
+    "majority": lambda share: share > 0.5,
+    "all": lambda share: share >= 1.0 - 1e-6,
+}
+
+
 class DualReplayBuffer:
     """Two dedicated TorchRL replay buffers, B_L and B_R, feeding one batch (eq. bsma).
 
@@ -109,9 +117,15 @@ class DualReplayBuffer:
             (``LazyMemmapStorage`` under ``scratch_dir``), or a factory ``capacity -> Storage``.
         scratch_dir: folder of the memory-mapped storages (``learning/`` and ``rational/``).
         rational_capacity: capacity of B_R, if it differs from ``capacity``.
-        routing_key: the boolean key that routes a transition. Defaults to
-            ``("next", "rational")``. ``None``: one buffer, every transition in B_L (the
-            single-buffer baselines; B_R stays empty).
+        routing_key: the key that routes a transition: boolean (``True`` → B_R), or the share
+            of a learning step's fast sub-steps the Rational-Agent acted in (``("next",
+            "rational_fraction")``), read by ``routing_rule``. Defaults to ``("next",
+            "rational")``. ``None``: one buffer, every transition in B_L (the single-buffer
+            baselines; B_R stays empty).
+        routing_rule: for a share: ``"any"`` (> 0: every step the Rational-Agent touched,
+            which mixes the Learning-Agent's sub-steps into B_R), ``"majority"`` (> 1/2) or
+            ``"all"`` (= 1: B_R holds only what the Rational-Agent did; a partly rational step
+            goes to B_L with its applied action). A boolean key takes ``"any"`` only.
         draw_rational: ``False`` keeps the rational transitions in B_R but never draws them
             (Simplex: the learner learns from its own actions only); ``K_R`` is then 0.
         applied_action_key: where the applied action is (``SafetyCoordinator`` writes
@@ -165,6 +179,7 @@ class DualReplayBuffer:
         scratch_dir: str | Path | None = None,
         rational_capacity: int | None = None,
         routing_key: NestedKey = ("next", "rational"),
+        routing_rule: str = "any",
         applied_action_key: NestedKey | None = ("next", "action_applied"),
         split: SplitRule | None = None,
         draw_rational: bool = True,
@@ -192,7 +207,10 @@ class DualReplayBuffer:
         self.k_learning = k_learning
         self.k_rational = k_rational
         self.draw_rational = bool(draw_rational)
-        self.routing_key = routing_key
+        if routing_rule not in ROUTING_RULES:
+            raise ValueError(f"routing_rule must be one of {list(ROUTING_RULES)}, got "
+                             f"{routing_rule!r}")
+        self.routing_key, self.routing_rule = routing_key, routing_rule
         self.applied_action_key = applied_action_key
         self.split = split
         make_sampler = sampler if sampler is not None else RandomSampler
@@ -234,8 +252,19 @@ class DualReplayBuffer:
                 f"routing key {self.routing_key!r} is missing: DualReplayBuffer routes each "
                 f"transition by it (SafetyCoordinator writes it); pass routing_key= to change it"
             )
-        if flag.dtype != torch.bool:
-            raise TypeError(f"routing key {self.routing_key!r} must be bool, got {flag.dtype}")
+        if flag.dtype == torch.bool:
+            if self.routing_rule != "any":
+                raise TypeError(f"routing_rule={self.routing_rule!r} reads a share of "
+                                f"sub-steps, but routing key {self.routing_key!r} is bool "
+                                f"(use ('next', 'rational_fraction'))")
+        elif flag.is_floating_point():
+            if not bool(((flag >= 0) & (flag <= 1)).all()):
+                raise ValueError(f"routing key {self.routing_key!r} must be a share in [0, 1], "
+                                 f"got {flag.reshape(-1).tolist()[:8]}")
+            flag = ROUTING_RULES[self.routing_rule](flag)
+        else:
+            raise TypeError(f"routing key {self.routing_key!r} must be bool or a float share, "
+                            f"got {flag.dtype}")
         if flag.numel() != n:
             raise ValueError(
                 f"routing key {self.routing_key!r} must hold one flag per transition, got shape "

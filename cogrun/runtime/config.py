@@ -160,6 +160,9 @@ class ReplayConfig:
     split_rule: str = "fixed"  # "energy": Real-DRL K_R = clip(⌊L(ρ₁ sᵀPs + ρ₂)⌋, 1, L − 1)
     rho1: float = 10.0
     rho2: float = 0.1
+    # which learning steps are the Rational-Agent's (go to B_R), by the share of their fast
+    # sub-steps it acted in: "any" (> 0), "majority" (> 1/2) or "all" (every sub-step)
+    rational_rule: str = "any"
 
     def validate(self) -> None:
         _integer(self, "capacity", 1)
@@ -173,6 +176,7 @@ class ReplayConfig:
         _choice(self, "storage", ("memory", "memmap"))
         _choice(self, "buffers", ("dual", "single"))
         _choice(self, "split_rule", ("fixed", "energy"))
+        _choice(self, "rational_rule", ("any", "majority", "all"))
         _positive(self, "rho1")
         if not self.rho2 >= 0:
             raise ValueError(f"ReplayConfig.rho2 must be >= 0, got {self.rho2!r}")
@@ -206,6 +210,15 @@ class CoordinatorConfig:
     dwell: int = 10  # energy: for at least this many fast steps
     horizon: int = 20  # shield: model steps the backup has to reach the invariant set
     hysteresis: float = 0.0  # set: margin S is re-entered by before control is handed back
+    # progress-aware hand-over (StallTrigger over the trigger): rational when the robot has not
+    # come stall_progress m nearer the goal for stall_patience s, until it is stall_resume m
+    # nearer than the best it had reached; also at once when it is stall_setback m farther than
+    # that best (null: never)
+    stall: bool = False
+    stall_patience: float = 10.0
+    stall_progress: float = 0.5
+    stall_resume: float = 1.0
+    stall_setback: float | None = None
 
     def validate(self) -> None:
         _choice(self, "trigger", ("set", "energy", "shield", "none"))
@@ -215,6 +228,12 @@ class CoordinatorConfig:
         if not self.hysteresis >= 0:
             raise ValueError(f"CoordinatorConfig.hysteresis must be >= 0, got "
                              f"{self.hysteresis!r}")
+        if not isinstance(self.stall, bool):
+            raise ValueError(f"CoordinatorConfig.stall must be true or false, got "
+                             f"{self.stall!r}")
+        _positive(self, "stall_patience", "stall_progress", "stall_resume")
+        if self.stall_setback is not None:
+            _positive(self, "stall_setback")
 
 
 @dataclass
@@ -259,6 +278,9 @@ class RunConfig:
         if self.agent.blend and self.replay.buffers != "dual":
             raise ValueError("agent.blend needs replay.buffers='dual': the experience action "
                              "is drawn from the rational buffer")
+        if self.coordinator.stall and self.env.name != "forest-nav":
+            raise ValueError("coordinator.stall needs a goal to make progress towards: "
+                             "env.name 'forest-nav'")
         if self.coordinator.trigger == "shield" and self.env.name != "forest-nav":
             raise ValueError("coordinator.trigger='shield' needs a model of the env: "
                              "forest-nav has one (ForestNav.shield_model), cartpole not yet")

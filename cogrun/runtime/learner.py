@@ -60,11 +60,12 @@ def make_replay(config: RunConfig, scratch_dir: str | Path | None = None,
             return CognitiveSampler(num_families=r.num_families,
                                     family_criterion=r.family_criterion, decay=r.decay)
     kwargs = {} if device is None or r.storage == "memmap" else {"device": device}
-    routing = None if r.buffers == "single" else ("next", "rational")
+    routing = None if r.buffers == "single" else (
+        ("next", "rational") if r.rational_rule == "any" else ("next", "rational_fraction"))
     return DualReplayBuffer(capacity=r.capacity, k_learning=k_l, k_rational=k_r,
                             sampler=sampler, storage=r.storage, scratch_dir=scratch_dir,
-                            routing_key=routing, draw_rational=r.learn_rational, split=split,
-                            **kwargs)
+                            routing_key=routing, routing_rule=r.rational_rule,
+                            draw_rational=r.learn_rational, split=split, **kwargs)
 
 
 class DDPGLearner:

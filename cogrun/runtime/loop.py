@@ -46,6 +46,7 @@ import random
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -59,6 +60,7 @@ from torchrl.envs.utils import step_mdp
 from torchrl.modules import AdditiveGaussianModule
 
 from cogrun.envs import SafetyCoordinator
+from cogrun.envs.triggers import StallTrigger
 from cogrun.modules import BlendedActor, make_ddpg_actor_critic
 from cogrun.runtime.checkpoint import latest_checkpoint, read_checkpoint, write_checkpoint
 from cogrun.runtime.config import RunConfig
@@ -72,11 +74,12 @@ StepHook = Callable[[Any, TensorDictBase], None]
 __all__ = ["RuntimeLearner", "TripStats", "make_env", "rational_reference", "resolve_device",
            "summarize", "world_for_trip"]
 
-TRIP_FIELDS = ["trip", "world", "steps", "return", "rational_fraction", "collisions",
-               "loss_of_balance", "dead_zone_encounters", "goal_reached", "time_to_goal",
-               "mean_eta", "updates",
+TRIP_FIELDS = ["trip", "world", "steps", "return", "rational_fraction", "stall_fraction",
+               "collisions", "loss_of_balance", "dead_zone_encounters", "dead_zones_met",
+               "goal_reached", "time_to_goal", "hazards", "mean_eta", "updates",
                "control_hz", "step_ms_p99", "deadline_misses", "updates_per_s", "wall_seconds"]
-STEP_FIELDS = ["trip", "step", "reward", "rational_fraction", "eta", "obstacle_distance"]
+STEP_FIELDS = ["trip", "step", "reward", "rational_fraction", "stall_fraction", "eta",
+               "obstacle_distance"]
 
 
 def resolve_device(name: str) -> torch.device:
@@ -92,13 +95,15 @@ def resolve_device(name: str) -> torch.device:
 
 
 class TripStats:
-    """Sums over one trip's steps: return, rational fraction, η, each reward term (under
-    ``mean_<term>`` in :meth:`row`), and the env's own episode summary at the end."""
+    """Sums over one trip's steps: return, rational fraction (and its stall share), η, each
+    reward term (under ``mean_<term>`` in :meth:`row`), and the env's own episode summary at
+    the end."""
 
     def __init__(self) -> None:
         self.steps = 0
         self.total = 0.0
         self.rational = 0.0
+        self.stall = 0.0
         self.eta = 0.0
         self.terms: dict[str, float] = {}
         self.last: dict[str, float] = {}
@@ -108,10 +113,12 @@ class TripStats:
         nxt = td.get("next")
         reward = float(nxt.get("reward").reshape(-1)[0])
         rational = float(nxt.get("rational_fraction", torch.zeros(1)).reshape(-1)[0])
+        stall = float(nxt.get("stall_fraction", torch.zeros(1)).reshape(-1)[0])
         eta = float(td.get("eta", torch.zeros(1)).reshape(-1)[0])
         self.steps += 1
         self.total += reward
         self.rational += rational
+        self.stall += stall
         self.eta += eta
         terms = nxt.get("reward_terms", None)
         if terms is not None:
@@ -119,7 +126,8 @@ class TripStats:
                 label = name if isinstance(name, str) else "/".join(name)
                 self.terms[label] = self.terms.get(label, 0.0) + float(value.reshape(-1)[0])
         distance = nxt.get(("metrics", "obstacle_distance"), None)
-        self.last = {"reward": reward, "rational_fraction": rational, "eta": eta,
+        self.last = {"reward": reward, "rational_fraction": rational,
+                     "stall_fraction": stall, "eta": eta,
                      "obstacle_distance": None if distance is None else float(distance)}
 
     def row(self, base, nxt: TensorDictBase) -> dict[str, Any]:
@@ -127,13 +135,18 @@ class TripStats:
         summary = base.summary() if hasattr(base, "summary") else {}
         n = max(self.steps, 1)
         row = {"world": summary.get("preset", ""), "steps": self.steps, "return": self.total,
-               "rational_fraction": self.rational / n,
+               "rational_fraction": self.rational / n, "stall_fraction": self.stall / n,
                "collisions": summary.get("collisions", 0),
                "loss_of_balance": bool(summary.get("loss_of_balance",
                                                    bool(nxt.get("failure", False)))),
                "dead_zone_encounters": summary.get("dead_zone_encounters", 0),
+               # which of the forest's dead zones (a JSON list: a scorer's view, for "at most
+               # one encounter per dead zone per life")
+               "dead_zones_met": json.dumps(summary["dead_zones_met"])
+               if "dead_zones_met" in summary else None,
                "goal_reached": bool(summary.get("goal_reached", False)),
                "time_to_goal": summary.get("time_to_goal"),
+               "hazards": summary.get("hazards"),
                "mean_eta": self.eta / n}
         row.update({f"mean_{k}": v / n for k, v in sorted(self.terms.items())})
         return row
@@ -142,7 +155,10 @@ class TripStats:
 def make_env(config: RunConfig):
     """``(base env, env with the coordinator, blending envelope)`` for ``config.env``, the
     coordinator's trigger as ``config.coordinator`` says (``"energy"`` on the blending
-    envelope, ``"shield"`` with the env's :meth:`~cogrun.envs.ForestNav.shield_model`)."""
+    envelope, ``"shield"`` with the env's :meth:`~cogrun.envs.ForestNav.shield_model`; with
+    ``stall``, inside a :class:`~cogrun.envs.triggers.StallTrigger` on the Rational-Agent's
+    :meth:`~cogrun.modules.CBFNavigator.distance_to_goal`: the way still to drive on the
+    robot's map)."""
     e = config.env
     if e.name == "forest-nav":
         from cogrun.envs.forest import ForestNav
@@ -164,7 +180,13 @@ def make_env(config: RunConfig):
         rational, safety_set = base.rational_agent(), base.switching_set()
         envelope = base.envelope
     c = config.coordinator
-    kwargs: dict[str, Any] = {"trigger": c.trigger, "hysteresis": c.hysteresis}
+    trigger: str | StallTrigger = c.trigger
+    if c.stall:  # progress: along the Rational-Agent's map when it has one
+        distance = getattr(rational, "distance_to_goal", None) or base.goal_distance
+        trigger = StallTrigger(c.trigger, distance, patience=c.stall_patience,
+                               progress=c.stall_progress, resume=c.stall_resume,
+                               setback=c.stall_setback, dt=1.0 / base.fast_hz)
+    kwargs: dict[str, Any] = {"trigger": trigger, "hysteresis": c.hysteresis}
     if c.trigger == "energy":
         kwargs.update(envelope=envelope, epsilon=c.epsilon, dwell=c.dwell)
     elif c.trigger == "shield":
@@ -234,9 +256,11 @@ class RuntimeLearner:
         self.config = config.validate()
         self.run_dir = Path(run_dir)
         self._dir_lock: RunDirLock | None = RunDirLock(self.run_dir)  # or RunDirBusyError
+        self._threads_before = torch.get_num_threads()  # given back by close()
         try:
             self._setup(config, resume, progress, record)
         except BaseException:
+            torch.set_num_threads(self._threads_before)
             self._dir_lock.release()
             self._dir_lock = None
             raise
@@ -295,6 +319,8 @@ class RuntimeLearner:
             raise FileExistsError(f"{self.run_dir} already holds a run: resume it "
                                   f"(resume=True, `cogrun train --resume`) or pick another "
                                   f"folder")
+        else:
+            set_aside_records(self.run_dir)  # a life that never checkpointed: not mixed in
         config.save(self.run_dir / "config.yaml")  # (a resumed life may be longer now)
         if config.loop.record if record is None else record:
             # (a resumed life records its further trips in a file of its own)
@@ -482,6 +508,7 @@ class RuntimeLearner:
         if self._dir_lock is not None:
             self._dir_lock.release()
             self._dir_lock = None
+            torch.set_num_threads(self._threads_before)
 
     def _evaluate_trip(self, on_step: StepHook | None = None) -> dict[str, Any]:
         start = time.perf_counter()
@@ -543,6 +570,12 @@ class RuntimeLearner:
             "noise": self.noise.state_dict(),
             "counters": {"trips": self.trips, "steps": self.steps, "updates": self.updates},
             "history": self.history,
+            # what the life's numbers depend on beyond the config: a resume under another
+            # thread count is no longer the same life to the last digit
+            "torch_threads": torch.get_num_threads(),
+            # the Rational-Agent's memory of this forest (sensed obstacles, felt hazards)
+            "map": None if getattr(self.base, "runtime_map", None) is None
+            else self.base.runtime_map.state_dict(),
             "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
                     "python": random.getstate(), "env": _env_rng(self.base)},
         }
@@ -579,6 +612,15 @@ class RuntimeLearner:
         self.trips, self.steps, self.updates = (counters["trips"], counters["steps"],
                                                 counters["updates"])
         self.history = list(state["history"])
+        threads = state.get("torch_threads")
+        if threads is not None and threads != torch.get_num_threads():
+            warnings.warn(f"{self.run_dir} ran with {threads} torch thread(s), this process "
+                          f"runs {torch.get_num_threads()}: the resumed life is not the "
+                          f"uninterrupted one to the last digit (set loop.torch_threads)",
+                          RuntimeWarning, stacklevel=3)
+        runtime_map = getattr(self.base, "runtime_map", None)
+        if state.get("map") is not None and runtime_map is not None:
+            runtime_map.load_state_dict(state["map"])
         rng = state["rng"]
         torch.set_rng_state(rng["torch"])
         np.random.set_state(rng["numpy"])
@@ -661,6 +703,46 @@ def summarize(history: list[dict[str, Any]]) -> dict[str, Any]:
                                       if r.get("time_to_goal") not in (None, "")),
                                      default=None),
             "mean_rational_fraction": mean(history, "rational_fraction")}
+
+
+#: what a life writes in its folder besides its checkpoints (and the folder's lock)
+RECORD_FILES = ("config.yaml", "metrics.csv", "steps.csv", "summary.json", "reference.json",
+                "meanreward.png", "replay-storage")
+
+
+def set_aside_records(run_dir: Path) -> Path | None:
+    """Moves the records of a life that never checkpointed (killed during its first trip, or
+    a fresh clone's stored results, whose checkpoints are not committed) into
+    ``run_dir/replaced-<UTC time>/``, with a warning naming it, so a new life starts on clean
+    files instead of appending to another's; returns that folder (``None``: nothing there).
+
+    Examples:
+        >>> import tempfile, warnings
+        >>> run = Path(tempfile.mkdtemp())
+        >>> _ = (run / "metrics.csv").write_text("trip\\n1\\n")
+        >>> with warnings.catch_warnings(record=True):
+        ...     moved = set_aside_records(run)
+        >>> sorted(p.name for p in moved.iterdir()), (run / "metrics.csv").exists()
+        (['metrics.csv'], False)
+    """
+    run_dir = Path(run_dir)
+    found = [run_dir / name for name in RECORD_FILES if (run_dir / name).exists()]
+    found += sorted(run_dir.glob("episodes*.rrd"))
+    if not found:
+        return None
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    aside = run_dir / f"replaced-{stamp}"
+    n = 1
+    while aside.exists():
+        n += 1
+        aside = run_dir / f"replaced-{stamp}-{n}"
+    aside.mkdir()
+    for path in found:
+        path.rename(aside / path.name)
+    warnings.warn(f"{run_dir} held the records of a life with no checkpoint "
+                  f"({', '.join(p.name for p in found)}); they are moved to {aside} and a new "
+                  f"life starts", RuntimeWarning, stacklevel=3)
+    return aside
 
 
 def _append_csv(path: Path, fields: list[str], rows: list[dict[str, Any]]) -> None:

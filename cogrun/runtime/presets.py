@@ -6,19 +6,26 @@ length come from the config it is applied to. Every baseline runs through the sa
 ``RuntimeLearner``, the same ``SafetyCoordinator``, the same ``DualReplayBuffer`` and the same
 ``DDPGLoss``; no method has a code path of its own.
 
-========= ================ ============================================= ========
-name      trigger          buffers / sampling                            blending
-========= ================ ============================================= ========
-ddpg      none             one buffer, uniform                           no
-simplex   set              dual, rational transitions kept, not drawn    no
-real-drl  set              dual, energy split (ρ₁ = 10, ρ₂ = 0.1),       no
-                           uniform within each
-rlm       energy ε=1, τ=10 one buffer, uniform                           no
-mps       shield           one buffer, uniform                           no
-random    set              dual, uniform                                 no
-cognition set              dual, CognitiveSampler                        no
-cogrun    set              dual, CognitiveSampler                        yes
-========= ================ ============================================= ========
+=============== ================ ============================================= ========
+name            trigger          buffers / sampling                            blending
+=============== ================ ============================================= ========
+ddpg            none             one buffer, uniform                           no
+simplex         set              dual, rational transitions kept, not drawn    no
+real-drl        set              dual, energy split (ρ₁ = 10, ρ₂ = 0.1),       no
+                                 uniform within each
+rlm             energy ε=1, τ=10 one buffer, uniform                           no
+mps             shield           one buffer, uniform                           no
+random          set              dual, uniform                                 no
+cognition       set              dual, CognitiveSampler                        no
+cogrun          set + stall      dual, CognitiveSampler                        yes
+cogrun-no-stall set              dual, CognitiveSampler                        yes
+=============== ================ ============================================= ========
+
+"+ stall" is the progress-aware hand-over (:class:`~cogrun.envs.triggers.StallTrigger`): none of
+the baselines' papers has it, so only CogRun's preset does; ``cogrun-no-stall`` is CogRun
+without it, so the difference can be measured. Every method shares the Rational-Agent (the
+route-planning CBF navigator on the runtime map) and the remembered hazards in ``d_min``: they
+belong to the robot, not to a method.
 
 A user adds a method the same way:
 :func:`register_preset` with the overrides, or a YAML file of them passed where a preset name
@@ -31,7 +38,7 @@ Examples:
     >>> cfg.env.robot
     'quadruped'
     >>> sorted(PRESETS)[:4]
-    ['cognition', 'cogrun', 'ddpg', 'mps']
+    ['cognition', 'cogrun', 'cogrun-no-stall', 'ddpg']
 """
 
 from __future__ import annotations
@@ -49,10 +56,10 @@ __all__ = ["PRESETS", "apply_preset", "preset", "register_preset"]
 
 def _method(trigger: str, *, buffers: str = "dual", sampler: str = "random",
             learn_rational: bool = True, split_rule: str = "fixed", blend: bool = False,
-            **coordinator: Any) -> dict[str, Any]:
+            stall: bool = False, **coordinator: Any) -> dict[str, Any]:
     """Every field that defines a method, so applying a preset leaves none to the base
     config."""
-    return {"coordinator": {"trigger": trigger, **coordinator},
+    return {"coordinator": {"trigger": trigger, "stall": stall, **coordinator},
             "replay": {"buffers": buffers, "sampler": sampler, "learn_rational": learn_rational,
                        "split_rule": split_rule},
             "agent": {"blend": blend}}
@@ -73,7 +80,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # CogRun's ablation: dual buffers, uniform; then cognitive; then cognitive + blending
     "random": _method("set"),
     "cognition": _method("set", sampler="cognitive"),
-    "cogrun": _method("set", sampler="cognitive", blend=True),
+    "cogrun": _method("set", sampler="cognitive", blend=True, stall=True),
+    "cogrun-no-stall": _method("set", sampler="cognitive", blend=True),
 }
 
 

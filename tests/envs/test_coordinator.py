@@ -15,7 +15,7 @@ from torchrl.envs import GymEnv, TransformedEnv
 from torchrl.envs.transforms import RenameTransform
 from torchrl.envs.utils import check_env_specs
 
-from cogrun.envs import REWARD_TERM, SafetyCoordinator
+from cogrun.envs import REWARD_TERM, SafetyCoordinator, StallTrigger
 from cogrun.modules import LQRPolicy, dlqr_gain
 from cogrun.replay import DualReplayBuffer
 from cogrun.safety import SafetySet, safety_envelope
@@ -282,3 +282,48 @@ def test_single_robot_fast_path_decides_as_the_batched_path(seed, hysteresis):
         assert rational == bool(out["rational"][0]) and fault == bool(out["fault"][0])
         assert emergency == bool(out["emergency"][0])
         assert np.allclose(applied, out["applied"][0].numpy(), equal_nan=True)
+
+
+def test_a_stall_is_recorded_under_its_own_keys_beside_the_safety_hand_over():
+    # the cart's "distance to go" is 1 − x (a goal at x = 1): a learner holding still inside S
+    # makes no progress; after the patience (0.1 s = 20 fast steps = 2 env steps) the LQR
+    # takes over, for lack of progress alone
+    stall = StallTrigger("set", lambda s: 1.0 - s[..., 0], patience=0.1, progress=0.05,
+                         resume=0.3, dt=0.005)
+    env, _, coordinator = cart_env(trigger=stall, init_scale=0.0)
+    assert coordinator.trigger is stall and type(stall.inner).__name__ == "SetTrigger"
+    check_env_specs(env, seed=0)
+    td = env.reset()
+    assert not bool(td["stall"]) and float(td["stall_fraction"]) == 0.0
+    rows = []
+    for _ in range(4):
+        td["action"] = torch.zeros(1, dtype=torch.float64)
+        td = env.step(td)
+        rows.append(td["next"].clone())
+        td = td["next"]
+    shares = [float(r["stall_fraction"]) for r in rows]
+    # fast step 1 sets the best; 20 steps later (fast step 21, the first of env step 3) no
+    # progress has come and the stall rule takes over
+    assert shares == pytest.approx([0.0, 0.0, 1.0, 1.0])
+    assert [bool(r["stall"]) for r in rows] == [False, False, True, True]
+    for r in rows:  # the safety set never asked: every rational sub-step was the stall's
+        assert float(r["rational_fraction"]) == pytest.approx(float(r["stall_fraction"]))
+    env2, _, _ = cart_env(init_scale=0.0)
+    assert "stall" not in env2.reset()  # without the rule, no keys of its own
+
+
+def test_a_stall_over_the_batched_path_matches_the_fast_path():
+    stall_a = StallTrigger("set", lambda s: 1.0 - s[..., 0], patience=0.02, dt=0.005)
+    stall_b = StallTrigger("set", lambda s: 1.0 - s[..., 0], patience=0.02, dt=0.005)
+    _, _, fast = cart_env(trigger=stall_a)
+    _, _, slow = cart_env(trigger=stall_b)
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        y = rng.uniform(-1.2, 1.2, 2)
+        a = rng.uniform(-2.0, 2.0, 1)
+        state = torch.as_tensor(y)
+        applied, rational, _, _ = fast.decide_single(y, state, a)
+        out = slow.decide(state[None], state[None], torch.as_tensor(a)[None])
+        assert rational == bool(out["rational"][0])
+        assert bool(stall_a.stalled) == bool(out["stall"][0])
+        assert np.allclose(applied, out["applied"][0].numpy())

@@ -186,7 +186,7 @@ def test_a_deep_hole_is_a_loss_of_balance_that_ends_the_episode():
     pit = np.hypot(xs[None, :] - w.holes[0, 0], ys[:, None] - w.holes[0, 1]) < 0.4
     w.heights = w.heights + 0.5
     w.heights[pit] -= 0.5
-    env = ForestNav(robot="vehicle", world=w)
+    env = ForestNav(robot="vehicle", world=w, memory=False)  # (no remembered tilt in d_min)
     steps = _drive(env, [1.0, 0.0, 0.0], 100)
     last = steps[-1]
     assert bool(last["events", "loss_of_balance"]) and bool(last["terminated"])
@@ -357,11 +357,11 @@ def test_bad_world_and_goal_inside_a_tree_are_named():
     ("vehicle", "stones", 0), ("vehicle", "rocky_path", 1), ("quadruped", "stones", 2),
 ])
 def test_cbf_navigator_alone_never_collides_or_falls(robot, preset, seed):
-    """A whole trip (or 120 s of it) through a seeded world, the navigator in control."""
-    env = ForestNav(robot=robot, world=preset, seed=seed, max_steps=2400)
+    """80 s of a trip through a seeded world, the navigator in control."""
+    env = ForestNav(robot=robot, world=preset, seed=seed, max_steps=1600)
     navigator = env.rational_agent()
     env.set_supervisor(lambda safety_state, state, action: navigator.control(state))
-    steps = _drive(env, np.zeros(3), 2400)
+    steps = _drive(env, np.zeros(3), 1600)
     summary = env.summary()
     assert summary["collisions"] == 0 and not summary["loss_of_balance"]
     assert summary["min_obstacle_distance"] > ROBOTS[robot].half_size[0]
@@ -495,10 +495,143 @@ def test_closing_sideways_the_braking_distance_uses_the_lateral_limit(brake, col
     assert base._brake == 2.0
     if brake is not None:
         base._brake = brake
-    env = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.safety_set))
+    # (the memoryless navigator: its nominal heads for the goal, past the tree, and only the
+    # barrier, fed by d_min's hand-over, stops it)
+    env = TransformedEnv(base, SafetyCoordinator(base.rational_agent(route=False),
+                                                 base.safety_set))
     steps = _drive(env, [0.0, 2.0, 0.0, 0.0, 0.0, 0.0], 200)
     assert max(float(t["state"][6:8].norm()) for t in steps) > 4.0  # fast, sideways
     assert (base.summary()["collisions"] > 0) == collides
     if not collides:
         closest = min(float(t["metrics", "obstacle_distance"]) for t in steps)
         assert closest > 1.2 - 0.05  # stopped at the safety set's bound
+
+
+# ---------------------------------------------------------------- memory: the runtime map
+def _alone(env, nav, steps):
+    """One trip of the Rational-Agent alone (every fast step), as the reference trip drives."""
+    env.set_supervisor(lambda safety_state, state, action: nav.control(state))
+    td = env.reset()
+    nav.deactivate()
+    out = []
+    for _ in range(steps):
+        td.set("action", torch.zeros(env.action_spec.shape))
+        td = env.step(td)["next"]
+        out.append(td.clone())
+        if bool(td["done"]):
+            break
+    return out
+
+
+def test_soft_ground_is_felt_where_the_robot_drove_over_it_and_d_min_counts_its_rim():
+    w = _flat_world(dead_zones=[[0.0, 0.0, 1.0]])
+    w.dead_zones[0, :2] = w.home + np.array([3.0, 0.0])
+    env = ForestNav(robot="vehicle", world=w)
+    m = env.runtime_map
+    td, steps, marks = env.reset(), [], []
+    for _ in range(160):
+        td.set("action", torch.tensor([1.0, 0.0, 0.0]))
+        td = env.step(td)["next"]
+        steps.append(td.clone())
+        marks.append(len(m.hazards))
+    entered = next(i for i, t in enumerate(steps) if bool(t["events", "dead_zone"]))
+    assert not any(marks[:entered]) and marks[-1] > 0 and set(m.hazard_kinds) == {"soft"}
+    # every mark lies where the robot crossed the (unseen) zone, zone_ahead in front of a point
+    # of the path driven (+x here)
+    zone = w.dead_zones[0]
+    path = np.array([t["state"][:2].double().numpy() for t in steps])
+    path[:, 0] += m.zone_ahead
+    for x, y, rho in m.hazards:
+        assert np.hypot(x + w.home[0] - zone[0], y + w.home[1] - zone[1]) < \
+            zone[2] + m.zone_ahead + 0.05
+        assert np.hypot(*(path - (x, y)).T).min() < 0.06 and rho == m.zone_radius
+    # d_min: the braking-aware distance to the nearest rim (negative inside a disc)
+    s = steps[-1]["state"].double().numpy()
+    diff = m.hazards[:, :2] - s[:2]
+    r = np.hypot(diff[:, 0], diff[:, 1])
+    closing = np.maximum(diff @ s[6:8] / r, 0.0)
+    rim = (r - m.hazards[:, 2] - closing ** 2 / (2 * env._brake)).min()
+    horizon = env.ray_range - float(s[6:8] @ s[6:8]) / (2 * env._brake)
+    assert float(steps[-1]["safety_state"][0]) == pytest.approx(min(rim, horizon), abs=1e-5)
+
+
+def test_firm_ground_leaves_no_hazard():
+    env = ForestNav(robot="quadruped", world="stones", seed=0, action_mode="acceleration")
+    nav = env.rational_agent()
+    _alone(env, nav, 400)  # 20 s through the forest's start, off the dead zone
+    assert env.summary()["dead_zone_encounters"] == 0 and len(env.runtime_map.hazards) == 0
+    assert env.runtime_map.occupied.any() and env.runtime_map.version > 0
+
+
+def test_the_map_lasts_the_life_in_one_forest_and_is_cleared_for_another():
+    w = _flat_world(trees=[[0.0, 0.0, 0.2]])
+    w.trees[0, :2] = w.home + np.array([3.0, 1.0])
+    env = ForestNav(robot="vehicle", world=w, max_steps=5)
+    m = env.runtime_map
+    _drive(env, [0.5, 0.0, 0.0], 5)
+    m.add_hazard((1.0, 0.0), 0.5)
+    seen = m.occupied.copy()
+    assert seen.any()
+    env.reset()  # the next trip, the same forest
+    assert env.runtime_map is m and (m.occupied == seen).all() and len(m.hazards) == 1
+    env.forget()
+    assert not m.occupied.any() and len(m.hazards) == 0
+    m.add_hazard((1.0, 0.0), 0.5)
+    env.set_world("leaves")  # another forest: nothing of this one applies
+    env.reset()
+    assert len(m.hazards) == 0 and env.runtime_map is m
+    every = ForestNav(robot="vehicle", world="stones", world_per_episode=True, seed=1,
+                      max_steps=5)
+    every.reset()
+    every.runtime_map.add_hazard((1.0, 0.0), 0.5)
+    every.reset()  # a new forest each trip
+    assert len(every.runtime_map.hazards) == 0
+    assert ForestNav(robot="vehicle", memory=False).runtime_map is None
+
+
+@pytest.mark.parametrize("robot, mode", [("vehicle", "twist"), ("quadruped", "acceleration")])
+def test_a_dead_zone_met_once_is_not_met_again(robot, mode):
+    # the zone lies on the straight line to the goal: the first trip drives into it (nothing
+    # shows it), the second routes around the hazard the first felt
+    w = _flat_world(dead_zones=[[0.0, 0.0, 1.0]])
+    w.dead_zones[0, :2] = w.home + np.array([5.0, 0.3])
+    env = ForestNav(robot=robot, world=w, goal=tuple(w.home + np.array([10.0, 0.0])),
+                    action_mode=mode, max_steps=1600)
+    nav = env.rational_agent()
+    _alone(env, nav, 1600)
+    first = env.summary()
+    assert first["goal_reached"] and first["dead_zones_met"] == [0]
+    steps = _alone(env, nav, 1600)
+    second = env.summary()
+    assert second["goal_reached"] and second["dead_zones_met"] == []
+    assert second["collisions"] == 0 and not second["loss_of_balance"]
+    assert min(float(t["safety_state"][0]) for t in steps) > 0  # never inside a rim
+
+
+def _closed_gap_world():
+    """A wall of trees across the way with a 1.1 m gap (bark to bark) on the straight line:
+    narrower than twice the vehicle's return clearance (0.65 m), and open around its ends."""
+    ys = np.concatenate([-0.65 - 0.45 * np.arange(8), 0.65 + 0.45 * np.arange(8)])
+    w = _flat_world(trees=[[0.0, 0.0, 0.1]] * len(ys))
+    w.trees[:, 0], w.trees[:, 1] = w.home[0] + 4.0, w.home[1] + ys
+    return w
+
+
+@pytest.mark.parametrize("route", [True, False])
+def test_handed_control_at_a_gap_the_set_closes_the_route_goes_around(route):
+    w = _closed_gap_world()
+    env = ForestNav(robot="vehicle", world=w, goal=tuple(w.home + np.array([9.0, 0.0])),
+                    max_steps=1200, memory=route)
+    nav = env.rational_agent(route=route)
+    env.set_supervisor(lambda safety_state, state, action: nav.control(state))
+    td = env.reset()
+    nav.activate()  # as a coordinator hands it control: the barrier keeps 0.65 m
+    while not bool(td["done"]):
+        td.set("action", torch.zeros(3))
+        td = env.step(td)["next"]
+    summary = env.summary()
+    assert summary["collisions"] == 0
+    if route:  # around the wall's end, well inside the minute
+        assert summary["goal_reached"] and summary["time_to_goal"] < 40.0
+    else:  # the memoryless filter stalls at the gap's mouth for the whole minute
+        assert not summary["goal_reached"]

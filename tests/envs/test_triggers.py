@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from cogrun.envs.triggers import EnergyTrigger, SetTrigger, ShieldTrigger
+from cogrun.envs.triggers import EnergyTrigger, SetTrigger, ShieldTrigger, StallTrigger
 from cogrun.modules import LQRPolicy
 from cogrun.safety import SafetySet, safety_envelope
 
@@ -105,3 +107,93 @@ def test_shield_refuses_non_finite_actions_and_needs_an_action():
 def test_bad_trigger_parameters_are_named(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+def _stall(inner=None, patience=0.05, progress=0.5, resume=1.0, dt=0.01, setback=None):
+    """A stall rule whose 'distance to go' is the state's first entry."""
+    return StallTrigger(SetTrigger(S1) if inner is None else inner, lambda s: s[..., 0],
+                        patience=patience, progress=progress, resume=resume, dt=dt,
+                        setback=setback)
+
+
+def _walk(trig, distances, y=0.0):
+    out = []
+    for d in distances:
+        trig.step(torch.tensor([y], dtype=torch.float64),
+                  state=torch.tensor([d], dtype=torch.float64))
+        out.append((bool(trig.active), bool(trig.stalled)))
+    return out
+
+
+def test_stall_hands_over_after_the_patience_and_back_once_nearer_than_the_best():
+    trig = _stall()  # 5 steps of 0.01 s; progress 0.5 m; hand back 1 m nearer than the best
+    assert trig.patience_steps == 5
+    # 10.0 is the best; creeping 0.1 m a step is no progress (9.5 is not below 10 − 0.5): on
+    # the 5th step without it the stall rule takes over, until 9.0 = 10 − 1
+    seq = [10.0, 9.9, 9.8, 9.7, 9.6, 9.5, 9.3, 9.1, 9.0, 8.9]
+    assert [a for a, _ in _walk(trig, seq)] == [False] * 5 + [True] * 3 + [False] * 2
+    # progress of more than 0.5 m restarts the clock: never stalled
+    trig = _stall()
+    assert not any(a for a, _ in _walk(trig, [10.0 - 0.6 * k for k in range(12)]))
+
+
+def test_a_setback_hands_over_at_once_and_without_one_only_the_patience_does():
+    # best 10.0; 10.4 is within the 0.5 m setback, 10.6 beyond it: handed over on that step
+    # (not 5 steps later), and back once 1 m nearer than the best (9.0)
+    seq = [10.0, 10.4, 10.6, 9.5, 9.1, 9.0]
+    assert [a for a, _ in _walk(_stall(setback=0.5), seq)] == [False, False] + [True] * 3 \
+        + [False]
+    # the same walk without a setback: 9.1 is progress (below 10 − 0.5) before the 5th step
+    # without it, so the Learning-Agent keeps control throughout
+    assert not any(a for a, _ in _walk(_stall(), seq))
+    with pytest.raises(ValueError, match="setback"):
+        _stall(setback=0.0)
+
+
+def test_stalled_is_the_stall_rule_alone_and_either_rule_hands_over():
+    trig = _stall()
+    out = _walk(trig, [10.0] * 7, y=0.0)
+    assert out[-1] == (True, True)  # stalled inside S
+    trig.step(torch.tensor([1.5], dtype=torch.float64), state=torch.tensor([10.0]))
+    assert bool(trig.active) and not bool(trig.stalled)  # outside S: the set rule's
+    trig = _stall()
+    assert _walk(trig, [10.0], y=1.5) == [(True, False)]
+    with pytest.raises(ValueError, match="state"):
+        trig.step(torch.tensor([0.0]))
+
+
+def test_stall_composes_with_the_energy_rule_and_resets_per_robot():
+    env = safety_envelope(S1)
+    trig = _stall(EnergyTrigger(env, epsilon=0.5, dwell=3))
+    y = torch.tensor([[0.0], [0.9]], dtype=torch.float64)
+    d = torch.tensor([[10.0], [10.0]], dtype=torch.float64)
+    first = trig.step(y, state=d)
+    assert first.tolist() == [False, True]  # the energy rule, robot 1
+    for _ in range(5):
+        trig.step(torch.zeros(2, 1, dtype=torch.float64), state=d)
+    assert trig.active.tolist() == [True, True] and trig.stalled.tolist() == [True, True]
+    trig.reset(torch.tensor([True, False]))
+    assert trig.step(torch.zeros(2, 1, dtype=torch.float64), state=d).tolist() == [False, True]
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_the_single_robot_stall_path_decides_as_the_batched_path(seed):
+    rng = np.random.default_rng(seed)
+    setback = [None, 0.5][seed % 2]
+    one, batched = _stall(setback=setback), _stall(setback=setback)
+    d = 10.0
+    for _ in range(60):
+        d += float(rng.choice([-0.7, -0.1, 0.0, 0.2, -1.5]))
+        y = float(rng.uniform(-1.3, 1.3))
+        a = one.step_single(np.array([y]), state=np.array([d]))
+        b = batched.step(torch.tensor([[y]], dtype=torch.float64),
+                         state=torch.tensor([[d]], dtype=torch.float64))
+        assert a == bool(b[0]) and bool(one.stalled) == bool(batched.stalled[0])
+
+
+def test_bad_stall_parameters_are_named():
+    with pytest.raises(ValueError, match="patience"):
+        _stall(patience=0.0)
+    with pytest.raises(ValueError, match="another StallTrigger"):
+        StallTrigger(_stall(), lambda s: s[..., 0])

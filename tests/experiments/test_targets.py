@@ -79,6 +79,25 @@ def test_task_completion_needs_19_of_20_in_every_forest(tmp_path, done_in_seed3,
     assert verdict == ("met" if met else "**not met**")
 
 
+def test_a_dead_zone_met_twice_in_a_life_fails_the_memory_target(tmp_path):
+    once = [{**trip(i, zone=int(i == 2)), "dead_zones_met": "[0]" if i == 2 else "[]"}
+            for i in range(1, 21)]
+    write_life(tmp_path / "comparison" / "cogrun" / "seed0", once)
+    # two zones, each met once, is still once per zone
+    two = [{**trip(i, zone=int(i in (3, 9))),
+            "dead_zones_met": {3: "[0]", 9: "[1]"}.get(i, "[]")} for i in range(1, 21)]
+    write_life(tmp_path / "comparison" / "cogrun" / "seed3", two)
+    assert row(tmp_path, "at most one encounter")[1:] == ["1 (seed0), 1 (seed3)",
+                                                          "met so far"]
+    again = [{**r, "dead_zones_met": "[0]"} if r["trip"] == 15 else r for r in two]
+    write_life(tmp_path / "comparison" / "cogrun" / "seed3", again)
+    assert row(tmp_path, "at most one encounter")[1:] == ["1 (seed0), 2 (seed3)",
+                                                          "**not met** so far"]
+    # lives stored before the column existed are not measured
+    write_life(tmp_path / "comparison" / "cogrun" / "seed7", clean())
+    assert "not recorded (seed7)" in row(tmp_path, "at most one encounter")[1]
+
+
 @pytest.mark.parametrize("faster_at, met", [(None, False), (60, True), (61, False)])
 def test_time_to_goal_must_beat_the_rational_agent_within_60_trips(tmp_path, faster_at, met):
     rows = [trip(i, goal=None if faster_at is None or i < faster_at else 59.0 if i == faster_at

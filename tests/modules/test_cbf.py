@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from cogrun.modules import CBFNavigator
 from cogrun.modules.rational import cbf_constraints, cbf_qp_2d
+from cogrun.modules.runtime_map import RuntimeMap
 
 
 def _reference_qp(u_nom, A, b):
@@ -149,21 +150,71 @@ def test_wrong_state_size_is_refused():
         nav.control(torch.zeros(4))
 
 
-def test_a_felt_tilt_becomes_an_obstacle_the_navigator_backs_away_from():
-    nav = CBFNavigator(_Scene(np.zeros((0, 2)), [10.0, 0.0]), speed=0.5, clearance=0.5)
+class _Mapped(_Scene):
+    """A scene whose robot keeps a runtime map (the hazards it has felt)."""
+
+    def __init__(self, points, goal):
+        super().__init__(points, goal)
+        self.runtime_map = RuntimeMap((-10.0, 20.0, -10.0, 10.0), cell=0.2)
+
+
+def test_a_felt_tilt_becomes_a_remembered_obstacle_the_navigator_backs_away_from():
+    scene = _Mapped(np.zeros((0, 2)), [10.0, 0.0])
+    nav = CBFNavigator(scene, speed=0.5, clearance=0.5)
     level = nav.control(torch.zeros(12)).numpy()
-    assert level[0] == pytest.approx(0.5) and not nav._hazards
+    assert level[0] == pytest.approx(0.5)
     tilted = _state()
     tilted[3] = 0.35  # rolled: the right side (−y) is low, a wheel in an unseen hole
-    nav.control(torch.tensor(tilted))
-    assert len(nav._hazards) == 1
-    hx, hy = nav._hazards[0]
-    assert hx == pytest.approx(0.0, abs=1e-9) and hy == pytest.approx(-0.3)
+    assert scene.runtime_map.feel(tilted, (0.0, 0.0))
+    (hx, hy, rho), = scene.runtime_map.hazards
+    assert hx == pytest.approx(0.0, abs=1e-9) and hy == pytest.approx(-0.3) and rho == 0.0
     # the hazard is inside the clearance: the barrier moves the robot away from it (+y)
-    u = nav.velocity(_state(), nav.perception.goal(), np.array(nav._hazards))
-    assert u[1] > 0
-    nav.deactivate()  # a new trip: hazards forgotten
-    assert not nav._hazards
+    assert nav.control(torch.tensor(_state())).numpy()[1] > 0
+    nav.deactivate()  # a new trip: the hazard is still remembered
+    assert nav.control(torch.tensor(_state())).numpy()[1] > 0
+    nav.forget()  # until the map is cleared
+    assert len(scene.runtime_map.hazards) == 0
+    assert nav.control(torch.tensor(_state())).numpy()[1] == pytest.approx(0.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_a_hazard_disc_is_kept_at_the_clearance_plus_its_radius_but_never_before_a_tree(seed):
+    # a disc of radius ρ is a barrier h = |p − o|² − (d + ρ)², ḣ + γh ≥ 0, kept whenever it
+    # can be kept together with the obstacles' barriers; the obstacles' always are
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-3, 3, size=(rng.integers(0, 6), 2))
+    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) > 0.6]  # the robot is outside every clearance
+    scene = _Mapped(pts, rng.uniform(-8, 8, size=2))
+    hazard = np.array([[*rng.uniform(-2.5, 2.5, size=2), rng.uniform(0.0, 1.5)]])
+    scene.runtime_map.add_hazard(hazard[0, :2], float(hazard[0, 2]))
+    nav = CBFNavigator(scene, speed=0.5, clearance=0.5)
+    s = _state()
+    u = nav.velocity(s, scene.goal(), pts, hazard)
+    if len(pts):
+        A, b = cbf_constraints(np.zeros(2), pts, 0.5, nav.gamma)
+        assert (A @ u >= b - 1e-7).all()
+    A_h, b_h = cbf_constraints(np.zeros(2), hazard[:, :2], 0.5 + hazard[0, 2], nav.gamma)
+    A_all = np.concatenate([A_h] + ([A] if len(pts) else []))
+    b_all = np.concatenate([b_h] + ([b] if len(pts) else []))
+    if _reference_qp(np.zeros(2), A_all, b_all) is not None:  # both can be kept: they are
+        assert (A_h @ u >= b_h - 1e-6).all()
+    # what action() feeds the filter: the perceived points and the map's hazards
+    nav2 = CBFNavigator(scene, speed=0.5, clearance=0.5)
+    assert np.allclose(nav2.action(s)[:2], nav2.twist(s, u)[:2])
+
+
+def test_felt_soft_ground_between_trees_never_pushes_the_robot_into_one():
+    # the robot has just felt soft ground under itself (a disc around its own position),
+    # with trees close on three sides: backing out of the disc would mean hitting a tree, so
+    # the filter keeps the trees' barrier and lets the hazard's go
+    pts = np.array([[0.7, 0.0], [-0.7, 0.0], [0.0, -0.7], [0.3, 0.65]])
+    scene = _Mapped(pts, [0.0, 10.0])
+    scene.runtime_map.add_hazard((0.05, 0.05), 1.0)
+    nav = CBFNavigator(scene, speed=0.5, clearance=0.5)
+    u = nav.velocity(_state(), scene.goal(), pts, scene.runtime_map.hazards)
+    A, b = cbf_constraints(np.zeros(2), pts, 0.5, nav.gamma)
+    assert (A @ u >= b - 1e-7).all()
 
 
 def test_handed_control_the_navigator_drives_back_into_the_safety_set():

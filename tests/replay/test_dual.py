@@ -194,10 +194,36 @@ def test_missing_or_non_boolean_routing_key():
     with pytest.raises(KeyError, match="routing key"):
         rb.extend(transitions(4, seed=23))
     data = transitions(4, seed=23)
-    data["next", "rational"] = torch.zeros(4, 1)
-    with pytest.raises(TypeError, match="must be bool"):
+    data["next", "rational"] = torch.zeros(4, 1, dtype=torch.long)
+    with pytest.raises(TypeError, match="must be bool or a float share"):
         rb.extend(data)
-    assert len(rb) == 0
+    data["next", "rational"] = torch.full((4, 1), 1.5)
+    with pytest.raises(ValueError, match=r"share in \[0, 1\]"):
+        rb.extend(data)
+    share = DualReplayBuffer(capacity=20, k_learning=2, k_rational=2, routing_rule="all")
+    data["next", "rational"] = torch.ones(4, 1, dtype=torch.bool)
+    with pytest.raises(TypeError, match="reads a share"):
+        share.extend(data)
+    with pytest.raises(ValueError, match="routing_rule"):
+        DualReplayBuffer(capacity=20, k_learning=2, k_rational=2, routing_rule="most")
+    assert len(rb) == 0 and len(share) == 0
+
+
+@pytest.mark.parametrize("rule, to_rational", [
+    ("any", [False, True, True, True, True]),
+    ("majority", [False, False, False, True, True]),  # a tie stays with the learning agent
+    ("all", [False, False, False, False, True])])
+def test_a_partly_rational_step_goes_where_the_rule_says(rule, to_rational):
+    # the Rational-Agent acted in 0, 1, 5, 6 and all 10 of a step's fast sub-steps
+    data = transitions(5, seed=26)
+    data["next", "rational_fraction"] = torch.tensor([[0.0], [0.1], [0.5], [0.6], [1.0]])
+    rb = DualReplayBuffer(capacity=20, k_learning=2, k_rational=2,
+                          routing_key=("next", "rational_fraction"), routing_rule=rule)
+    rb.extend(data)
+    wanted = torch.tensor(to_rational)
+    assert len(rb.rational) == int(wanted.sum()) and len(rb.learning) == int((~wanted).sum())
+    assert torch.equal(rb.rational.storage.get(slice(0, len(rb.rational)))["observation"],
+                       data["observation"][wanted])
 
 
 def test_non_finite_data_is_rejected_before_anything_is_written():

@@ -71,6 +71,12 @@ def test_safety_rows_reach_the_env_and_its_coordinator():
     ({"env": {"name": "cartpole", "safety_bounds": {"roll_rate": [-1, 1]}}},
      "safety_bounds needs env.name 'forest-nav'"),
     ({"env": {"reset_mode": "chaos"}}, "EnvConfig.reset_mode"),
+    ({"replay": {"rational_rule": "some"}}, "ReplayConfig.rational_rule"),
+    ({"coordinator": {"stall": "yes"}}, "CoordinatorConfig.stall must be true or false"),
+    ({"coordinator": {"stall": True, "stall_patience": 0}}, "CoordinatorConfig.stall_patience"),
+    ({"coordinator": {"stall": True, "stall_setback": -0.5}}, "CoordinatorConfig.stall_setback"),
+    ({"env": {"name": "cartpole"}, "coordinator": {"stall": True}},
+     "coordinator.stall needs a goal"),
 ])
 def test_bad_config_is_named(data, match):
     with pytest.raises(ValueError, match=match):

@@ -293,3 +293,68 @@ def test_an_evaluation_trip_calls_on_step_once_per_step(tmp_path):
     assert len(seen) == row["steps"] and seen[-1] and not any(seen[:-1])
     with pytest.raises(ValueError, match="on_step is for evaluation trips"):
         learner.trip(on_step=lambda env, td: None)
+
+
+def test_a_life_without_a_checkpoint_leaves_its_records_aside_for_a_new_one(tmp_path):
+    """A folder with another life's records and no checkpoint (killed in trip 1, or a fresh
+    clone's stored results): the new life never appends to them or reuses their reference."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.csv").write_text("trip,return\n1,-5\n2,-4\n3,-3\n")
+    (run / "reference.json").write_text(json.dumps({"return": -821.6, "time_to_goal": 1.0}))
+    (run / "episodes.rrd").write_bytes(b"old")
+    with pytest.warns(RuntimeWarning, match="moved to .*replaced-"):
+        learner = RuntimeLearner(tiny(episodes=1), run)
+    learner.run()
+    learner.close()
+    with (run / "metrics.csv").open() as f:
+        assert [r["trip"] for r in csv.DictReader(f)] == ["1"]
+    assert json.loads((run / "reference.json").read_text())["return"] != -821.6
+    (aside,) = run.glob("replaced-*")
+    assert sorted(p.name for p in aside.iterdir()) == ["episodes.rrd", "metrics.csv",
+                                                       "reference.json"]
+    assert (aside / "metrics.csv").read_text().count("\n") == 4  # kept whole
+
+
+def test_a_learner_gives_the_thread_count_back_and_a_resume_under_another_warns(tmp_path):
+    threads = torch.get_num_threads()
+    learner = RuntimeLearner(tiny(episodes=1, torch_threads=1), tmp_path / "pinned")
+    assert torch.get_num_threads() == 1
+    learner.run()
+    learner.close()
+    assert torch.get_num_threads() == threads
+    # a life left to torch's choice records the count it ran with; resumed under another,
+    # it is not the same life to the last digit, and says so
+    try:
+        torch.set_num_threads(1)
+        first = RuntimeLearner(tiny(episodes=1), tmp_path / "free")
+        first.run()
+        first.close()
+        torch.set_num_threads(2)
+        with pytest.warns(RuntimeWarning, match="ran with 1 torch thread"):
+            again = RuntimeLearner(tiny(episodes=2), tmp_path / "free", resume=True)
+        again.close()
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_the_runtime_map_is_checkpointed_and_resumed(tmp_path):
+    cfg = tiny("forest-nav", episodes=1)
+    learner = RuntimeLearner(cfg, tmp_path / "run")
+    learner.run()
+    # each trip's row names the dead zones met (none in these 15 steps) and the hazards kept
+    assert json.loads(learner.history[0]["dead_zones_met"]) == []
+    assert learner.history[0]["hazards"] == len(learner.base.runtime_map.hazards)
+    m = learner.base.runtime_map
+    m.add_hazard((2.0, 1.0), 0.8)  # (felt after the last checkpoint: lost with a crash)
+    learner.checkpoint()
+    state = m.state_dict()
+    learner.close()
+    again = RuntimeLearner(tiny("forest-nav", episodes=2), tmp_path / "run", resume=True)
+    restored = again.base.runtime_map.state_dict()
+    assert restored["label"] == state["label"] and restored["extent"] == state["extent"]
+    for key in ("occupied", "seen", "hazards", "kinds"):
+        assert (restored[key] == state[key]).all()
+    again.trip()  # the next trip is in the same forest: the map is kept, not cleared
+    assert len(again.base.runtime_map.hazards) >= 1
+    again.close()

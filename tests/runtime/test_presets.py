@@ -6,14 +6,15 @@ from __future__ import annotations
 import pytest
 from torchrl.data.replay_buffers.samplers import RandomSampler
 
-from cogrun.envs import EnergyTrigger, NeverTrigger, SetTrigger, ShieldTrigger
+from cogrun.envs import EnergyTrigger, NeverTrigger, SetTrigger, ShieldTrigger, StallTrigger
 from cogrun.modules import BlendedActor
 from cogrun.replay import CognitiveSampler, EnergySplit
 from cogrun.runtime import PRESETS, RunConfig, apply_preset, register_preset
 from cogrun.runtime.loop import RuntimeLearner
 from cogrun.runtime.presets import preset
 
-# name: trigger, one buffer?, sampler, rational drawn?, energy split?, blending?
+# name: trigger, one buffer?, sampler, rational drawn?, energy split?, blending? (a trigger in
+# a tuple: that rule inside a StallTrigger)
 EXPECTED = {
     "ddpg": (NeverTrigger, True, RandomSampler, True, False, False),
     "simplex": (SetTrigger, False, RandomSampler, False, False, False),
@@ -22,7 +23,8 @@ EXPECTED = {
     "mps": (ShieldTrigger, True, RandomSampler, True, False, False),
     "random": (SetTrigger, False, RandomSampler, True, False, False),
     "cognition": (SetTrigger, False, CognitiveSampler, True, False, False),
-    "cogrun": (SetTrigger, False, CognitiveSampler, True, False, True),
+    "cogrun": ((SetTrigger,), False, CognitiveSampler, True, False, True),
+    "cogrun-no-stall": (SetTrigger, False, CognitiveSampler, True, False, True),
 }
 
 
@@ -42,7 +44,14 @@ def test_preset_wires_its_method(tmp_path, name):
     trigger, single, sampler, drawn, energy, blend = EXPECTED[name]
     life = RuntimeLearner(apply_preset(tiny(), name), tmp_path)
     coordinator = life.env.transform
-    assert type(coordinator.trigger) is trigger
+    if isinstance(trigger, tuple):  # the progress-aware hand-over over the safety rule
+        (trigger,) = trigger
+        assert type(coordinator.trigger) is StallTrigger
+        assert type(coordinator.trigger.inner) is trigger
+        assert coordinator.trigger.patience_steps == round(
+            life.config.coordinator.stall_patience * life.base.fast_hz)
+    else:
+        assert type(coordinator.trigger) is trigger
     if trigger is EnergyTrigger:
         assert (coordinator.trigger.epsilon, coordinator.trigger.dwell) == (1.0, 10)
     replay = life.replay

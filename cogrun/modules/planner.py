@@ -1,0 +1,316 @@
+"""Route planning over the runtime map: the nominal command of the forest's Rational-Agent.
+
+The planner keeps a route from the robot to the goal over what the robot has sensed
+(:class:`~cogrun.modules.runtime_map.RuntimeMap`), replanned at a low rate and at once when a
+hazard is felt or the robot is off the route. It only chooses where to go: the CBF-QP of the
+:class:`~cogrun.modules.CBFNavigator` filters the command it gives, and that filter keeps the
+safety guarantee. Space the sensor has not reached is planned through, at a cost (the map
+only grows as the robot sees), and space outside the map is closed.
+
+The cost of a cell (:func:`cell_costs`) rises as its clearance to the nearest sensed obstacle
+or felt hazard falls: driving 1 m costs 1 in the open, up to 2 within ``prefer`` of ``keep``
+(the room the route prefers), up to ``narrow`` more between ``keep`` and ``hard``, ``unseen``
+more where the sensor never reached. Cells closer than ``hard`` (the clearance the navigator's
+barrier restores once a coordinator hands it control) are closed: the barrier would hold a
+robot at their edge, so a gap the safety set closes is driven around, never into. A cell's
+clearance is taken as the most the grid allows (``slack``, a cell's diagonal more than the
+distance between cell centres: the sensed point and the route lie anywhere in their cells),
+so a gap just wide enough is not closed by the grid's resolution. A robot
+that starts inside ``hard`` is routed out first, through the nearest open cell. Only when the
+map closes every way does the planner relax: it plans again with those cells open at a cost
+of ``blocked`` per metre (sensed obstacles stay closed). The search is scikit-image's
+minimum-cost path (Dijkstra over the 8-connected grid, :func:`plan_route`).
+
+Examples:
+    >>> import numpy as np
+    >>> from cogrun.modules.runtime_map import RuntimeMap
+    >>> m = RuntimeMap((-2.0, 12.0, -6.0, 6.0), cell=0.2)
+    >>> _ = m.add_points(np.array([[5.0, y] for y in np.arange(-2.0, 2.01, 0.1)]))  # a wall
+    >>> planner = RoutePlanner(m, keep=0.6, hard=0.4)
+    >>> path = planner.plan((0.0, 0.0), (10.0, 0.0))
+    >>> bool(np.abs(path[:, 1]).max() > 2.4)     # around the wall's end, not through it
+    True
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cogrun.modules.runtime_map import RuntimeMap
+
+__all__ = ["RoutePlanner", "cell_costs", "geodesic_field", "plan_route", "pursuit_target"]
+
+
+def cell_costs(clearance: np.ndarray, closed: np.ndarray | None = None,
+               unknown: np.ndarray | None = None, *, keep: float, hard: float,
+               prefer: float = 1.0, narrow: float = 30.0, blocked: float = 300.0,
+               unseen: float = 2.0) -> np.ndarray:
+    """The cost of driving one metre through each cell, from its ``clearance`` (m, to the
+    nearest obstacle or hazard rim; negative inside a hazard): 1 in the open, rising linearly
+    to 2 at ``keep``, plus up to ``narrow`` below ``keep`` (in proportion to the shortfall,
+    reached at ``hard``: a gap a little too narrow on the grid's resolution costs little, one
+    the safety set closes costs much), plus ``blocked`` below ``hard``, plus
+    ``unseen`` on the ``unknown`` cells (never in the sensor's reach: it may hide trees), and
+    ``inf`` on the ``closed`` cells (sensed obstacles). A hazard is never closed: a robot that
+    has just felt one must be able to leave it.
+
+    Examples:
+        >>> c = np.array([5.0, 1.5, 1.0, 0.8, 0.5, 0.0, -0.3])
+        >>> cell_costs(c, c == 0.0, keep=1.0, hard=0.6).round(6).tolist()
+        [1.0, 1.5, 2.0, 17.0, 332.0, inf, 332.0]
+        >>> cell_costs(np.array([5.0, 5.0]), unknown=np.array([False, True]), keep=1.0,
+        ...            hard=0.6).tolist()
+        [1.0, 3.0]
+    """
+    if not keep >= hard > 0 or not prefer > 0:
+        raise ValueError(f"need keep >= hard > 0 and prefer > 0, got keep={keep}, hard={hard}, "
+                         f"prefer={prefer}")
+    c = np.asarray(clearance, dtype=np.float64)
+    cost = 1.0 + np.clip((keep + prefer - c) / prefer, 0.0, 1.0)
+    short = np.clip((keep - c) / max(keep - hard, 1e-9), 0.0, 1.0)
+    cost = cost + narrow * short + np.where(c < hard, blocked, 0.0)
+    if unknown is not None:
+        cost = cost + np.where(unknown, unseen, 0.0)
+    return cost if closed is None else np.where(closed, np.inf, cost)
+
+
+def plan_route(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]
+               ) -> list[tuple[int, int]] | None:
+    """The cells of the least-cost 8-connected route from ``start`` to ``goal`` (both
+    included), or ``None`` when the goal cannot be reached (scikit-image's ``MCP_Geometric``:
+    an edge costs the mean of its two cells' costs times its length in cells).
+
+    Examples:
+        >>> cost = np.ones((3, 5)); cost[:2, 2] = np.inf    # a wall with a gap at the bottom
+        >>> plan_route(cost, (0, 0), (0, 4))
+        [(0, 0), (1, 1), (2, 2), (1, 3), (0, 4)]
+    """
+    from skimage.graph import MCP_Geometric
+
+    if not np.isfinite(cost[start]):  # (a robot on an obstacle cell: leave it first)
+        cost = cost.copy()
+        cost[start] = float(np.nanmax(np.where(np.isfinite(cost), cost, np.nan)))
+    mcp = MCP_Geometric(cost, fully_connected=True)
+    cumulative, _ = mcp.find_costs([start], [goal])
+    if not np.isfinite(cumulative[goal]):
+        return None
+    return [tuple(int(v) for v in c) for c in mcp.traceback(goal)]
+
+
+def geodesic_field(closed: np.ndarray, goal: tuple[int, int], cell: float) -> np.ndarray:
+    """The length (m) of the shortest 8-connected way from every cell to ``goal`` through the
+    open cells (``inf`` where there is none; scikit-image's ``MCP_Geometric`` on unit costs):
+    the distance still to drive, which a detour around a closed gap shortens and a dead end
+    does not.
+
+    Examples:
+        >>> closed = np.zeros((3, 5), bool); closed[:2, 2] = True   # a wall, a gap below
+        >>> geodesic_field(closed, (0, 4), 1.0)[0, 0].round(3)   # 4 diagonals through (2, 2)
+        np.float64(5.657)
+    """
+    from skimage.graph import MCP_Geometric
+
+    cost = np.where(closed, np.inf, 1.0)
+    cost[goal] = 1.0
+    field, _ = MCP_Geometric(cost, fully_connected=True).find_costs([goal])
+    return field * cell
+
+
+def _open_cell(cost: np.ndarray, cell: tuple[int, int]) -> tuple[int, int]:
+    """``cell`` if it is open (a finite cost), else the nearest open cell (scipy's distance
+    transform with indices); ``cell`` itself when every cell is closed."""
+    if np.isfinite(cost[cell]):
+        return cell
+    from scipy.ndimage import distance_transform_edt
+
+    closed = ~np.isfinite(cost)
+    if closed.all():
+        return cell
+    _, (rows, cols) = distance_transform_edt(closed, return_indices=True)
+    return int(rows[cell]), int(cols[cell])
+
+
+def pursuit_target(route: np.ndarray, arc: np.ndarray, position, lookahead: float
+                   ) -> tuple[np.ndarray, float]:
+    """Pure pursuit on ``route`` (``[K, 2]`` points, ``arc`` their cumulative length): the
+    point ``lookahead`` further along the route than the route point nearest ``position``, and
+    the distance left to go from there (off-route distance plus the rest of the route).
+
+    Examples:
+        >>> route = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
+        >>> target, left = pursuit_target(route, np.array([0.0, 1.0, 2.0, 3.0]), (0.9, 0.2), 1.0)
+        >>> target.tolist(), round(left, 3)    # nearest (1, 0), 0.224 m away; 2 m of route left
+        ([2.0, 0.0], 2.224)
+    """
+    p = np.asarray(position, dtype=np.float64)[:2]
+    d2 = ((route - p) ** 2).sum(1)
+    k = int(d2.argmin())
+    t = int(np.searchsorted(arc, arc[k] + lookahead))
+    target = route[min(t, len(route) - 1)]
+    return target, math.sqrt(float(d2[k])) + float(arc[-1] - arc[k])
+
+
+class RoutePlanner:
+    """A route over a :class:`~cogrun.modules.runtime_map.RuntimeMap`, kept up to date (see
+    the module docstring).
+
+    Args:
+        runtime_map: the map planned on (read, never written).
+        keep: the clearance the navigator restores (m): narrower is discouraged.
+        hard: the clearance never given up (m): inside it is nearly closed.
+        replan_period: seconds of the map's clock between replans while the map grows.
+        off_route: replan at once when the robot is this far off the route (m).
+        lookahead: the pure-pursuit distance (m).
+        prefer, narrow, blocked, unseen: the cost shape (:func:`cell_costs`).
+        max_avoided: how many spots :meth:`avoid` keeps in a trip (the oldest go first).
+        dt: the period of the map's clock (``runtime_map.ticks``, the fast step).
+    """
+
+    def __init__(self, runtime_map: RuntimeMap, *, keep: float, hard: float,
+                 replan_period: float = 0.5, off_route: float = 1.0, lookahead: float = 1.0,
+                 prefer: float = 1.0, narrow: float = 30.0, blocked: float = 300.0,
+                 unseen: float = 2.0, max_avoided: int = 8, dt: float = 1.0 / 200.0) -> None:
+        for name, value in (("replan_period", replan_period), ("off_route", off_route),
+                            ("lookahead", lookahead), ("dt", dt)):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        cell_costs(np.zeros(1), keep=keep, hard=hard, prefer=prefer)  # checks the shape
+        self.map = runtime_map
+        self.keep, self.hard, self.prefer = float(keep), float(hard), float(prefer)
+        # a sensed point lies anywhere in its cell and a route cell's centre is up to half a
+        # cell's diagonal off the path it stands for: the clearance a cell may have
+        self.slack = runtime_map.cell * math.sqrt(2.0)
+        self.narrow, self.blocked, self.unseen = float(narrow), float(blocked), float(unseen)
+        self.period_ticks = max(1, round(replan_period / dt))
+        self.max_avoided = int(max_avoided)
+        self.off_route, self.lookahead = float(off_route), float(lookahead)
+        self.replans = 0
+        self.relaxed = False  # the last plan had to open the cells inside ``hard``
+        self.reset()
+
+    def reset(self) -> None:
+        """A new trip: no route and no spot avoided (the map is kept)."""
+        self.route: np.ndarray | None = None
+        self._arc: np.ndarray | None = None
+        self._goal: tuple[float, float] | None = None
+        self._planned: tuple[int, int, int] = (-1, -1, -1)  # ticks, version, hazard version
+        self._avoid: list[tuple[float, float]] = []
+        self.last_target: np.ndarray | None = None
+        self._geodesic: tuple[tuple, np.ndarray] | None = None  # (made at, the field)
+
+    def avoid(self, point, radius: float | None = None) -> None:
+        """Closes the cells within ``radius`` (default: ``keep``) of ``point`` for the rest of
+        the trip (the last ``max_avoided`` spots; a relaxed plan may cross them at ``blocked``
+        more per metre) and replans at the next call: where the navigator's filter, or ground
+        too soft to climb out of, held the robot although the map looked open. A robot inside
+        the closed cells is routed out through the nearest open one, so each spot avoided
+        sends it another way."""
+        if point is None:
+            return
+        r = self.keep if radius is None else float(radius)
+        self._avoid = [*self._avoid, (float(point[0]), float(point[1]), r)][-self.max_avoided:]
+        self._planned = (-1, -1, -1)
+        self.route = None
+
+    def costs(self, strict: bool = True) -> np.ndarray:
+        """The cost grid of the map now (:func:`cell_costs` of its clearance field, and the
+        spots avoided this trip): closed below ``hard`` (``strict``), or only on sensed
+        obstacles."""
+        m = self.map
+        field = m.clearance_field(self.slack)
+        avoided = np.zeros(m.shape, dtype=bool)
+        if self._avoid:
+            centres = m.center_of(np.indices(m.shape).reshape(2, -1).T)
+            for x, y, r in self._avoid:
+                avoided |= (np.hypot(centres[:, 0] - x, centres[:, 1] - y) < r).reshape(m.shape)
+        closed = (m.occupied | (field < self.hard) | avoided) if strict else m.occupied
+        cost = cell_costs(field, closed, ~m.seen, keep=self.keep, hard=self.hard,
+                          prefer=self.prefer, narrow=self.narrow, blocked=self.blocked,
+                          unseen=self.unseen)
+        return cost if strict else cost + np.where(avoided, self.blocked, 0.0)
+
+    def plan(self, position, goal) -> np.ndarray | None:
+        """Replans now: the route's points from ``position`` to ``goal`` (``[K, 2]``, the
+        exact end points at both ends), or ``None`` when the map closes every way, even
+        relaxed (see the module docstring)."""
+        m = self.map
+        start, end = m.cell_of(position), m.cell_of(goal)
+        cost = self.costs()
+        cells = plan_route(cost, _open_cell(cost, start), _open_cell(cost, end))
+        self.relaxed = cells is None
+        if cells is None:
+            cells = plan_route(self.costs(strict=False), start, end)
+        elif cells[0] != start:
+            cells = [start, *cells]  # out of the closed cells first, the shortest way
+        self.replans += 1
+        self._planned = (m.ticks, m.version, m.hazard_version)
+        self._goal = (float(goal[0]), float(goal[1]))
+        if cells is None:
+            self.route, self._arc = None, None
+            return None
+        points = m.center_of(cells)
+        points[0] = np.asarray(position, dtype=np.float64)[:2]
+        points[-1] = self._goal
+        step = np.hypot(*np.diff(points, axis=0).T)
+        self.route, self._arc = points, np.concatenate([[0.0], np.cumsum(step)])
+        return points
+
+    def _due(self, position, goal) -> bool:
+        m = self.map
+        ticks, version, hazards = self._planned
+        if self._goal != (float(goal[0]), float(goal[1])) or ticks < 0:
+            return True
+        if self.route is None:  # the map closed every way: retried once a period
+            return m.ticks - ticks >= self.period_ticks
+        if hazards != m.hazard_version:
+            return True
+        if version != m.version and m.ticks - ticks >= self.period_ticks:
+            return True
+        d2 = ((self.route - np.asarray(position, dtype=np.float64)[:2]) ** 2).sum(1)
+        return float(d2.min()) > self.off_route * self.off_route
+
+    def distance_to_go(self, position, goal) -> float:
+        """How far the robot at ``position`` still has to drive to ``goal`` on the map: the
+        geodesic distance through the open cells (:func:`geodesic_field`, remade when a hazard
+        is felt, the goal moves, or the map has grown for ``replan_period``), plus the way
+        out to the nearest open cell from inside a closed one. Where the map closes every way
+        it is the relaxed map's, and the straight line where even that is closed. The progress
+        a :class:`~cogrun.envs.triggers.StallTrigger` watches: backing out of a dead end to
+        go around is progress, creeping deeper into it is not."""
+        m = self.map
+        g = (float(goal[0]), float(goal[1]))
+        key = (g, m.hazard_version, len(self._avoid))
+        made = self._geodesic
+        if made is None or made[0][0] != key or (
+                made[0][1] != m.version and m.ticks - made[0][2] >= self.period_ticks):
+            field = m.clearance_field(self.slack)
+            closed = m.occupied | (field < self.hard)
+            geo = geodesic_field(closed, m.cell_of(g), m.cell)
+            if not np.isfinite(geo[m.cell_of(position)]) and \
+                    not np.isfinite(geo[_open_cell(np.where(closed, np.inf, 1.0),
+                                                   m.cell_of(position))]):
+                geo = geodesic_field(m.occupied, m.cell_of(g), m.cell)  # relaxed
+            self._geodesic = made = ((key, m.version, m.ticks), geo)
+        geo = made[1]
+        cell = m.cell_of(position)
+        if not np.isfinite(geo[cell]):
+            out = _open_cell(np.where(np.isfinite(geo), 1.0, np.inf), cell)
+            if not np.isfinite(geo[out]):
+                return math.hypot(float(position[0]) - g[0], float(position[1]) - g[1])
+            centre = m.center_of([out])[0]
+            return float(geo[out]) + math.hypot(float(position[0]) - centre[0],
+                                                float(position[1]) - centre[1])
+        return float(geo[cell])
+
+    def target(self, position, goal) -> tuple[np.ndarray, float] | None:
+        """The pursuit point on the route and the distance left to go along it, replanning
+        when due; ``None`` when there is no route."""
+        if self._due(position, goal):
+            self.plan(position, goal)
+        if self.route is None:
+            return None
+        target, left = pursuit_target(self.route, self._arc, position, self.lookahead)
+        self.last_target = target
+        return target, left
