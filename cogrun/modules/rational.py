@@ -339,7 +339,12 @@ class CBFNavigator(TensorDictModuleBase):
     ``d_min`` bound plus a margin, so the navigator drives the robot back into the set, where
     control returns to the Learning-Agent (with ``clearance`` below that bound it would hold the
     robot just outside it, and the Learning-Agent would never get control back). Where the
-    larger barrier cannot be met, it falls back to ``clearance``, which is never given up.
+    larger barrier cannot be met, it falls back to ``clearance``, which is never given up; with
+    a route, also where the larger barrier stops the robot on it (its velocity along the route
+    below ``headway`` of the nominal): a gap the route must take, narrower than the return
+    clearance, is driven through at ``clearance`` (outside the set, so the navigator keeps
+    control until it is through), not waited at. The remembered hazards go the same way,
+    after the return clearance.
 
     Args:
         perception: the robot's onboard perception: an object with ``obstacles()`` (``[N, 2]``
@@ -356,6 +361,8 @@ class CBFNavigator(TensorDictModuleBase):
         block_seconds, block_progress: with a route, how long (s, of calls at ``call_hz``) the
             distance left along it may stay within ``block_progress`` (m) of its best before
             the spot ahead is avoided.
+        headway: with a route, the share of the nominal speed along the route below which a
+            barrier that is not the last (the return clearance, the hazards) gives way.
         state_key, action_key: the 12-d state read (``[x, y, z, roll, pitch, yaw, v (world),
             ω (body)]``) and the action written.
 
@@ -387,6 +394,7 @@ class CBFNavigator(TensorDictModuleBase):
         planner=None,
         block_seconds: float = 4.0,
         block_progress: float = 0.25,
+        headway: float = 0.25,
         call_hz: float = 200.0,
         state_key: NestedKey = "state",
         action_key: NestedKey = "action",
@@ -394,7 +402,7 @@ class CBFNavigator(TensorDictModuleBase):
         super().__init__()
         for name, value in (("speed", speed), ("clearance", clearance), ("gamma", gamma),
                             ("block_seconds", block_seconds), ("call_hz", call_hz),
-                            ("block_progress", block_progress)):
+                            ("block_progress", block_progress), ("headway", headway)):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value}")
         if action_mode not in ("twist", "acceleration"):
@@ -427,6 +435,7 @@ class CBFNavigator(TensorDictModuleBase):
         self._blocked_for = 0
         self._block_calls = max(1, round(block_seconds * call_hz))
         self.block_progress = float(block_progress)
+        self.headway = float(headway)
         self._route_best = math.inf  # the least distance left along the route this spell
         self.distance_to_go: float | None = None  # along the route, at the last call
 
@@ -535,7 +544,8 @@ class CBFNavigator(TensorDictModuleBase):
         # obstacles and hazards at each clearance, then the obstacles alone at each
         attempts = [(parts, c) for parts in ([obstacles, felt], [obstacles]) for c in clearances]
         u = A = b = None
-        for parts, clearance in attempts:
+        slow = None  # the first solution that stops the robot on its route, kept as a last resort
+        for k, (parts, clearance) in enumerate(attempts):
             parts = [x for x in parts if x is not None]
             if not parts:
                 u = u_nom  # (hazards only, none of them can be kept: nothing to filter)
@@ -551,8 +561,15 @@ class CBFNavigator(TensorDictModuleBase):
                 A = np.concatenate([A, every[0]])
                 b = np.concatenate([b, -self.gamma * (every[1] - clearance ** 2)])
                 u = cbf_qp_2d(u_nom, A, b)
+            if u is not None and routed and k < len(attempts) - 1 and \
+                    u[0] * dx + u[1] * dy < self.headway * cruise:
+                slow = slow or (u, A, b)  # held on the route: the next barrier, if it moves
+                u = None
+                continue
             if u is not None:
                 break
+        if u is None and slow is not None:
+            u, A, b = slow
         if u is None:  # inside the clearance of several obstacle points: back away, slowly
             A_o, r2_o, _ = obstacles
             k = int(r2_o.argmin())

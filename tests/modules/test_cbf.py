@@ -138,6 +138,7 @@ def test_acceleration_mode_tracks_the_twist_with_the_low_level_law():
     ({"speed": 0.0, "clearance": 0.5}, "speed"),
     ({"speed": 0.5, "clearance": -1.0}, "clearance"),
     ({"speed": 0.5, "clearance": 0.5, "action_mode": "torque"}, "action_mode"),
+    ({"speed": 0.5, "clearance": 0.5, "headway": 0.0}, "headway"),
 ])
 def test_bad_navigator_configuration_is_named(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -244,6 +245,35 @@ def test_return_clearance_falls_back_to_the_clearance_where_it_cannot_be_met():
     assert (A @ u >= b - 1e-7).all()
     with pytest.raises(ValueError, match="return_clearance"):
         CBFNavigator(_Scene(pts, [1.0, 0.0]), speed=0.5, clearance=0.5, return_clearance=0.4)
+
+
+@pytest.mark.parametrize("headway, through", [(0.25, True), (1e-9, False)])
+def test_handed_control_the_route_takes_a_gap_narrower_than_the_return_clearance(headway,
+                                                                                  through):
+    # a wall across the way at x = 2 with one gap 0.6 m from either post: wider than the 0.5 m
+    # clearance, narrower than the 0.65 m return clearance, and no other way. Activated, the
+    # barrier keeps 0.65 m while a velocity can (stopping always can): with the headway rule
+    # it gives way to the 0.5 m barrier once it holds the robot on its route, and the robot
+    # drives through; with (almost) none it waits at the gap's mouth
+    from cogrun.modules.planner import RoutePlanner
+
+    ys = np.linspace(-8.0, 8.0, 321)
+    wall = np.column_stack([np.full(ys.size, 2.0), ys])[np.abs(ys) >= 0.6 - 1e-9]
+    scene = _Scene(wall, [6.0, 0.0])
+    scene.runtime_map = RuntimeMap((-2.0, 8.0, -8.0, 8.0), cell=0.1)
+    scene.runtime_map.add_points(wall)
+    planner = RoutePlanner(scene.runtime_map, keep=0.6, hard=0.5)
+    nav = CBFNavigator(scene, speed=0.5, clearance=0.5, return_clearance=0.65, planner=planner,
+                       headway=headway)
+    nav.activate()
+    s, dt, closest = _state(), 0.05, np.inf
+    for _ in range(400):  # 20 s, the velocity integrated
+        u = nav.velocity(s, scene.goal(), wall)
+        s[:2] += dt * u
+        closest = min(closest, float(np.hypot(*(wall - s[:2]).T).min()))
+    assert closest > 0.5 - 0.01  # the 0.5 m barrier always held
+    # (waiting: 0.65 m from both posts, 2 − √(0.65² − 0.6²) = 1.75)
+    assert (s[0] > 4.0) == through and (through or s[0] == pytest.approx(1.75, abs=0.01))
 
 
 def test_forest_rational_agent_returns_beyond_the_safety_set_bound():
