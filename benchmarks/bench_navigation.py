@@ -45,7 +45,7 @@ def timed(fn, sink: list[float]):
 def drive(args, route: bool) -> dict[str, np.ndarray]:
     """The trips, with every map update, navigator call and replan timed (ms)."""
     env = ForestNav(robot=args.robot, world="stones", seed=args.seed, action_mode=args.mode,
-                    max_steps=args.max_steps, memory=route)
+                    max_steps=args.max_steps, memory=route, world_per_episode=False)
     nav = env.rational_agent(route=route)
     times: dict[str, list[float]] = {"feel": [], "scan": [], "navigator": [], "replan": []}
     m = env.runtime_map
