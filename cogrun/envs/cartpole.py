@@ -1,6 +1,6 @@
 """``SafeCartPole``: Real-DRL's cart-pole in MuJoCo, with its unknown unknowns.
 
-The model keeps Real-DRL's parameters (DESIGN.md): cart 0.94 kg, pole 0.23 kg and 0.64 m (a
+The model keeps Real-DRL's parameters (docs/design.md): cart 0.94 kg, pole 0.23 kg and 0.64 m (a
 uniform rod on a hinge), viscous cart friction 18 N·s/m (shifted per episode when asked), force
 clipped to ±50 N, learning rate 30 Hz (the rate of Real-DRL's linear model ``A, B``). Each
 learning-rate step runs ``substeps`` fast steps (300 Hz by default) of two physics steps each, and
@@ -51,13 +51,13 @@ __all__ = [
 
 NAMES = ["x", "x_dot", "theta", "theta_dot"]
 # A failure is the cart leaving the rail or the pole falling (Real-DRL's failure checks x and θ
-# only: the teacher's envelope bounds velocities no tighter than ~2 m/s, so DESIGN.md's velocity
-# bounds of ±2 would call its own recoveries failures).
+# only: the teacher's envelope bounds velocities no tighter than ~2 m/s, so docs/design.md's
+# velocity bounds of ±2 would call its own recoveries failures).
 SAFETY_SET = SafetySet([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]], [-1.5, -1.0], [1.5, 1.0],
                        names=["x", "theta"])
 LEARNING_SPACE = SafetySet(torch.eye(4), [-0.6, -0.7, -0.6, -0.7], [0.6, 0.7, 0.6, 0.7],
                            names=NAMES)
-# Real-DRL's linearisation at T = 1/30 s and its envelope box (DESIGN.md).
+# Real-DRL's linearisation at T = 1/30 s and its envelope box (docs/design.md).
 A_MATRIX = [[1, 0.0333, 0, 0], [0, 1, -0.0565, 0], [0, 0, 1, 0.0333], [0, 0, 0.898, 1]]
 B_MATRIX = [0, 0.0334, 0, -0.0783]
 ENVELOPE_BOX = SafetySet(torch.eye(4), [-0.9, -100.0, -0.8, -100.0], [0.9, 100.0, 0.8, 100.0],

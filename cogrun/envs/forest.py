@@ -6,7 +6,7 @@ from its home base to a goal about 30 m away through a seeded forest
 rough terrain with swales, leaf-covered holes that only proprioception notices, and dead zones
 of soft ground that slow it to a crawl.
 
-Rates (DESIGN.md, "Multi-rate execution"): physics at ``physics_hz`` (400 Hz by default, two
+Rates (docs/design.md, "Multi-rate execution"): physics at ``physics_hz`` (400 Hz by default, two
 steps per fast step: the paper's 500 Hz state estimator beside a 200 Hz coordinator is a
 real-robot figure whose ratio is not an integer; any integer multiple of ``fast_hz`` works);
 the fast step at ``fast_hz`` (200 Hz), where the low-level controller

@@ -52,8 +52,8 @@ class BlendedActor(TensorDictModuleBase):
     ``action_actor`` (the network's output), ``action_experience`` and ``eta``.
 
     Train the pure actor: ``DDPGLoss(actor_network=blended.actor, ...)``; blending inside the
-    loss would scale the actor's gradient by ``1 − η`` (DESIGN.md). Exploration modules go after
-    it (``TensorDictSequential(blended, AdditiveGaussianModule(spec))``).
+    loss would scale the actor's gradient by ``1 − η`` (docs/design.md). Exploration modules go
+    after it (``TensorDictSequential(blended, AdditiveGaussianModule(spec))``).
 
     Args:
         actor: the deterministic actor (reads its in_keys, writes ``action_key``).

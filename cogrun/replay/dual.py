@@ -130,7 +130,7 @@ class DualReplayBuffer:
             (Simplex: the learner learns from its own actions only); ``K_R`` is then 0.
         applied_action_key: where the applied action is (``SafetyCoordinator`` writes
             ``("next", "action_applied")``). When the data has it, the stored ``action`` is the
-            applied action and the policy's proposal is kept as ``action_learning`` (DESIGN.md,
+            applied action and the policy's proposal is kept as ``action_learning`` (docs/design.md,
             "what is stored"); ``None`` stores ``action`` as it comes.
         split: a rule ``(batch_size, newest_transition) -> K_R`` replacing the fixed split,
             e.g. :class:`EnergySplit` (Real-DRL). The newest transition is ``None`` before the

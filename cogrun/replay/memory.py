@@ -1,10 +1,10 @@
 """The math of cognition-driven batch sampling, as small pure functions.
 
 Every function works on batched torch tensors, on whatever device they live, and names the
-equation of the paper (``shared/paper/cogrun.tex``, section "Cognition-Driven Batch Sampling",
+equation of the paper (the CogRun paper, section "Cognition-Driven Batch Sampling",
 Algorithm 1) it implements. :class:`~cogrun.replay.CognitiveSampler` wires them into TorchRL.
 
-Conventions (DESIGN.md):
+Conventions (docs/design.md):
 
 * an experience instance is ``I_i = concat(o_i, a_i, o_{i+1}, r_i)``, flattened;
 * the age of an instance is counted in writes to its buffer, ``Δ = t_now - t_write + 1``: the
@@ -160,7 +160,7 @@ def family_id(infusion_value: torch.Tensor, num_families: int, criterion: float)
 
 
 def age(write_step: torch.Tensor, now: int | torch.Tensor) -> torch.Tensor:
-    """Elapsed time ``Δ = t_now − t_write + 1`` in writes to the buffer (eq. fr; DESIGN.md).
+    """Elapsed time ``Δ = t_now − t_write + 1`` in writes to the buffer (eq. fr; docs/design.md).
 
     The newest instance (written at ``t_now``) has ``Δ = 1``.
 
