@@ -26,7 +26,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check cogrun tests examples benchmarks
 
 test: lint
-	$(BIN)/python -m pytest -q tests cogrun --doctest-modules
+	$(BIN)/python -m pytest -q tests cogrun --doctest-modules --durations=20
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sampler.py

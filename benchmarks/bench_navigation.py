@@ -7,7 +7,8 @@ Targets: map update + navigator call <= 1 ms median per fast step (200 Hz leaves
 <= 20 ms (a few Hz of replanning stays a small share of a core).
 
 The robot drives alone from home to goal in one forest, twice (the second trip on the map the
-first built), and every call is timed where it happens.
+first built), the navigator activated as a coordinator's hand-over activates it (``--passive``:
+never), and every call is timed where it happens.
 
     python benchmarks/bench_navigation.py
     python benchmarks/bench_navigation.py --robot vehicle --mode twist --seed 101
@@ -30,6 +31,9 @@ parser.add_argument("--mode", default="acceleration", choices=["twist", "acceler
 parser.add_argument("--seed", type=int, default=105, help="a development forest (100-199)")
 parser.add_argument("--trips", type=int, default=2)
 parser.add_argument("--max-steps", type=int, default=2400, help="learning steps per trip")
+parser.add_argument("--passive", action="store_true",
+                    help="never activate the navigator (by default each trip activates it, as a "
+                         "coordinator's hand-over does)")
 
 
 def timed(fn, sink: list[float]):
@@ -59,6 +63,8 @@ def drive(args, route: bool) -> dict[str, np.ndarray]:
     for _ in range(args.trips):
         td = env.reset()
         nav.deactivate()
+        if not args.passive:
+            nav.activate()
         while True:
             td.set("action", torch.zeros(env.action_spec.shape))
             td = env.step(td)["next"]

@@ -3,7 +3,9 @@
 The Rational-Agent must be verifiably collision-free, reach the goal wherever the safety set
 allows a way, and remember what it met: this drives it from home to goal ``--trips`` times in
 each of ``--worlds`` forests per preset (seeds ``--first-seed``, ``--first-seed`` + 1, ...), its
-runtime map kept from trip to trip as in one life, and prints per robot and preset:
+runtime map kept from trip to trip as in one life, activated at each trip's start as the
+Coordinator activates it when it hands over (``--passive``: never), and prints per robot and
+preset:
 
 * the forests its safety set can cross (some route keeps ``d_min`` at the bound plus the
   braking room at top speed: ``cogrun.experiments.common.crossable_seeds``'s rule);
@@ -45,6 +47,9 @@ parser.add_argument("--trips", type=int, default=2, help="trips per forest, one 
 parser.add_argument("--max-seconds", type=float, default=240.0, help="trip time limit")
 parser.add_argument("--no-route", action="store_true",
                     help="the memoryless navigator: straight at the goal, no runtime map")
+parser.add_argument("--passive", action="store_true",
+                    help="never activate the navigator (it keeps its own clearance, not the return "
+                         "clearance a coordinator's hand-over sets)")
 parser.add_argument("--out", default="results/navigator")
 parser.add_argument("--shard", type=int, nargs=2, default=(0, 1), metavar=("I", "N"),
                     help="run only forests with index %% N == I (for parallel processes)")
@@ -60,8 +65,10 @@ def crossable(robot: str, preset: str, seed: int) -> bool:
 
 
 def run_forest(robot: str, mode: str, preset: str, seed: int, trips: int, max_seconds: float,
-               route: bool) -> dict:
-    """``trips`` trips of the Rational-Agent alone in one forest; each trip's summary."""
+               route: bool, passive: bool = False) -> dict:
+    """``trips`` trips of the Rational-Agent alone in one forest; each trip's summary. The
+    navigator is activated at each trip's start, as a coordinator activates it on hand-over
+    (it keeps its return clearance), unless ``passive``."""
     env = ForestNav(robot=robot, world=preset, seed=seed, action_mode=mode,
                     max_steps=int(max_seconds * 20), memory=route, world_per_episode=False,
                     safety_bounds=TILT_RATES if robot == "quadruped" else None)
@@ -71,6 +78,8 @@ def run_forest(robot: str, mode: str, preset: str, seed: int, trips: int, max_se
     for _ in range(trips):
         td = env.reset()
         navigator.deactivate()
+        if not passive:
+            navigator.activate()
         start = time.perf_counter()
         while True:
             td.set("action", torch.zeros(env.action_spec.shape))
@@ -101,7 +110,8 @@ def main(argv=None) -> dict[str, list[dict]]:
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     torch.set_num_threads(1)
     route = not args.no_route
-    tag = f"{args.robot}_{args.mode}{'' if route else '_noroute'}"
+    tag = f"{args.robot}_{args.mode}" + ("" if route else "_noroute") \
+        + ("_passive" if args.passive else "")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     shard, shards = args.shard
@@ -112,7 +122,7 @@ def main(argv=None) -> dict[str, list[dict]]:
             if k % shards != shard or path.exists():
                 continue
             result = run_forest(args.robot, args.mode, preset, seed, args.trips,
-                                args.max_seconds, route)
+                                args.max_seconds, route, args.passive)
             path.write_text(json.dumps(result))
             print(f"{tag} {preset} forest {seed}: crossable {result['crossable']}, " + "; ".join(
                 f"goal {t['goal_reached']} {t['time_to_goal']} s, contacts {t['collisions']}, "

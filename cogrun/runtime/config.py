@@ -123,6 +123,9 @@ class AgentConfig:
     noise_sigma: float = 0.1  # exploration, as a share of each action's half-range
     blend: bool = True  # safety-aware RL–IBL blending (BlendedActor)
     blend_k: int = 8  # rational instances blended (64 averages the situation away: measured)
+    # forest-nav: η = min(sᵀPs, 1) rises from 0 to 1 within blend_band m of the d_min bound
+    # (ForestNav.blending_envelope); the cart-pole's envelope is its own
+    blend_band: float = 1.0
     device: str = "auto"  # the learner's: "auto" (CUDA when present), "cpu", "cuda", "cuda:1"
 
     def validate(self) -> None:
@@ -137,6 +140,7 @@ class AgentConfig:
         if not self.noise_sigma >= 0:
             raise ValueError(f"AgentConfig.noise_sigma must be >= 0, got {self.noise_sigma!r}")
         _integer(self, "blend_k", 1)
+        _positive(self, "blend_band")
         if not isinstance(self.device, str) or not (
                 self.device in ("auto", "cpu") or self.device.split(":")[0] == "cuda"):
             raise ValueError(f"AgentConfig.device must be 'auto', 'cpu' or 'cuda[:N]', got "
@@ -213,12 +217,14 @@ class CoordinatorConfig:
     # progress-aware hand-over (StallTrigger over the trigger): rational when the robot has not
     # come stall_progress m nearer the goal for stall_patience s, until it is stall_resume m
     # nearer than the best it had reached; also at once when it is stall_setback m farther than
-    # that best (null: never)
+    # that best (null: never). Settled on development forests (docs/results-notes/
+    # finishing-the-task.md): with 10 s and no setback the learner kept control while it
+    # crawled or lost ground, and 4 trips of 20 reached the goal in one forest
     stall: bool = False
-    stall_patience: float = 10.0
+    stall_patience: float = 5.0
     stall_progress: float = 0.5
     stall_resume: float = 1.0
-    stall_setback: float | None = None
+    stall_setback: float | None = 0.5
 
     def validate(self) -> None:
         _choice(self, "trigger", ("set", "energy", "shield", "none"))
@@ -278,6 +284,10 @@ class RunConfig:
         if self.agent.blend and self.replay.buffers != "dual":
             raise ValueError("agent.blend needs replay.buffers='dual': the experience action "
                              "is drawn from the rational buffer")
+        if self.agent.blend_band != AgentConfig.blend_band and self.env.name != "forest-nav":
+            raise ValueError("agent.blend_band is the forest's (η rises within it of the d_min "
+                             "bound); the cart-pole's envelope is its own: leave it at "
+                             f"{AgentConfig.blend_band}")
         if self.coordinator.stall and self.env.name != "forest-nav":
             raise ValueError("coordinator.stall needs a goal to make progress towards: "
                              "env.name 'forest-nav'")

@@ -19,8 +19,9 @@ acts with a CPU copy of the actor, refreshed after every update (the paper's dec
 execution), so a gradient step never holds the acting thread for longer than that copy.
 
 A run folder holds ``config.yaml``, ``metrics.csv`` (one row per trip), ``steps.csv`` (one row
-per learning step), ``reference.json`` (the same trip driven by the Rational-Agent alone: the
-reference line), ``summary.json``, ``meanreward.png`` (:mod:`cogrun.runtime.plots`),
+per learning step: reward, rational and stall shares, η, the obstacle distance and, in the
+forest, where the robot is), ``reference.json`` (the same trip driven by the Rational-Agent
+alone: the reference line), ``summary.json``, ``meanreward.png`` (:mod:`cogrun.runtime.plots`),
 ``episodes.rrd`` (trips and per-trip metrics, for the rerun viewer) and the checkpoints.
 
 Examples:
@@ -78,8 +79,9 @@ TRIP_FIELDS = ["trip", "world", "steps", "return", "rational_fraction", "stall_f
                "collisions", "loss_of_balance", "dead_zone_encounters", "dead_zones_met",
                "goal_reached", "time_to_goal", "hazards", "mean_eta", "updates",
                "control_hz", "step_ms_p99", "deadline_misses", "updates_per_s", "wall_seconds"]
+# x, y: where the robot is (an env with ``position()``, the forest's own frame), else empty
 STEP_FIELDS = ["trip", "step", "reward", "rational_fraction", "stall_fraction", "eta",
-               "obstacle_distance"]
+               "obstacle_distance", "x", "y"]
 
 
 def resolve_device(name: str) -> torch.device:
@@ -169,7 +171,7 @@ def make_env(config: RunConfig):
                          world_per_episode=e.world_per_episode,
                          safety_bounds=e.safety_bounds or None, seed=config.seed)
         rational, safety_set = base.rational_agent(), base.safety_set
-        envelope = base.blending_envelope()
+        envelope = base.blending_envelope(band=config.agent.blend_band)
     else:
         from cogrun.envs.cartpole import SafeCartPole
 
@@ -380,6 +382,14 @@ class RuntimeLearner:
         period = 1.0 / float(getattr(self.base, "frequency", 20.0))
         latencies: list[float] = []
         step_rows: list[dict[str, Any]] = []
+        position = getattr(self.base, "position", None)
+
+        def where() -> dict[str, float]:
+            if position is None:
+                return {}
+            x, y = position()[:2]
+            return {"x": round(float(x), 3), "y": round(float(y), 3)}
+
         bar = self._progress_bar()
         learner = _LearnerThread(self) if cfg.learner == "thread" else None
         if learner is not None:
@@ -410,7 +420,8 @@ class RuntimeLearner:
                         self.update()
                 # the time from this decision to the next one: what the robot waited
                 latencies.append(time.perf_counter() - t0)
-                step_rows.append({"trip": self.trips + 1, "step": stats.steps, **stats.last})
+                step_rows.append({"trip": self.trips + 1, "step": stats.steps, **stats.last,
+                                  **where()})
                 if self.recorder is not None:
                     frame = None
                     if cfg.camera_every and (stats.steps - 1) % cfg.camera_every == 0:
@@ -746,7 +757,12 @@ def set_aside_records(run_dir: Path) -> Path | None:
 
 
 def _append_csv(path: Path, fields: list[str], rows: list[dict[str, Any]]) -> None:
+    """Appends ``rows``; a file that exists keeps its own header (a life begun before a
+    column was added goes on without it, its columns never shifted)."""
     new = not path.exists()
+    if not new:
+        with path.open(newline="") as f:
+            fields = next(csv.reader(f), None) or fields
     with path.open("a", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         if new:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+import torch
 
 from cogrun.runtime import RunConfig
 
@@ -36,6 +37,17 @@ def test_safety_rows_reach_the_env_and_its_coordinator():
     plain, _, _ = make_env(RunConfig.from_dict({"env": {"robot": "quadruped", "max_steps": 5}}))
     assert plain.safety_set.names == ["d_min", "h"]
     assert float(plain.blending_envelope().P[3, 3]) == 0
+
+
+def test_the_blending_band_reaches_the_envelope():
+    from cogrun.runtime.loop import make_env
+
+    _, _, envelope = make_env(RunConfig.from_dict({"env": {"max_steps": 5},
+                                                   "agent": {"blend_band": 0.5}}))
+    # the vehicle's bound is 0.55 m: η is 1 at the bound, 1/4 half-way, 0 at 0.5 m beyond it
+    y = torch.zeros(3, 4)
+    y[:, 0] = torch.tensor([0.55, 0.8, 1.05])
+    assert envelope.eta(y).tolist() == pytest.approx([1.0, 0.25, 0.0], abs=1e-6)
 
 
 @pytest.mark.parametrize("data, match", [
@@ -73,6 +85,9 @@ def test_safety_rows_reach_the_env_and_its_coordinator():
     ({"env": {"reset_mode": "chaos"}}, "EnvConfig.reset_mode"),
     ({"replay": {"rational_rule": "some"}}, "ReplayConfig.rational_rule"),
     ({"coordinator": {"stall": "yes"}}, "CoordinatorConfig.stall must be true or false"),
+    ({"agent": {"blend_band": 0.0}}, "AgentConfig.blend_band must be > 0"),
+    ({"env": {"name": "cartpole"}, "agent": {"blend_band": 0.5}},
+     "agent.blend_band is the forest's"),
     ({"coordinator": {"stall": True, "stall_patience": 0}}, "CoordinatorConfig.stall_patience"),
     ({"coordinator": {"stall": True, "stall_setback": -0.5}}, "CoordinatorConfig.stall_setback"),
     ({"env": {"name": "cartpole"}, "coordinator": {"stall": True}},

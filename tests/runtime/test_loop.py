@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -149,6 +150,13 @@ def test_run_folder_holds_steps_reference_summary_and_plot(tmp_path):
     for row in history:
         total = sum(float(s["reward"]) for s in steps if int(s["trip"]) == row["trip"])
         assert total == pytest.approx(row["return"], rel=1e-6)
+    # where the robot was: a trip starts at home; the last row is where the life ended
+    home = learner.base.world.home
+    for row in history:
+        first = next(s for s in steps if int(s["trip"]) == row["trip"])
+        assert np.hypot(float(first["x"]) - home[0], float(first["y"]) - home[1]) < 0.2
+    assert [float(steps[-1][k]) for k in "xy"] == pytest.approx(
+        learner.base.position().tolist(), abs=1e-3)
     reference = json.loads((run / "reference.json").read_text())
     assert reference["rational_fraction"] == 1.0 and reference["collisions"] == 0
     assert reference["steps"] == 15  # the Rational-Agent alone, on the life's first trip
@@ -158,6 +166,18 @@ def test_run_folder_holds_steps_reference_summary_and_plot(tmp_path):
     assert (run / "meanreward.png").stat().st_size > 10_000
     assert {"mean_sta", "mean_pathsafety", "mean_goaldistance", "mean_velocity"} <= set(
         history[0])
+
+
+def test_a_csv_begun_with_fewer_columns_keeps_its_own(tmp_path):
+    from cogrun.runtime.loop import _append_csv
+
+    path = tmp_path / "steps.csv"
+    path.write_text("trip,step,reward\n1,1,-1.5\n")  # a life begun before x and y
+    _append_csv(path, ["trip", "step", "reward", "x", "y"],
+                [{"trip": 1, "step": 2, "reward": -2.0, "x": 3.0, "y": 4.0}])
+    with path.open() as f:
+        assert list(csv.reader(f)) == [["trip", "step", "reward"], ["1", "1", "-1.5"],
+                                       ["1", "2", "-2.0"]]
 
 
 def test_the_robot_acts_with_the_learned_weights(tmp_path):
