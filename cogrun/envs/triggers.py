@@ -221,7 +221,10 @@ class StallTrigger(Trigger):
     """Progress-aware coordination: the Rational-Agent also takes over when the robot has not
     come ``progress`` nearer the goal for ``patience`` seconds, or has gone ``setback``
     farther than the best it had reached, and hands back once it is ``resume`` nearer than
-    that best; the wrapped trigger (``inner``: ``"set"``,
+    that best (``resume · escalate^k`` on the ``k+1``-th hand-over of an episode: with
+    ``escalate > 1`` a Learning-Agent that keeps losing the way is handed back less and less
+    of it, so a trip costs at most a few patiences more than the Rational-Agent alone); the
+    wrapped trigger (``inner``: ``"set"``,
     ``"energy"``, ``"shield"`` or a :class:`Trigger`, built by the coordinator when named)
     hands over for safety as before. ``active`` is either; ``stalled`` is the stall rule alone
     (the inner trigger not active), which the coordinator records as ``stall``.
@@ -242,6 +245,7 @@ class StallTrigger(Trigger):
         resume: metres nearer than the best reached before control is handed back.
         setback: metres farther than the best reached that hand over at once (``None``: only
             the patience).
+        escalate: the factor on ``resume`` after each hand-over in an episode (1: none).
         dt: the period of :meth:`step` (the coordinator's fast step).
 
     Examples:
@@ -257,16 +261,24 @@ class StallTrigger(Trigger):
         ...                     dt=0.1)
         >>> [bool(trig.step(y, state=torch.tensor([d]))) for d in (9.0, 9.3, 9.6, 8.5, 7.9)]
         [False, False, True, True, False]
+        >>> trig = StallTrigger(SetTrigger(S), lambda s: s[..., 0], patience=0.3, setback=0.5,
+        ...                     escalate=2.0, dt=0.1)   # the second hand-over needs 2 m
+        >>> [bool(trig.step(y, state=torch.tensor([d])))
+        ...  for d in (9.0, 9.6, 7.9, 8.5, 6.5, 5.8)]
+        [False, True, False, True, True, False]
     """
 
     def __init__(self, inner: str | Trigger, distance: Callable, *, patience: float = 10.0,
                  progress: float = 0.5, resume: float = 1.0, setback: float | None = None,
-                 dt: float = 1.0 / 200.0) -> None:
+                 escalate: float = 1.0, dt: float = 1.0 / 200.0) -> None:
         super().__init__()
         for name, value in (("patience", patience), ("progress", progress), ("resume", resume),
                             ("dt", dt), ("setback", 1.0 if setback is None else setback)):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value}")
+        if not escalate >= 1.0:
+            raise ValueError(f"escalate must be >= 1 (the resume distance never shrinks), got "
+                             f"{escalate}")
         if isinstance(inner, StallTrigger):
             raise ValueError("a StallTrigger wraps a safety trigger, not another StallTrigger")
         self.inner = inner
@@ -274,6 +286,8 @@ class StallTrigger(Trigger):
         self.patience_steps = max(1, math.ceil(patience / dt - 1e-9))
         self.progress, self.resume = float(progress), float(resume)
         self.setback = math.inf if setback is None else float(setback)
+        self.escalate = float(escalate)
+        self._spells: torch.Tensor | None = None  # hand-overs so far this episode
         self.stalled: torch.Tensor | None = None
         self._best: torch.Tensor | None = None  # distance at the last progress
         self._since: torch.Tensor | None = None  # steps since then
@@ -293,10 +307,12 @@ class StallTrigger(Trigger):
             self._single = None
         if mask is None or self._best is None:
             self._best = self._since = self._holding = self._target = self.stalled = None
+            self._spells = None
             return
         m = mask.reshape(self._best.shape)
         self._best = torch.where(m, torch.full_like(self._best, math.inf), self._best)
         self._since = torch.where(m, torch.zeros_like(self._since), self._since)
+        self._spells = torch.where(m, torch.zeros_like(self._spells), self._spells)
         self._holding = self._holding & ~m
         self.stalled = None if self.stalled is None else self.stalled & ~m
 
@@ -307,6 +323,7 @@ class StallTrigger(Trigger):
             self._since = torch.zeros(d.shape, dtype=torch.long, device=d.device)
             self._holding = torch.zeros(d.shape, dtype=torch.bool, device=d.device)
             self._target = torch.zeros_like(d)
+            self._spells = torch.zeros(d.shape, dtype=torch.long, device=d.device)
         released = self._holding & (d <= self._target)
         gained = ~self._holding & (d < self._best - self.progress)
         fresh = released | gained | torch.isinf(self._best)
@@ -315,7 +332,9 @@ class StallTrigger(Trigger):
         self._holding = self._holding & ~released
         start = ~self._holding & ((self._since >= self.patience_steps)
                                   | (d > self._best + self.setback))
-        self._target = torch.where(start, self._best - self.resume, self._target)
+        resume = self.resume * self.escalate ** self._spells.to(d.dtype)
+        self._target = torch.where(start, self._best - resume, self._target)
+        self._spells = self._spells + start.long()
         self._holding = self._holding | start
         return self._holding
 
@@ -340,7 +359,7 @@ class StallTrigger(Trigger):
         one = self._single
         if one is None:
             one = self._single = {"best": math.inf, "since": 0, "holding": False,
-                                  "target": 0.0}
+                                  "target": 0.0, "spells": 0}
         if one["holding"] and d <= one["target"]:
             one.update(holding=False, best=d, since=0)
         elif not one["holding"] and (d < one["best"] - self.progress
@@ -350,7 +369,8 @@ class StallTrigger(Trigger):
             one["since"] += 1
         if not one["holding"] and (one["since"] >= self.patience_steps
                                    or d > one["best"] + self.setback):
-            one.update(holding=True, target=one["best"] - self.resume)
+            resume = self.resume * self.escalate ** one["spells"]
+            one.update(holding=True, target=one["best"] - resume, spells=one["spells"] + 1)
         holding = one["holding"]
         self.stalled = holding and not inner
         now = inner or holding

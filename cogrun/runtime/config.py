@@ -225,6 +225,8 @@ class CoordinatorConfig:
     stall_progress: float = 0.5
     stall_resume: float = 1.0
     stall_setback: float | None = 0.5
+    # the k+1-th stall hand-over of a trip hands back at stall_resume · stall_escalate^k (1: off)
+    stall_escalate: float = 1.0
 
     def validate(self) -> None:
         _choice(self, "trigger", ("set", "energy", "shield", "none"))
@@ -240,6 +242,10 @@ class CoordinatorConfig:
         _positive(self, "stall_patience", "stall_progress", "stall_resume")
         if self.stall_setback is not None:
             _positive(self, "stall_setback")
+        if isinstance(self.stall_escalate, bool) or not isinstance(
+                self.stall_escalate, (int, float)) or not self.stall_escalate >= 1:
+            raise ValueError(f"CoordinatorConfig.stall_escalate must be >= 1, got "
+                             f"{self.stall_escalate!r}")
 
 
 @dataclass

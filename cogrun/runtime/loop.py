@@ -187,7 +187,8 @@ def make_env(config: RunConfig):
         distance = getattr(rational, "distance_to_goal", None) or base.goal_distance
         trigger = StallTrigger(c.trigger, distance, patience=c.stall_patience,
                                progress=c.stall_progress, resume=c.stall_resume,
-                               setback=c.stall_setback, dt=1.0 / base.fast_hz)
+                               setback=c.stall_setback, escalate=c.stall_escalate,
+                               dt=1.0 / base.fast_hz)
     kwargs: dict[str, Any] = {"trigger": trigger, "hysteresis": c.hysteresis}
     if c.trigger == "energy":
         kwargs.update(envelope=envelope, epsilon=c.epsilon, dwell=c.dwell)

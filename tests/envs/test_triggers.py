@@ -109,11 +109,12 @@ def test_bad_trigger_parameters_are_named(make, match):
         make()
 
 
-def _stall(inner=None, patience=0.05, progress=0.5, resume=1.0, dt=0.01, setback=None):
+def _stall(inner=None, patience=0.05, progress=0.5, resume=1.0, dt=0.01, setback=None,
+           escalate=1.0):
     """A stall rule whose 'distance to go' is the state's first entry."""
     return StallTrigger(SetTrigger(S1) if inner is None else inner, lambda s: s[..., 0],
                         patience=patience, progress=progress, resume=resume, dt=dt,
-                        setback=setback)
+                        setback=setback, escalate=escalate)
 
 
 def _walk(trig, distances, y=0.0):
@@ -150,6 +151,21 @@ def test_a_setback_hands_over_at_once_and_without_one_only_the_patience_does():
         _stall(setback=0.0)
 
 
+def test_each_hand_over_of_an_episode_needs_escalate_times_the_progress_of_the_last():
+    # setback 0.5, resume 1 m, escalate 2: the k-th hand-over of an episode hands back
+    # 1, 2, 4 m nearer than the best reached before it
+    trig = _stall(setback=0.5, escalate=2.0)
+    seq = [10.0, 10.6, 9.0,       # 1st: back at 10 - 1
+           9.6, 7.5, 7.0,         # 2nd (best 9.0): still held at 7.5, back at 9 - 2
+           7.6, 3.5, 3.0]         # 3rd (best 7.0): back at 7 - 4
+    assert [a for a, _ in _walk(trig, seq)] == [False, True, False, True, True, False,
+                                                True, True, False]
+    trig.reset()  # a new episode starts again at resume
+    assert [a for a, _ in _walk(trig, [10.0, 10.6, 9.0])] == [False, True, False]
+    with pytest.raises(ValueError, match="escalate must be >= 1"):
+        _stall(escalate=0.9)
+
+
 def test_stalled_is_the_stall_rule_alone_and_either_rule_hands_over():
     trig = _stall()
     out = _walk(trig, [10.0] * 7, y=0.0)
@@ -181,7 +197,9 @@ def test_stall_composes_with_the_energy_rule_and_resets_per_robot():
 def test_the_single_robot_stall_path_decides_as_the_batched_path(seed):
     rng = np.random.default_rng(seed)
     setback = [None, 0.5][seed % 2]
-    one, batched = _stall(setback=setback), _stall(setback=setback)
+    escalate = [1.0, 1.5][(seed // 2) % 2]
+    one = _stall(setback=setback, escalate=escalate)
+    batched = _stall(setback=setback, escalate=escalate)
     d = 10.0
     for _ in range(60):
         d += float(rng.choice([-0.7, -0.1, 0.0, 0.2, -1.5]))

@@ -90,6 +90,7 @@ def test_the_blending_band_reaches_the_envelope():
      "agent.blend_band is the forest's"),
     ({"coordinator": {"stall": True, "stall_patience": 0}}, "CoordinatorConfig.stall_patience"),
     ({"coordinator": {"stall": True, "stall_setback": -0.5}}, "CoordinatorConfig.stall_setback"),
+    ({"coordinator": {"stall_escalate": 0.5}}, "CoordinatorConfig.stall_escalate must be >= 1"),
     ({"env": {"name": "cartpole"}, "coordinator": {"stall": True}},
      "coordinator.stall needs a goal"),
 ])

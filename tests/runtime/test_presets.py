@@ -48,8 +48,10 @@ def test_preset_wires_its_method(tmp_path, name):
         (trigger,) = trigger
         assert type(coordinator.trigger) is StallTrigger
         assert type(coordinator.trigger.inner) is trigger
-        assert coordinator.trigger.patience_steps == round(
-            life.config.coordinator.stall_patience * life.base.fast_hz)
+        c = life.config.coordinator
+        assert coordinator.trigger.patience_steps == round(c.stall_patience * life.base.fast_hz)
+        assert (coordinator.trigger.setback, coordinator.trigger.escalate) == (
+            c.stall_setback, c.stall_escalate)
     else:
         assert type(coordinator.trigger) is trigger
     if trigger is EnergyTrigger:
