@@ -15,8 +15,11 @@ barrier restores once a coordinator hands it control) are closed: the barrier wo
 robot at their edge, so a gap the safety set closes is driven around, never into. A cell's
 clearance is taken as the most the grid allows (``slack``, a cell's diagonal more than the
 distance between cell centres: the sensed point and the route lie anywhere in their cells),
-so a gap just wide enough is not closed by the grid's resolution. A robot
-that starts inside ``hard`` is routed out first, through the nearest open cell. Only when the
+so a gap just wide enough is not closed by the grid's resolution. A robot that starts inside
+``hard`` (a hazard just felt ahead, a hand-over in a gap the set closes) leaves that band the
+way that leads on: the band's cells connected to it within ``escape`` are opened at a low cost
+(a felt hazard's own disc at ``blocked``), so it is not sent back through the nearest open
+cell behind it and round a detour. Only when the
 map closes every way does the planner relax: it plans again with those cells open at a cost
 of ``blocked`` per metre (sensed obstacles stay closed). The search is scikit-image's
 minimum-cost path (Dijkstra over the 8-connected grid, :func:`plan_route`).
@@ -165,15 +168,17 @@ class RoutePlanner:
         lookahead: the pure-pursuit distance (m).
         prefer, narrow, blocked, unseen: the cost shape (:func:`cell_costs`).
         max_avoided: how many spots :meth:`avoid` keeps in a trip (the oldest go first).
+        escape: how far (m) from a robot inside ``hard`` the band it stands in is opened.
         dt: the period of the map's clock (``runtime_map.ticks``, the fast step).
     """
 
     def __init__(self, runtime_map: RuntimeMap, *, keep: float, hard: float,
                  replan_period: float = 0.5, off_route: float = 1.0, lookahead: float = 1.0,
                  prefer: float = 1.0, narrow: float = 30.0, blocked: float = 300.0,
-                 unseen: float = 2.0, max_avoided: int = 8, dt: float = 1.0 / 200.0) -> None:
+                 unseen: float = 2.0, max_avoided: int = 8, escape: float = 3.0,
+                 dt: float = 1.0 / 200.0) -> None:
         for name, value in (("replan_period", replan_period), ("off_route", off_route),
-                            ("lookahead", lookahead), ("dt", dt)):
+                            ("lookahead", lookahead), ("dt", dt), ("escape", escape)):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value}")
         cell_costs(np.zeros(1), keep=keep, hard=hard, prefer=prefer)  # checks the shape
@@ -185,6 +190,7 @@ class RoutePlanner:
         self.narrow, self.blocked, self.unseen = float(narrow), float(blocked), float(unseen)
         self.period_ticks = max(1, round(replan_period / dt))
         self.max_avoided = int(max_avoided)
+        self.escape = float(escape)
         self.off_route, self.lookahead = float(off_route), float(lookahead)
         self.replans = 0
         self.relaxed = False  # the last plan had to open the cells inside ``hard``
@@ -205,8 +211,8 @@ class RoutePlanner:
         the trip (the last ``max_avoided`` spots; a relaxed plan may cross them at ``blocked``
         more per metre) and replans at the next call: where the navigator's filter, or ground
         too soft to climb out of, held the robot although the map looked open. A robot inside
-        the closed cells is routed out through the nearest open one, so each spot avoided
-        sends it another way."""
+        a spot avoided is routed out through the nearest open cell (never through the spot's
+        own cells), so each spot avoided sends it another way."""
         if point is None:
             return
         r = self.keep if radius is None else float(radius)
@@ -220,16 +226,49 @@ class RoutePlanner:
         obstacles."""
         m = self.map
         field = m.clearance_field(self.slack)
-        avoided = np.zeros(m.shape, dtype=bool)
-        if self._avoid:
-            centres = m.center_of(np.indices(m.shape).reshape(2, -1).T)
-            for x, y, r in self._avoid:
-                avoided |= (np.hypot(centres[:, 0] - x, centres[:, 1] - y) < r).reshape(m.shape)
+        avoided = self._avoided()
         closed = (m.occupied | (field < self.hard) | avoided) if strict else m.occupied
         cost = cell_costs(field, closed, ~m.seen, keep=self.keep, hard=self.hard,
                           prefer=self.prefer, narrow=self.narrow, blocked=self.blocked,
                           unseen=self.unseen)
         return cost if strict else cost + np.where(avoided, self.blocked, 0.0)
+
+    def _avoided(self) -> np.ndarray:
+        """The cells of the spots avoided this trip."""
+        m = self.map
+        avoided = np.zeros(m.shape, dtype=bool)
+        if self._avoid:
+            centres = m.center_of(np.indices(m.shape).reshape(2, -1).T)
+            for x, y, r in self._avoid:
+                avoided |= (np.hypot(centres[:, 0] - x, centres[:, 1] - y) < r).reshape(m.shape)
+        return avoided
+
+    def _escape(self, cost: np.ndarray, start: tuple[int, int]) -> np.ndarray:
+        """``cost`` with the band a robot at ``start`` stands in opened (see the module
+        docstring): the cells within ``escape`` of it, connected to it, that only the
+        clearance closes (no sensed obstacle, no spot avoided), at 1 per metre plus up to 1
+        more as the clearance falls to ``hard`` and up to 2 below it (the unseen cost as
+        elsewhere, ``blocked`` more inside a felt hazard's disc). ``cost`` itself when the
+        robot is not in such a band."""
+        from scipy.ndimage import label
+
+        m = self.map
+        field = m.clearance_field(self.slack)
+        band = (field < self.hard) & ~m.occupied & ~self._avoided()
+        if not band[start]:
+            return cost
+        rows, cols = np.indices(m.shape)
+        near = np.hypot(rows - start[0], cols - start[1]) * m.cell <= self.escape
+        labels, _ = label(band & near, structure=np.ones((3, 3), dtype=bool))
+        opened = labels == labels[start]
+        low = cell_costs(np.maximum(field, 0.0), unknown=~m.seen, keep=self.keep,
+                         hard=self.hard, prefer=self.prefer, narrow=0.0, blocked=0.0,
+                         unseen=self.unseen)
+        low = low + 2.0 * np.clip((self.hard - field) / self.hard, 0.0, 1.0) \
+            + np.where(field < 0.0, self.blocked, 0.0)
+        out = cost.copy()
+        out[opened] = low[opened]
+        return out
 
     def plan(self, position, goal) -> np.ndarray | None:
         """Replans now: the route's points from ``position`` to ``goal`` (``[K, 2]``, the
@@ -237,8 +276,12 @@ class RoutePlanner:
         relaxed (see the module docstring)."""
         m = self.map
         start, end = m.cell_of(position), m.cell_of(goal)
-        cost = self.costs()
+        strict = self.costs()
+        cost = self._escape(strict, start)
         cells = plan_route(cost, _open_cell(cost, start), _open_cell(cost, end))
+        if cells is None and cost is not strict:  # the band leads nowhere within ``escape``
+            cost = strict
+            cells = plan_route(cost, _open_cell(cost, start), _open_cell(cost, end))
         self.relaxed = cells is None
         if cells is None:
             cells = plan_route(self.costs(strict=False), start, end)

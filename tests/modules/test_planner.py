@@ -132,11 +132,31 @@ def test_a_robot_inside_the_hard_clearance_or_a_hazard_still_gets_a_route_out():
     planner = RoutePlanner(m, keep=1.0, hard=0.5)
     path = planner.plan((0.0, 0.0), (10.0, 0.0))
     assert path is not None and np.hypot(*path[-1]) == pytest.approx(10.0)
-    assert not planner.relaxed  # out through the nearest open cell, then open ground
+    assert not planner.relaxed  # out of the disc the shortest way, then open ground
     field = m.clearance_field()
     inside = [field[m.cell_of(p)] < planner.hard for p in path]
     k = inside.index(False)
     assert not any(inside[k:])  # once out, never back in
+
+
+def test_a_robot_in_the_band_of_a_hazard_just_felt_leaves_it_on_the_way_to_the_goal():
+    # a hazard felt just ahead (rim 0.1 m from the robot, band to 0.8 m from its centre):
+    # the nearest open cell is behind the robot (x = -0.5); the way on goes round the disc
+    # inside the band, forward, and never into the disc itself
+    m = RuntimeMap((-2.0, 12.0, -6.0, 6.0), cell=0.1)
+    m.seen[:] = True
+    m.add_hazard((0.3, 0.0), 0.2)
+    field = m.clearance_field()
+    on = RoutePlanner(m, keep=0.8, hard=0.6).plan((0.0, 0.0), (10.0, 0.0))
+    assert on[:, 0].min() > -0.15 and all(field[m.cell_of(p)] >= 0.0 for p in on)
+    # with the band opened no farther than the robot's own cell: the old rule, back first
+    back = RoutePlanner(m, keep=0.8, hard=0.6, escape=0.05).plan((0.0, 0.0), (10.0, 0.0))
+    assert back[1:, 0].min() < -0.4
+
+    def length(path):
+        return float(np.hypot(*np.diff(path, axis=0).T).sum())
+
+    assert length(on) < length(back) - 0.5
 
 
 def test_replans_when_due_only():
