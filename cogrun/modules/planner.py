@@ -246,14 +246,15 @@ class RoutePlanner:
     def _escape(self, cost: np.ndarray, start: tuple[int, int]) -> np.ndarray:
         """``cost`` with the band a robot at ``start`` stands in opened (see the module
         docstring): the cells within ``escape`` of it, connected to it, that only the
-        clearance closes (no sensed obstacle, no spot avoided), at 1 per metre plus up to 1
-        more as the clearance falls to ``hard`` and up to 2 below it (the unseen cost as
-        elsewhere, ``blocked`` more inside a felt hazard's disc). ``cost`` itself when the
-        robot is not in such a band."""
+        clearance closes (no sensed obstacle, no spot avoided), at 2 per metre rising to 4
+        as the clearance falls to 0 (plus the unseen cost as elsewhere, and ``blocked`` inside
+        a felt hazard's disc). ``cost`` itself when the robot is not in such a band."""
         from scipy.ndimage import label
 
         m = self.map
         field = m.clearance_field(self.slack)
+        if not field[start] < self.hard or m.occupied[start]:
+            return cost
         band = (field < self.hard) & ~m.occupied & ~self._avoided()
         if not band[start]:
             return cost
