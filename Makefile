@@ -25,8 +25,11 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check cogrun tests examples benchmarks
 
+# the suite runs on every core (pytest-xdist), a test module's tests on one worker so a
+# module's shared fixture (the experiments at their --quick size) runs once
 test: lint
-	$(BIN)/python -m pytest -q tests cogrun --doctest-modules --durations=20
+	$(BIN)/python -m pytest -q tests cogrun --doctest-modules --durations=20 \
+		-n auto --dist loadscope
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sampler.py
