@@ -2,7 +2,9 @@
 
 The planner keeps a route from the robot to the goal over what the robot has sensed
 (:class:`~cogrun.modules.runtime_map.RuntimeMap`), replanned at a low rate and at once when a
-hazard is felt or the robot is off the route. It only chooses where to go: the CBF-QP of the
+hazard is felt or the robot is off the route. The robot's place on the route only moves on
+(:func:`nearest_ahead`): a route that winds past itself is followed on, not round again from
+the stretch that happens to lie nearest. It only chooses where to go: the CBF-QP of the
 :class:`~cogrun.modules.CBFNavigator` filters the command it gives, and that filter keeps the
 safety guarantee. Space the sensor has not reached is planned through, at a cost (the map
 only grows as the robot sees), and space outside the map is closed.
@@ -43,7 +45,8 @@ import numpy as np
 
 from cogrun.modules.runtime_map import RuntimeMap
 
-__all__ = ["RoutePlanner", "cell_costs", "geodesic_field", "plan_route", "pursuit_target"]
+__all__ = ["RoutePlanner", "cell_costs", "geodesic_field", "nearest_ahead", "plan_route",
+           "pursuit_target"]
 
 
 def cell_costs(clearance: np.ndarray, closed: np.ndarray | None = None,
@@ -135,11 +138,37 @@ def _open_cell(cost: np.ndarray, cell: tuple[int, int]) -> tuple[int, int]:
     return int(rows[cell]), int(cols[cell])
 
 
-def pursuit_target(route: np.ndarray, arc: np.ndarray, position, lookahead: float
-                   ) -> tuple[np.ndarray, float]:
+def nearest_ahead(route: np.ndarray, arc: np.ndarray, position, start: int = 0,
+                  window: float = math.inf) -> tuple[int, float]:
+    """The index of the route point nearest ``position`` among those from ``start`` on and
+    at most ``window`` further along the route (``arc`` the cumulative length), and its
+    distance. Sought ahead of the point matched last, the match never jumps back to an
+    earlier stretch of a route that winds past itself (round a spot avoided, say), which
+    would send the robot round the same loop again.
+
+    Examples:
+        >>> route = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [0.0, 0.5]])
+        >>> arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(route, axis=0).T))])
+        >>> k, d = nearest_ahead(route, arc, (0.0, 0.2))   # the whole route: its start
+        >>> k, round(d, 3)
+        (0, 0.2)
+        >>> k, d = nearest_ahead(route, arc, (0.0, 0.2), start=3)  # ahead of the last match
+        >>> k, round(d, 3)
+        (4, 0.3)
+    """
+    p = np.asarray(position, dtype=np.float64)[:2]
+    stop = int(np.searchsorted(arc, arc[start] + window, side="right"))
+    d2 = ((route[start:max(stop, start + 1)] - p) ** 2).sum(1)
+    k = start + int(d2.argmin())
+    return k, math.sqrt(float(d2[k - start]))
+
+
+def pursuit_target(route: np.ndarray, arc: np.ndarray, position, lookahead: float,
+                   start: int = 0, window: float = math.inf) -> tuple[np.ndarray, float]:
     """Pure pursuit on ``route`` (``[K, 2]`` points, ``arc`` their cumulative length): the
-    point ``lookahead`` further along the route than the route point nearest ``position``, and
-    the distance left to go from there (off-route distance plus the rest of the route).
+    point ``lookahead`` further along the route than the route point nearest ``position``
+    (:func:`nearest_ahead`, from ``start`` within ``window``), and the distance left to go
+    from there (off-route distance plus the rest of the route).
 
     Examples:
         >>> route = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
@@ -147,12 +176,10 @@ def pursuit_target(route: np.ndarray, arc: np.ndarray, position, lookahead: floa
         >>> target.tolist(), round(left, 3)    # nearest (1, 0), 0.224 m away; 2 m of route left
         ([2.0, 0.0], 2.224)
     """
-    p = np.asarray(position, dtype=np.float64)[:2]
-    d2 = ((route - p) ** 2).sum(1)
-    k = int(d2.argmin())
+    k, off = nearest_ahead(route, arc, position, start, window)
     t = int(np.searchsorted(arc, arc[k] + lookahead))
     target = route[min(t, len(route) - 1)]
-    return target, math.sqrt(float(d2[k])) + float(arc[-1] - arc[k])
+    return target, off + float(arc[-1] - arc[k])
 
 
 class RoutePlanner:
@@ -169,6 +196,9 @@ class RoutePlanner:
         prefer, narrow, blocked, unseen: the cost shape (:func:`cell_costs`).
         max_avoided: how many spots :meth:`avoid` keeps in a trip (the oldest go first).
         escape: how far (m) from a robot inside ``hard`` the band it stands in is opened.
+        window: how far along the route (m) past the point matched last the robot's nearest
+            route point is sought (default ``lookahead + off_route``; :func:`nearest_ahead`);
+            a robot farther than ``off_route`` from that stretch is off the route.
         dt: the period of the map's clock (``runtime_map.ticks``, the fast step).
     """
 
@@ -176,9 +206,11 @@ class RoutePlanner:
                  replan_period: float = 0.5, off_route: float = 1.0, lookahead: float = 1.0,
                  prefer: float = 1.0, narrow: float = 30.0, blocked: float = 300.0,
                  unseen: float = 2.0, max_avoided: int = 8, escape: float = 3.0,
-                 dt: float = 1.0 / 200.0) -> None:
+                 window: float | None = None, dt: float = 1.0 / 200.0) -> None:
+        window = lookahead + off_route if window is None else window
         for name, value in (("replan_period", replan_period), ("off_route", off_route),
-                            ("lookahead", lookahead), ("dt", dt), ("escape", escape)):
+                            ("lookahead", lookahead), ("dt", dt), ("escape", escape),
+                            ("window", window)):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value}")
         cell_costs(np.zeros(1), keep=keep, hard=hard, prefer=prefer)  # checks the shape
@@ -192,6 +224,7 @@ class RoutePlanner:
         self.max_avoided = int(max_avoided)
         self.escape = float(escape)
         self.off_route, self.lookahead = float(off_route), float(lookahead)
+        self.window = float(window)
         self.replans = 0
         self.relaxed = False  # the last plan had to open the cells inside ``hard``
         self.reset()
@@ -200,6 +233,7 @@ class RoutePlanner:
         """A new trip: no route and no spot avoided (the map is kept)."""
         self.route: np.ndarray | None = None
         self._arc: np.ndarray | None = None
+        self._k = 0  # the route point matched last (the robot's progress along the route)
         self._goal: tuple[float, float] | None = None
         self._planned: tuple[int, int, int] = (-1, -1, -1)  # ticks, version, hazard version
         self._avoid: list[tuple[float, float]] = []
@@ -299,6 +333,7 @@ class RoutePlanner:
         points[-1] = self._goal
         step = np.hypot(*np.diff(points, axis=0).T)
         self.route, self._arc = points, np.concatenate([[0.0], np.cumsum(step)])
+        self._k = 0
         return points
 
     def _due(self, position, goal) -> bool:
@@ -312,8 +347,8 @@ class RoutePlanner:
             return True
         if version != m.version and m.ticks - ticks >= self.period_ticks:
             return True
-        d2 = ((self.route - np.asarray(position, dtype=np.float64)[:2]) ** 2).sum(1)
-        return float(d2.min()) > self.off_route * self.off_route
+        _, off = nearest_ahead(self.route, self._arc, position, self._k, self.window)
+        return off > self.off_route
 
     def distance_to_go(self, position, goal) -> float:
         """How far the robot at ``position`` still has to drive to ``goal`` on the map: the
@@ -355,6 +390,8 @@ class RoutePlanner:
             self.plan(position, goal)
         if self.route is None:
             return None
-        target, left = pursuit_target(self.route, self._arc, position, self.lookahead)
+        self._k, _ = nearest_ahead(self.route, self._arc, position, self._k, self.window)
+        target, left = pursuit_target(self.route, self._arc, position, self.lookahead,
+                                      start=self._k, window=0.0)
         self.last_target = target
         return target, left

@@ -215,6 +215,44 @@ def test_pursuit_looks_ahead_along_the_route():
     assert target.tolist() == [1.0, 2.0] and left == pytest.approx(np.hypot(0.1, 0.1))
 
 
+def _line(a, b, step=0.05):
+    n = int(np.ceil(np.hypot(b[0] - a[0], b[1] - a[1]) / step)) + 1
+    return np.linspace(a, b, n)
+
+
+def test_a_route_that_winds_past_itself_is_followed_on_not_round_again():
+    # a pocket open to the south (the robot at its top) beside a corridor: the goal lies 1.4 m
+    # away through the wall, so the route runs down the pocket, round the arm, up the corridor
+    m = RuntimeMap((-3.0, 4.0, -7.0, 4.0), cell=0.1)
+    walls = [((-0.7, -4.0), (-0.7, 1.0)), ((0.7, -4.0), (0.7, 1.0)), ((-0.7, 1.0), (0.7, 1.0)),
+             ((2.1, -5.0), (2.1, 3.0))]
+    m.add_points(np.concatenate([_line(a, b) for a, b in walls]))
+    planner = RoutePlanner(m, keep=0.5, hard=0.3, off_route=1.0, lookahead=1.0)
+    start, goal = (0.0, 0.3), (1.4, 0.5)
+    route = planner.plan(start, goal)
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(route, axis=0).T))])
+    assert route[:, 1].min() < -4.0 and arc[-1] > 9.0  # round the arm's end
+    up = np.flatnonzero((route[:, 0] > 1.0) & (route[:, 1] > -2.0))[0]  # up the corridor
+    for point in route[: up + 1]:  # the robot drives the route this far
+        planner.target(point, goal)
+    early = np.flatnonzero(route[:, 0] < 0.3)
+    j = early[np.argmin(np.hypot(*(route[early] - route[up]).T))]  # the pocket's stretch
+    assert np.hypot(*(route[j] - route[up])) < 1.6 and arc[up] - arc[j] > 4.0
+    pushed = route[up] + 0.6 * (route[j] - route[up])  # the filter pushed it towards the pocket
+    replans = planner.replans
+    target, left = planner.target(pushed, goal)
+    assert planner.replans == replans  # still within off_route of its own stretch
+    assert target[0] > 1.0 and target[1] > route[up, 1]  # on up the corridor
+    assert left < arc[-1] - arc[up] + 1.0
+    # the nearest route point over the whole route is the pocket's: pursuit from it would
+    # drive the robot back down the pocket and round the arm again
+    whole, _ = pursuit_target(route, arc, pushed, 1.0)
+    assert whole[0] < 0.7 and whole[1] < route[j, 1]
+    # a robot carried past the stretch ahead of its match (or back) is off the route: replan
+    planner.target((0.0, 0.3), goal)
+    assert planner.replans == replans + 1
+
+
 def test_bad_planner_configuration_is_named():
     m = RuntimeMap((-1.0, 1.0, -1.0, 1.0))
     with pytest.raises(ValueError, match="replan_period"):
