@@ -257,5 +257,7 @@ def test_bad_planner_configuration_is_named():
     m = RuntimeMap((-1.0, 1.0, -1.0, 1.0))
     with pytest.raises(ValueError, match="replan_period"):
         RoutePlanner(m, keep=1.0, hard=0.5, replan_period=0.0)
+    with pytest.raises(ValueError, match=r"window must be > 0, got -1\.0"):
+        RoutePlanner(m, keep=1.0, hard=0.5, window=-1.0)
     with pytest.raises(ValueError, match="keep >= hard"):
         RoutePlanner(m, keep=0.4, hard=0.5)
