@@ -163,12 +163,11 @@ def nearest_ahead(route: np.ndarray, arc: np.ndarray, position, start: int = 0,
     return k, math.sqrt(float(d2[k - start]))
 
 
-def pursuit_target(route: np.ndarray, arc: np.ndarray, position, lookahead: float,
-                   start: int = 0, window: float = math.inf) -> tuple[np.ndarray, float]:
+def pursuit_target(route: np.ndarray, arc: np.ndarray, position, lookahead: float
+                   ) -> tuple[np.ndarray, float]:
     """Pure pursuit on ``route`` (``[K, 2]`` points, ``arc`` their cumulative length): the
-    point ``lookahead`` further along the route than the route point nearest ``position``
-    (:func:`nearest_ahead`, from ``start`` within ``window``), and the distance left to go
-    from there (off-route distance plus the rest of the route).
+    point ``lookahead`` further along the route than the route point nearest ``position``, and
+    the distance left to go from there (off-route distance plus the rest of the route).
 
     Examples:
         >>> route = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
@@ -176,10 +175,15 @@ def pursuit_target(route: np.ndarray, arc: np.ndarray, position, lookahead: floa
         >>> target.tolist(), round(left, 3)    # nearest (1, 0), 0.224 m away; 2 m of route left
         ([2.0, 0.0], 2.224)
     """
-    k, off = nearest_ahead(route, arc, position, start, window)
+    return _pursue(route, arc, *nearest_ahead(route, arc, position), lookahead)
+
+
+def _pursue(route: np.ndarray, arc: np.ndarray, k: int, off: float, lookahead: float
+            ) -> tuple[np.ndarray, float]:
+    """The pursuit point ``lookahead`` along the route past its point ``k`` (``off`` from the
+    robot), and the distance left to go."""
     t = int(np.searchsorted(arc, arc[k] + lookahead))
-    target = route[min(t, len(route) - 1)]
-    return target, off + float(arc[-1] - arc[k])
+    return route[min(t, len(route) - 1)], off + float(arc[-1] - arc[k])
 
 
 class RoutePlanner:
@@ -390,8 +394,7 @@ class RoutePlanner:
             self.plan(position, goal)
         if self.route is None:
             return None
-        self._k, _ = nearest_ahead(self.route, self._arc, position, self._k, self.window)
-        target, left = pursuit_target(self.route, self._arc, position, self.lookahead,
-                                      start=self._k, window=0.0)
+        self._k, off = nearest_ahead(self.route, self._arc, position, self._k, self.window)
+        target, left = _pursue(self.route, self._arc, self._k, off, self.lookahead)
         self.last_target = target
         return target, left
