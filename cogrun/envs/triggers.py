@@ -223,8 +223,10 @@ class StallTrigger(Trigger):
     farther than the best it had reached, and hands back once it is ``resume`` nearer than
     that best (``resume · escalate^k`` on the ``k+1``-th hand-over of an episode: with
     ``escalate > 1`` a Learning-Agent that keeps losing the way is handed back less and less
-    of it, so a trip costs at most a few patiences more than the Rational-Agent alone); the
-    wrapped trigger (``inner``: ``"set"``,
+    of it, so a trip costs at most a few patiences more than the Rational-Agent alone), and
+    never when the hand-over began within ``finish`` of the goal (the Rational-Agent finishes
+    the trip: a Learning-Agent that has not learnt the last metres circles the goal, handed
+    back after each metre the Rational-Agent gains); the wrapped trigger (``inner``: ``"set"``,
     ``"energy"``, ``"shield"`` or a :class:`Trigger`, built by the coordinator when named)
     hands over for safety as before. ``active`` is either; ``stalled`` is the stall rule alone
     (the inner trigger not active), which the coordinator records as ``stall``.
@@ -246,6 +248,8 @@ class StallTrigger(Trigger):
         setback: metres farther than the best reached that hand over at once (``None``: only
             the patience).
         escalate: the factor on ``resume`` after each hand-over in an episode (1: none).
+        finish: metres to go within which a stall hand-over is kept to the episode's end
+            (``None``: every hand-over is handed back at ``resume``).
         dt: the period of :meth:`step` (the coordinator's fast step).
 
     Examples:
@@ -266,14 +270,20 @@ class StallTrigger(Trigger):
         >>> [bool(trig.step(y, state=torch.tensor([d])))
         ...  for d in (9.0, 9.6, 7.9, 8.5, 6.5, 5.8)]
         [False, True, False, True, True, False]
+        >>> trig = StallTrigger(SetTrigger(S), lambda s: s[..., 0], patience=0.3, setback=0.5,
+        ...                     finish=3.5, dt=0.1)   # began within 3.5 m: kept
+        >>> [bool(trig.step(y, state=torch.tensor([d]))) for d in (2.5, 3.1, 1.4, 1.1)]
+        [False, True, True, True]
     """
 
     def __init__(self, inner: str | Trigger, distance: Callable, *, patience: float = 10.0,
                  progress: float = 0.5, resume: float = 1.0, setback: float | None = None,
-                 escalate: float = 1.0, dt: float = 1.0 / 200.0) -> None:
+                 escalate: float = 1.0, finish: float | None = None,
+                 dt: float = 1.0 / 200.0) -> None:
         super().__init__()
         for name, value in (("patience", patience), ("progress", progress), ("resume", resume),
-                            ("dt", dt), ("setback", 1.0 if setback is None else setback)):
+                            ("dt", dt), ("setback", 1.0 if setback is None else setback),
+                            ("finish", 1.0 if finish is None else finish)):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value}")
         if not escalate >= 1.0:
@@ -287,6 +297,7 @@ class StallTrigger(Trigger):
         self.progress, self.resume = float(progress), float(resume)
         self.setback = math.inf if setback is None else float(setback)
         self.escalate = float(escalate)
+        self.finish = -math.inf if finish is None else float(finish)
         self._spells: torch.Tensor | None = None  # hand-overs so far this episode
         self.stalled: torch.Tensor | None = None
         self._best: torch.Tensor | None = None  # distance at the last progress
@@ -333,7 +344,9 @@ class StallTrigger(Trigger):
         start = ~self._holding & ((self._since >= self.patience_steps)
                                   | (d > self._best + self.setback))
         resume = self.resume * self.escalate ** self._spells.to(d.dtype)
-        self._target = torch.where(start, self._best - resume, self._target)
+        target = torch.where(d <= self.finish, torch.full_like(d, -math.inf),
+                             self._best - resume)  # within finish: kept to the end
+        self._target = torch.where(start, target, self._target)
         self._spells = self._spells + start.long()
         self._holding = self._holding | start
         return self._holding
@@ -370,7 +383,8 @@ class StallTrigger(Trigger):
         if not one["holding"] and (one["since"] >= self.patience_steps
                                    or d > one["best"] + self.setback):
             resume = self.resume * self.escalate ** one["spells"]
-            one.update(holding=True, target=one["best"] - resume, spells=one["spells"] + 1)
+            target = -math.inf if d <= self.finish else one["best"] - resume
+            one.update(holding=True, target=target, spells=one["spells"] + 1)
         holding = one["holding"]
         self.stalled = holding and not inner
         now = inner or holding

@@ -227,6 +227,9 @@ class CoordinatorConfig:
     stall_setback: float | None = 0.5
     # the k+1-th stall hand-over of a trip hands back at stall_resume · stall_escalate^k (1: off)
     stall_escalate: float = 1.0
+    # a stall hand-over that begins within stall_finish m of the goal is kept to the trip's end
+    # (the Rational-Agent finishes it; null: handed back at stall_resume like any other)
+    stall_finish: float | None = None
 
     def validate(self) -> None:
         _choice(self, "trigger", ("set", "energy", "shield", "none"))
@@ -242,6 +245,8 @@ class CoordinatorConfig:
         _positive(self, "stall_patience", "stall_progress", "stall_resume")
         if self.stall_setback is not None:
             _positive(self, "stall_setback")
+        if self.stall_finish is not None:
+            _positive(self, "stall_finish")
         if isinstance(self.stall_escalate, bool) or not isinstance(
                 self.stall_escalate, (int, float)) or not self.stall_escalate >= 1:
             raise ValueError(f"CoordinatorConfig.stall_escalate must be >= 1, got "

@@ -188,7 +188,7 @@ def make_env(config: RunConfig):
         trigger = StallTrigger(c.trigger, distance, patience=c.stall_patience,
                                progress=c.stall_progress, resume=c.stall_resume,
                                setback=c.stall_setback, escalate=c.stall_escalate,
-                               dt=1.0 / base.fast_hz)
+                               finish=c.stall_finish, dt=1.0 / base.fast_hz)
     kwargs: dict[str, Any] = {"trigger": trigger, "hysteresis": c.hysteresis}
     if c.trigger == "energy":
         kwargs.update(envelope=envelope, epsilon=c.epsilon, dwell=c.dwell)

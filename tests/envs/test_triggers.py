@@ -110,11 +110,11 @@ def test_bad_trigger_parameters_are_named(make, match):
 
 
 def _stall(inner=None, patience=0.05, progress=0.5, resume=1.0, dt=0.01, setback=None,
-           escalate=1.0):
+           escalate=1.0, finish=None):
     """A stall rule whose 'distance to go' is the state's first entry."""
     return StallTrigger(SetTrigger(S1) if inner is None else inner, lambda s: s[..., 0],
                         patience=patience, progress=progress, resume=resume, dt=dt,
-                        setback=setback, escalate=escalate)
+                        setback=setback, escalate=escalate, finish=finish)
 
 
 def _walk(trig, distances, y=0.0):
@@ -166,6 +166,24 @@ def test_each_hand_over_of_an_episode_needs_escalate_times_the_progress_of_the_l
         _stall(escalate=0.9)
 
 
+def test_a_hand_over_that_begins_within_finish_of_the_goal_is_kept_to_the_end():
+    # setback 0.5, resume 1 m, finish 5 m: the hand-over at 10.6 (beyond 5 m) is handed back
+    # at 9.0 as before, and so is the one at 5.1; the one at 4.1 (best 3.5, within 5 m) holds
+    # however near the goal the Rational-Agent brings the robot
+    seq = [10.0, 10.6, 9.0, 6.0, 4.5, 5.1, 3.5, 4.1, 2.5, 1.0, 0.2]
+    trig = _stall(setback=0.5, finish=5.0)
+    assert [a for a, _ in _walk(trig, seq)] == [False, True, False, False, False, True,
+                                                False] + [True] * 4
+    assert all(s for _, s in _walk(trig, [0.1] * 20))  # the stall rule's, to the end
+    # without finish, the same walk is handed back at 2.5 (1 m nearer than the best 3.5)
+    assert [a for a, _ in _walk(_stall(setback=0.5), seq)][7:] == [True, False, False, False]
+    trig.reset()  # a new episode: the first hand-over near the goal is kept again, not before
+    assert [a for a, _ in _walk(trig, [4.0, 3.0, 3.6, 2.0, 1.5])] == [False, False, True,
+                                                                      True, True]
+    with pytest.raises(ValueError, match="finish"):
+        _stall(finish=0.0)
+
+
 def test_stalled_is_the_stall_rule_alone_and_either_rule_hands_over():
     trig = _stall()
     out = _walk(trig, [10.0] * 7, y=0.0)
@@ -198,8 +216,9 @@ def test_the_single_robot_stall_path_decides_as_the_batched_path(seed):
     rng = np.random.default_rng(seed)
     setback = [None, 0.5][seed % 2]
     escalate = [1.0, 1.5][(seed // 2) % 2]
-    one = _stall(setback=setback, escalate=escalate)
-    batched = _stall(setback=setback, escalate=escalate)
+    finish = [None, 4.0][(seed // 4) % 2]
+    one = _stall(setback=setback, escalate=escalate, finish=finish)
+    batched = _stall(setback=setback, escalate=escalate, finish=finish)
     d = 10.0
     for _ in range(60):
         d += float(rng.choice([-0.7, -0.1, 0.0, 0.2, -1.5]))

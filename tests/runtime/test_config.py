@@ -91,6 +91,7 @@ def test_the_blending_band_reaches_the_envelope():
     ({"coordinator": {"stall": True, "stall_patience": 0}}, "CoordinatorConfig.stall_patience"),
     ({"coordinator": {"stall": True, "stall_setback": -0.5}}, "CoordinatorConfig.stall_setback"),
     ({"coordinator": {"stall_escalate": 0.5}}, "CoordinatorConfig.stall_escalate must be >= 1"),
+    ({"coordinator": {"stall": True, "stall_finish": 0.0}}, "CoordinatorConfig.stall_finish"),
     ({"env": {"name": "cartpole"}, "coordinator": {"stall": True}},
      "coordinator.stall needs a goal"),
 ])

@@ -3,6 +3,8 @@ into the same RuntimeLearner; users add their own the same way."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from torchrl.data.replay_buffers.samplers import RandomSampler
 
@@ -52,6 +54,8 @@ def test_preset_wires_its_method(tmp_path, name):
         assert coordinator.trigger.patience_steps == round(c.stall_patience * life.base.fast_hz)
         assert (coordinator.trigger.setback, coordinator.trigger.escalate) == (
             c.stall_setback, c.stall_escalate)
+        assert coordinator.trigger.finish == (-math.inf if c.stall_finish is None
+                                              else c.stall_finish)
     else:
         assert type(coordinator.trigger) is trigger
     if trigger is EnergyTrigger:
@@ -101,3 +105,13 @@ def test_users_add_methods_by_name_or_yaml_file(tmp_path):
         preset("sac")
     with pytest.raises(FileNotFoundError, match="does not exist"):
         preset(str(tmp_path / "missing.yaml"))
+
+
+def test_the_stall_finish_of_the_config_reaches_the_trigger(tmp_path):
+    cfg = tiny()
+    cfg.coordinator.stall_finish = 4.0
+    life = RuntimeLearner(apply_preset(cfg, "cogrun"), tmp_path)
+    try:
+        assert life.env.transform.trigger.finish == 4.0
+    finally:
+        life.close()
