@@ -297,7 +297,8 @@ class StallTrigger(Trigger):
         self.progress, self.resume = float(progress), float(resume)
         self.setback = math.inf if setback is None else float(setback)
         self.escalate = float(escalate)
-        self.finish = -math.inf if finish is None else float(finish)
+        self.finish = None if finish is None else float(finish)
+        self._finish = -math.inf if finish is None else self.finish  # (d <= it: kept)
         self._spells: torch.Tensor | None = None  # hand-overs so far this episode
         self.stalled: torch.Tensor | None = None
         self._best: torch.Tensor | None = None  # distance at the last progress
@@ -344,7 +345,7 @@ class StallTrigger(Trigger):
         start = ~self._holding & ((self._since >= self.patience_steps)
                                   | (d > self._best + self.setback))
         resume = self.resume * self.escalate ** self._spells.to(d.dtype)
-        target = torch.where(d <= self.finish, torch.full_like(d, -math.inf),
+        target = torch.where(d <= self._finish, torch.full_like(d, -math.inf),
                              self._best - resume)  # within finish: kept to the end
         self._target = torch.where(start, target, self._target)
         self._spells = self._spells + start.long()
@@ -383,7 +384,7 @@ class StallTrigger(Trigger):
         if not one["holding"] and (one["since"] >= self.patience_steps
                                    or d > one["best"] + self.setback):
             resume = self.resume * self.escalate ** one["spells"]
-            target = -math.inf if d <= self.finish else one["best"] - resume
+            target = -math.inf if d <= self._finish else one["best"] - resume
             one.update(holding=True, target=target, spells=one["spells"] + 1)
         holding = one["holding"]
         self.stalled = holding and not inner

@@ -3,8 +3,6 @@ into the same RuntimeLearner; users add their own the same way."""
 
 from __future__ import annotations
 
-import math
-
 import pytest
 from torchrl.data.replay_buffers.samplers import RandomSampler
 
@@ -54,8 +52,7 @@ def test_preset_wires_its_method(tmp_path, name):
         assert coordinator.trigger.patience_steps == round(c.stall_patience * life.base.fast_hz)
         assert (coordinator.trigger.setback, coordinator.trigger.escalate) == (
             c.stall_setback, c.stall_escalate)
-        assert coordinator.trigger.finish == (-math.inf if c.stall_finish is None
-                                              else c.stall_finish)
+        assert coordinator.trigger.finish == c.stall_finish
     else:
         assert type(coordinator.trigger) is trigger
     if trigger is EnergyTrigger:
