@@ -298,7 +298,6 @@ class StallTrigger(Trigger):
         self.setback = math.inf if setback is None else float(setback)
         self.escalate = float(escalate)
         self.finish = None if finish is None else float(finish)
-        self._finish = -math.inf if finish is None else self.finish  # (d <= it: kept)
         self._spells: torch.Tensor | None = None  # hand-overs so far this episode
         self.stalled: torch.Tensor | None = None
         self._best: torch.Tensor | None = None  # distance at the last progress
@@ -345,8 +344,9 @@ class StallTrigger(Trigger):
         start = ~self._holding & ((self._since >= self.patience_steps)
                                   | (d > self._best + self.setback))
         resume = self.resume * self.escalate ** self._spells.to(d.dtype)
-        target = torch.where(d <= self._finish, torch.full_like(d, -math.inf),
-                             self._best - resume)  # within finish: kept to the end
+        target = self._best - resume
+        if self.finish is not None:  # a hand-over begun within finish: kept to the end
+            target = torch.where(d <= self.finish, torch.full_like(d, -math.inf), target)
         self._target = torch.where(start, target, self._target)
         self._spells = self._spells + start.long()
         self._holding = self._holding | start
@@ -384,7 +384,8 @@ class StallTrigger(Trigger):
         if not one["holding"] and (one["since"] >= self.patience_steps
                                    or d > one["best"] + self.setback):
             resume = self.resume * self.escalate ** one["spells"]
-            target = -math.inf if d <= self._finish else one["best"] - resume
+            kept = self.finish is not None and d <= self.finish
+            target = -math.inf if kept else one["best"] - resume
             one.update(holding=True, target=target, spells=one["spells"] + 1)
         holding = one["holding"]
         self.stalled = holding and not inner
