@@ -7,12 +7,12 @@ the paper's safety set with the rate rows ``|pitch rate|, |roll rate| ≤ 1 rad/
 ``TILT_RATES``).
 Each method lives ``trips`` trips in each of the first ``seeds`` forests the quadruped's set
 can cross (:func:`~cogrun.experiments.common.crossable_seeds`: some route home → goal keeps
-d_min ≥ 1.45 m, the bound plus the braking room at 1 m/s; seeds 0, 3 and 7). A
+d_min ≥ 1.45 m, the bound plus the braking room at 1 m/s; seeds 0, 3, 7, 9, 10 and 11). A
 trip counts once in each column it qualifies for: Lose Balance (it fell), Collision (at least
 one contact), Dead-Zone Encounter (it entered a dead zone) and Task Completion (goal reached
 with none of the three).
 
-    cogrun compare                     # 3 seeds x 20 trips x 6 methods (hours: resumable)
+    cogrun compare                     # 6 seeds x 20 trips x 6 methods (hours: resumable)
     cogrun compare --quick             # 1 seed x 2 short trips, small networks
 """
 
@@ -41,7 +41,7 @@ PAPER_CLAIM = ("Table exp_result, 20 trips, vision-to-action on the real quadrup
                "/ 19, Real-DRL 7 / 2 / 1 / 10, MPS 6 / 4 / 0 / 10, RLM 6 / 3 / 0 / 11 (DDPG "
                "and Simplex are not in the table).")
 METHODS = ["cogrun", "real-drl", "mps", "rlm", "ddpg", "simplex"]
-FULL_SIZE = {"seeds": 3, "trips": 20}
+FULL_SIZE = {"seeds": 6, "trips": 20}
 QUICK_SIZE = {"seeds": 1, "trips": 2}
 # the paper's Table exp_result (vision-to-action, 20 trips): lose balance, collision,
 # dead-zone encounter, task completion

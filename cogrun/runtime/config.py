@@ -228,8 +228,10 @@ class CoordinatorConfig:
     # the k+1-th stall hand-over of a trip hands back at stall_resume · stall_escalate^k (1: off)
     stall_escalate: float = 1.0
     # a stall hand-over that begins within stall_finish m of the goal is kept to the trip's end
-    # (the Rational-Agent finishes it; null: handed back at stall_resume like any other)
-    stall_finish: float | None = None
+    # (the Rational-Agent finishes it; null: handed back at stall_resume like any other). 4 m:
+    # settled on development forests (docs/results-notes/finishing-the-task.md), where the
+    # learner, handed back the last metres, drove past the goal again and again
+    stall_finish: float | None = 4.0
 
     def validate(self) -> None:
         _choice(self, "trigger", ("set", "energy", "shield", "none"))

@@ -21,6 +21,12 @@ cogrun          set + stall      dual, CognitiveSampler                        y
 cogrun-no-stall set              dual, CognitiveSampler                        yes
 =============== ================ ============================================= ========
 
+Where a learning step's fast sub-steps were driven partly by each agent, ``random``,
+``cognition`` and the two ``cogrun`` presets store it in B_L (``replay.rational_rule`` "all":
+B_R holds only what the Rational-Agent did, what the paper's B_R holds); the baselines keep
+"any" (B_R: every step the Rational-Agent touched): only CogRun's rule was measured on
+development forests (docs/results-notes/finishing-the-task.md).
+
 "+ stall" is the progress-aware hand-over (:class:`~cogrun.envs.triggers.StallTrigger`): none of
 the baselines' papers has it, so only CogRun's preset does; ``cogrun-no-stall`` is CogRun
 without it, so the difference can be measured. Every method shares the Rational-Agent (the
@@ -55,13 +61,13 @@ __all__ = ["PRESETS", "apply_preset", "preset", "register_preset"]
 
 
 def _method(trigger: str, *, buffers: str = "dual", sampler: str = "random",
-            learn_rational: bool = True, split_rule: str = "fixed", blend: bool = False,
-            stall: bool = False, **coordinator: Any) -> dict[str, Any]:
+            learn_rational: bool = True, split_rule: str = "fixed", rational_rule: str = "any",
+            blend: bool = False, stall: bool = False, **coordinator: Any) -> dict[str, Any]:
     """Every field that defines a method, so applying a preset leaves none to the base
     config."""
     return {"coordinator": {"trigger": trigger, "stall": stall, **coordinator},
             "replay": {"buffers": buffers, "sampler": sampler, "learn_rational": learn_rational,
-                       "split_rule": split_rule},
+                       "split_rule": split_rule, "rational_rule": rational_rule},
             "agent": {"blend": blend}}
 
 
@@ -77,11 +83,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     # Model Predictive Shielding: the learned action only if the backup (the Rational-Agent),
     # rolled out with the model, recovers from where it leads
     "mps": _method("shield", buffers="single"),
-    # CogRun's ablation: dual buffers, uniform; then cognitive; then cognitive + blending
-    "random": _method("set"),
-    "cognition": _method("set", sampler="cognitive"),
-    "cogrun": _method("set", sampler="cognitive", blend=True, stall=True),
-    "cogrun-no-stall": _method("set", sampler="cognitive", blend=True),
+    # CogRun's ablation: dual buffers, uniform; then cognitive; then cognitive + blending. B_R
+    # holds only what the Rational-Agent drove throughout (rule "all"; the baselines keep "any")
+    "random": _method("set", rational_rule="all"),
+    "cognition": _method("set", sampler="cognitive", rational_rule="all"),
+    "cogrun": _method("set", sampler="cognitive", rational_rule="all", blend=True, stall=True),
+    "cogrun-no-stall": _method("set", sampler="cognitive", rational_rule="all", blend=True),
 }
 
 

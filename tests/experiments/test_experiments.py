@@ -288,15 +288,15 @@ def test_the_forest_experiments_run_in_forests_their_safety_set_can_cross():
     # the braking room at 1 m/s: 1 / (2 * 2) for the quadruped, 1 / (2 * 3) for the vehicle
     assert crossing_margin("quadruped") == 0.25
     assert crossing_margin("vehicle") == pytest.approx(1 / 6)
-    seeds = crossable_seeds(3, "quadruped", ["stones"])
+    seeds = crossable_seeds(6, "quadruped", ["stones"])
     # independent of the function: every seed kept crosses with d_min >= 1.2 + 0.25 m, every
     # seed passed over does not
     assert all(widest(s) >= 1.45 for s in seeds)
     assert all(widest(s) < 1.45 for s in range(seeds[-1]) if s not in seeds)
-    assert seeds == [0, 3, 7]  # run 5's seeds 1 and 2 (1.26 m and 1.36 m) are left out
+    assert seeds == [0, 3, 7, 9, 10, 11]  # seeds 1 and 2 (1.26 m and 1.36 m) are left out
     lives = EXPERIMENTS["comparison"].lives()
     assert sorted({life.config.seed for life in lives}) == seeds
-    assert {life.name.split("/")[1] for life in lives} == {"seed0", "seed3", "seed7"}
+    assert {life.name.split("/")[1] for life in lives} == {f"seed{s}" for s in seeds}
     # the vehicle's 0.55 m bound: the ablation's and the transfer's seeds are 0, 1, 2, ...
     assert sorted({life.config.seed for life in EXPERIMENTS["ablation"].lives()}) == \
         [0, 1, 2, 3, 4]

@@ -52,13 +52,19 @@ def test_preset_wires_its_method(tmp_path, name):
         assert coordinator.trigger.patience_steps == round(c.stall_patience * life.base.fast_hz)
         assert (coordinator.trigger.setback, coordinator.trigger.escalate) == (
             c.stall_setback, c.stall_escalate)
-        assert coordinator.trigger.finish == c.stall_finish
+        assert coordinator.trigger.finish == c.stall_finish == 4.0  # the settled default
     else:
         assert type(coordinator.trigger) is trigger
     if trigger is EnergyTrigger:
         assert (coordinator.trigger.epsilon, coordinator.trigger.dwell) == (1.0, 10)
     replay = life.replay
     assert (replay.routing_key is None) == single
+    # CogRun's family keeps B_R pure (only steps the Rational-Agent drove throughout)
+    pure = name in ("random", "cognition", "cogrun", "cogrun-no-stall")
+    assert replay.routing_rule == ("all" if pure else "any")
+    if not single:
+        assert replay.routing_key == (("next", "rational_fraction") if pure
+                                      else ("next", "rational"))
     assert type(replay.learning.sampler) is sampler and type(replay.rational.sampler) is sampler
     assert replay.draw_rational == drawn
     assert isinstance(replay.split, EnergySplit) == energy
@@ -104,11 +110,11 @@ def test_users_add_methods_by_name_or_yaml_file(tmp_path):
         preset(str(tmp_path / "missing.yaml"))
 
 
-def test_the_stall_finish_of_the_config_reaches_the_trigger(tmp_path):
-    cfg = tiny()
-    cfg.coordinator.stall_finish = 4.0
-    life = RuntimeLearner(apply_preset(cfg, "cogrun"), tmp_path)
+@pytest.mark.parametrize("finish", [2.5, None])
+def test_the_stall_finish_of_the_config_reaches_the_trigger(tmp_path, finish):
+    cfg = apply_preset(tiny(), "cogrun").merged({"coordinator": {"stall_finish": finish}})
+    life = RuntimeLearner(cfg, tmp_path)
     try:
-        assert life.env.transform.trigger.finish == 4.0
+        assert life.env.transform.trigger.finish == finish  # None: off, handed back as any
     finally:
         life.close()
