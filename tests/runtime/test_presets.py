@@ -13,18 +13,19 @@ from cogrun.runtime import PRESETS, RunConfig, apply_preset, register_preset
 from cogrun.runtime.loop import RuntimeLearner
 from cogrun.runtime.presets import preset
 
-# name: trigger, one buffer?, sampler, rational drawn?, energy split?, blending? (a trigger in
-# a tuple: that rule inside a StallTrigger)
+# name: trigger, one buffer?, sampler, rational drawn?, energy split?, blending?, pure B_R? (a
+# trigger in a tuple: that rule inside a StallTrigger; pure: B_R takes only the learning steps the
+# Rational-Agent drove throughout, routing rule ``all``, the others ``any``)
 EXPECTED = {
-    "ddpg": (NeverTrigger, True, RandomSampler, True, False, False),
-    "simplex": (SetTrigger, False, RandomSampler, False, False, False),
-    "real-drl": (SetTrigger, False, RandomSampler, True, True, False),
-    "rlm": (EnergyTrigger, True, RandomSampler, True, False, False),
-    "mps": (ShieldTrigger, True, RandomSampler, True, False, False),
-    "random": (SetTrigger, False, RandomSampler, True, False, False),
-    "cognition": (SetTrigger, False, CognitiveSampler, True, False, False),
-    "cogrun": ((SetTrigger,), False, CognitiveSampler, True, False, True),
-    "cogrun-no-stall": (SetTrigger, False, CognitiveSampler, True, False, True),
+    "ddpg": (NeverTrigger, True, RandomSampler, True, False, False, False),
+    "simplex": (SetTrigger, False, RandomSampler, False, False, False, False),
+    "real-drl": (SetTrigger, False, RandomSampler, True, True, False, False),
+    "rlm": (EnergyTrigger, True, RandomSampler, True, False, False, False),
+    "mps": (ShieldTrigger, True, RandomSampler, True, False, False, False),
+    "random": (SetTrigger, False, RandomSampler, True, False, False, True),
+    "cognition": (SetTrigger, False, CognitiveSampler, True, False, False, True),
+    "cogrun": ((SetTrigger,), False, CognitiveSampler, True, False, True, True),
+    "cogrun-no-stall": (SetTrigger, False, CognitiveSampler, True, False, True, True),
 }
 
 
@@ -41,7 +42,7 @@ def test_every_method_of_the_issue_is_a_preset():
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_preset_wires_its_method(tmp_path, name):
-    trigger, single, sampler, drawn, energy, blend = EXPECTED[name]
+    trigger, single, sampler, drawn, energy, blend, pure = EXPECTED[name]
     life = RuntimeLearner(apply_preset(tiny(), name), tmp_path)
     coordinator = life.env.transform
     if isinstance(trigger, tuple):  # the progress-aware hand-over over the safety rule
@@ -59,8 +60,6 @@ def test_preset_wires_its_method(tmp_path, name):
         assert (coordinator.trigger.epsilon, coordinator.trigger.dwell) == (1.0, 10)
     replay = life.replay
     assert (replay.routing_key is None) == single
-    # CogRun's family keeps B_R pure (only steps the Rational-Agent drove throughout)
-    pure = name in ("random", "cognition", "cogrun", "cogrun-no-stall")
     assert replay.routing_rule == ("all" if pure else "any")
     if not single:
         assert replay.routing_key == (("next", "rational_fraction") if pure
