@@ -81,15 +81,16 @@ def _section(name: str, folder: Path, docs: Path, notes: Path) -> list[str]:
 
 
 def _relink(text: str, prefix: str) -> str:
-    """A note's relative image links (``![..](figure.png)``, written beside the note) made
-    relative to ``docs/`` (``results-notes/figure.png``); URLs and absolute paths stay."""
+    """A note's relative links, images (``![..](figure.png)``) and text (``[..](other.md)``),
+    written beside the note, made relative to ``docs/`` (``results-notes/figure.png``); URLs,
+    absolute paths and ``#anchors`` stay."""
     def fix(match: re.Match) -> str:
         target = match.group(2)
         if "://" in target or target.startswith(("/", "#")):
             return match.group(0)
         return f"{match.group(1)}({Path(prefix, target).as_posix()})"
 
-    return re.sub(r"(!\[[^\]]*\])\(([^)\s]+)\)", fix, text)
+    return re.sub(r"(!?\[[^\]]*\])\(([^)\s]+)\)", fix, text)
 
 
 def write_results(results: str | Path = "results", out: str | Path = "docs/RESULTS.md",

@@ -11,6 +11,7 @@ import re
 
 import numpy as np
 import pytest
+import torch
 from scipy.stats import t as student
 
 from cogrun.experiments import EXPERIMENTS, Life, run_experiment, run_lives
@@ -247,7 +248,8 @@ def test_results_page_is_generated_from_the_stored_results(quick, tmp_path):
     notes.mkdir(parents=True)
     (notes / "ablation.md").write_text(
         "Why the ordering holds: a note written by people.\n![a path](trip.png) and "
-        "![remote](https://example.org/x.png)")
+        "![remote](https://example.org/x.png), [another note](other.md), [a section](#why) and "
+        "[a site](https://example.org)")
     (root.parent / "empty").mkdir(exist_ok=True)
     (root / "ablation" / "report.md").write_text("a report from older code\n")
     page = write_results(root, tmp_path / "docs" / "RESULTS.md").read_text()
@@ -262,6 +264,9 @@ def test_results_page_is_generated_from_the_stored_results(quick, tmp_path):
     # a note's figure, linked beside the note, is linked from docs/ in the page; URLs stay
     assert "![a path](results-notes/trip.png)" in page
     assert "![remote](https://example.org/x.png)" in page
+    # and so is a text link to another note; anchors and URLs stay
+    assert "[another note](results-notes/other.md)" in page
+    assert "[a section](#why)" in page and "[a site](https://example.org)" in page
     assert "CogRun 0 / 0 / 1 / 19" in page  # the paper's numbers beside ours
     assert re.search(r"code at commit \S+", page)
     # the page opens with the targets, recounted here from the quick lives' metrics.csv
@@ -326,6 +331,9 @@ def test_a_run_smaller_than_the_experiment_is_recorded_as_a_part_of_it(tmp_path,
     run_experiment("cartpole", out, quick=True, trips=2, log=None)
     record = json.loads((out / "experiment.json").read_text())
     assert record["sizes"]["trips"] == 2 and record["complete"] is False
+    # the CPU and the kernels torch dispatched to are part of the record
+    assert record["machine"]["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert "cpu" in record["machine"]
     page = write_results(tmp_path / "results", tmp_path / "docs" / "RESULTS.md").read_text()
     assert "**part of it**: 1 of its 1 seeds, 2 of 3 trips; `cogrun cartpole --jobs 2`" in page
     run_experiment("cartpole", out, quick=True, log=None)  # the rest: one more trip per life
