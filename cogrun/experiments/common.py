@@ -147,10 +147,23 @@ def version_drift(record: dict[str, Any], now: dict[str, str | None]) -> list[st
             if before[name] != now.get(name)]
 
 
+def _cpu_model() -> str | None:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else what :mod:`platform` says)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or None
+
+
 def machine() -> dict[str, Any]:
-    """What ran it, for the record next to every figure: the machine, the versions of
-    :data:`NUMERIC_PACKAGES` and the commit of the code (with ``+dirty`` when the working tree
-    had changes)."""
+    """What ran it, for the record next to every figure: the machine (with its CPU model and
+    the vector instructions torch dispatches to, ``cpu_capability``: a learning life repeats
+    on one machine to the digit, but was seen to part from a stored one on another CPU), the
+    versions of :data:`NUMERIC_PACKAGES` and the commit of the code (with ``+dirty`` when the
+    working tree had changes)."""
     import subprocess
 
     import torch
@@ -165,7 +178,8 @@ def machine() -> dict[str, Any]:
     except (OSError, subprocess.CalledProcessError):
         commit = None
     return {"platform": platform.platform(), "python": platform.python_version(),
-            "cpus": os.cpu_count(), "torch": torch.__version__,
+            "cpus": os.cpu_count(), "cpu": _cpu_model(),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(), "torch": torch.__version__,
             "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
             "versions": versions(), "commit": commit}
 
