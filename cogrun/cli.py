@@ -9,6 +9,7 @@ paper's experiments (``cogrun ablate``, ``compare``, ``transfer``, ``cartpole``,
     cogrun eval --run runs/NAME --episodes 5          # the learned policy, no noise, no learning
     cogrun ablate --jobs 2                            # results/ablation (resumable)
     cogrun compare --quick --out /tmp/compare         # a smoke-test size
+    cogrun compare --backend ray --address auto       # each life a task on a Ray cluster
     cogrun results                                    # docs/RESULTS.md from results/
 """
 
@@ -28,11 +29,14 @@ import yaml
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from cogrun.experiments import EXPERIMENTS
+from cogrun.experiments.ray_backend import RESULTS
+from cogrun.experiments.runner import BACKENDS
 from cogrun.runtime.checkpoint import CheckpointError
 from cogrun.runtime.config import ENVS, RunConfig
 from cogrun.runtime.presets import PRESETS, apply_preset
+from cogrun.runtime.report import report, seconds, trip_line
 
-__all__ = ["main", "report", "trip_line"]
+__all__ = ["main"]
 
 COMMANDS = {"ablate": "ablation", "compare": "comparison", "transfer": "transfer",
             "cartpole": "cartpole"}
@@ -80,7 +84,19 @@ def _parser() -> argparse.ArgumentParser:
         exp.add_argument("--quick", action="store_true",
                          help=f"the smoke-test size ({quick['seeds']} seeds x "
                               f"{quick['trips']} trips, small networks, short trips)")
-        exp.add_argument("--jobs", type=int, default=1, help="lives run at a time (processes)")
+        exp.add_argument("--jobs", type=int, help="lives run at a time (local: processes, "
+                         "default 1; ray: at most this many in flight, default no cap)")
+        exp.add_argument("--backend", choices=BACKENDS, default="local",
+                         help="where the lives run: local processes (default), or each life "
+                              "a Ray task (pip install 'cogrun[ray]')")
+        exp.add_argument("--address", help="ray: the cluster to join ('auto' or host:port; "
+                                           "default: a Ray instance started here)")
+        exp.add_argument("--results", choices=RESULTS, default="shared",
+                         help="ray: how a life's folder comes back: shared (--out on a "
+                              "filesystem every node mounts, default) or driver (sent back "
+                              "after every trip, written here)")
+        exp.add_argument("--gpus-per-life", type=float, default=0.0, metavar="G",
+                         help="ray: the GPUs each life asks for (default 0)")
         exp.add_argument("--seeds", type=int, help=f"seeds per method (default {full['seeds']})")
         exp.add_argument("--trips", type=int, help=f"trips per life (default {full['trips']})")
     results = sub.add_parser("results", help="write docs/RESULTS.md from the result files")
@@ -123,46 +139,6 @@ def _config(args) -> RunConfig:
     return config.merged(flags) if flags else config
 
 
-def _seconds(value) -> str:
-    return "-" if value in (None, "") else f"{float(value):.1f} s"
-
-
-def trip_line(row: dict) -> str:
-    """One trip's line of `cogrun train` output."""
-    stall = row.get("stall_fraction") or 0.0
-    return (f"trip {row['trip']:3d}: return {row['return']:10.1f}  rational "
-            f"{100 * row['rational_fraction']:5.1f}% (stall {100 * stall:4.1f}%)  collisions "
-            f"{row['collisions']}  fell {int(row['loss_of_balance'])}  dead zones "
-            f"{row.get('dead_zone_encounters', 0)}  goal {int(row['goal_reached'])}  time to "
-            f"goal {_seconds(row['time_to_goal']):>8}  updates {row['updates']}  "
-            f"{row['wall_seconds']:.0f} s")
-
-
-def report(summary: dict, run_dir: Path) -> str:
-    """The end-of-life summary: per trip, then totals against the Rational-Agent alone."""
-    t, ref = summary["totals"], summary["reference"]
-    lines = ["", f"{summary['trips']} trips, {summary['steps']} steps, {summary['updates']} "
-             f"updates (learner on {summary['device']})",
-             "trip  collisions  fell  rational  goal  time to goal   return"]
-    for row in summary["history"]:
-        lines.append(f"{row['trip']:4d}  {row['collisions']:10d}  {int(row['loss_of_balance']):4d}"
-                     f"  {100 * row['rational_fraction']:7.1f}%  {int(row['goal_reached']):4d}"
-                     f"  {_seconds(row['time_to_goal']):>12}  {row['return']:8.1f}")
-    lines += [f"Rational-Agent alone: time to goal {_seconds(ref['time_to_goal'])}, return "
-              f"{ref['return']:.1f}",
-              f"totals: {t['collisions']} collisions, {t['loss_of_balance']} losses of "
-              f"balance, {t['goals']}/{summary['trips']} goals; first {t['first_trips']} trips: "
-              f"return {t['first_return']:.1f}, {t['first_goals']} goals, time to goal "
-              f"{_seconds(t['first_time_to_goal'])}; last {t['last_trips']}: return "
-              f"{t['last_return']:.1f}, {t['last_goals']} goals, time to goal "
-              f"{_seconds(t['last_time_to_goal'])}",
-              f"files: {run_dir / 'metrics.csv'}, {run_dir / 'summary.json'}, "
-              f"{run_dir / 'meanreward.png'}"
-              + (f", {run_dir / 'episodes.rrd'} (open with `rerun {run_dir / 'episodes.rrd'}`)"
-                 if (run_dir / "episodes.rrd").exists() else "")]
-    return "\n".join(lines)
-
-
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from cogrun.runtime.loop import RuntimeLearner
@@ -180,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             ref = learner.reference
             print(f"run folder: {run_dir} (trip {learner.trips} of {config.loop.episodes}); "
                   f"the Rational-Agent alone: return {ref['return']:.1f}, goal "
-                  f"{int(ref['goal_reached'])}, time to goal {_seconds(ref['time_to_goal'])}",
+                  f"{int(ref['goal_reached'])}, time to goal {seconds(ref['time_to_goal'])}",
                   flush=True)
             try:
                 while learner.trips < config.loop.episodes:
@@ -192,8 +168,14 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command in COMMANDS:
             from cogrun.experiments import run_experiment
 
+            if args.backend == "local" and (args.address or args.results != "shared"
+                                            or args.gpus_per_life):
+                raise SystemExit("--address, --results and --gpus-per-life are for "
+                                 "--backend ray")
             print(run_experiment(COMMANDS[args.command], args.out, quick=args.quick,
-                                 jobs=args.jobs, seeds=args.seeds, trips=args.trips))
+                                 jobs=args.jobs, seeds=args.seeds, trips=args.trips,
+                                 backend=args.backend, address=args.address,
+                                 results=args.results, gpus=args.gpus_per_life))
             print(f"report: {args.out / 'report.md'}; `cogrun results` writes docs/RESULTS.md")
         elif args.command == "results":
             from cogrun.experiments.results import write_results

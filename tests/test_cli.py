@@ -43,7 +43,9 @@ def test_help_names_every_command_and_option():
     sub = next(a for a in _parser()._actions if a.dest == "command").choices
     for command in ("ablate", "compare", "transfer", "cartpole"):
         text = sub[command].format_help()
-        assert all(o in text for o in ("--quick", "--jobs", "--seeds", "--trips", "--out"))
+        assert all(o in text for o in ("--quick", "--jobs", "--seeds", "--trips", "--out",
+                                       "--backend", "--address", "--results",
+                                       "--gpus-per-life"))
     train = sub["train"].format_help()
     for option in ("--config", "--env", "--robot", "--world", "--episodes", "--seed",
                    "--run-dir", "--resume", "--set", "--no-progress", "--preset"):

@@ -6,13 +6,15 @@ Each experiment module (:mod:`~cogrun.experiments.ablation`,
 :mod:`~cogrun.experiments.cartpole`) lists its lives (methods from
 :mod:`cogrun.runtime.presets` × seeds) and reports on them from the stored life folders.
 :func:`run_experiment` runs one: resumable (one folder per method and seed; what is done is
-skipped), ``jobs`` lives at a time, ``quick`` for a smoke-test size. It writes ``report.md``
+skipped), ``jobs`` lives at a time here or each life a task on Ray (``backend="ray"``),
+``quick`` for a smoke-test size. It writes ``report.md``
 (the tables) and the figures in the output folder, and ``experiment.json`` (the command, the
 machine, the dates, the sizes). ``cogrun results`` (:mod:`cogrun.experiments.results`)
 assembles ``docs/RESULTS.md`` from them.
 
     cogrun ablate --jobs 2             # results/ablation
     cogrun compare --quick --out /tmp/compare
+    cogrun compare --backend ray --address auto   # each life a task on a Ray cluster
 """
 
 from __future__ import annotations
@@ -32,11 +34,13 @@ EXPERIMENTS: dict[str, ModuleType] = {m.NAME: m for m in (ablation, comparison, 
                                                            cartpole)}
 
 
-def run_experiment(name: str, out: str | Path, *, quick: bool = False, jobs: int = 1,
+def run_experiment(name: str, out: str | Path, *, quick: bool = False, jobs: int | None = None,
                    seeds: int | None = None, trips: int | None = None,
-                   log: Any = print) -> str:
+                   backend: str = "local", address: str | None = None,
+                   results: str = "shared", gpus: float = 0.0, log: Any = print) -> str:
     """Runs (or continues) experiment ``name`` in ``out``; returns its report (markdown),
-    also written to ``out/report.md``."""
+    also written to ``out/report.md``. ``jobs``, ``backend``, ``address``, ``results`` and
+    ``gpus`` say where the lives run (:func:`~cogrun.experiments.runner.run_lives`)."""
     if name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {name!r}; experiments: {sorted(EXPERIMENTS)}")
     for label, value in (("seeds", seeds), ("trips", trips)):
@@ -58,7 +62,8 @@ def run_experiment(name: str, out: str | Path, *, quick: bool = False, jobs: int
             "its new lives will not be the same computation as its stored ones "
             "(`make install` installs the versions of constraints.txt)")
     write_record(out, name, sizes, done=False, ran=ran)
-    summaries = run_lives(lives, out, jobs=jobs, log=log)
+    summaries = run_lives(lives, out, jobs=jobs, backend=backend, address=address,
+                          results=results, gpus=gpus, log=log)
     text = module.report(out)
     (out / "report.md").write_text(text + "\n")
     # complete only at the experiment's own size (fewer seeds or trips is a part of it) and

@@ -8,7 +8,9 @@ life the uninterrupted one), anything else starts afresh. So an experiment kille
 (a session ending) continues where it stopped when the same command runs again. A life another
 process is driving (it holds the folder's lock, :mod:`cogrun.runtime.lock`) is skipped, with
 ``{"busy": holder}`` for its summary, so two commands can share an experiment's folder. ``jobs > 1``
-runs lives in that many spawned processes, one torch thread each.
+runs lives in that many spawned processes, one torch thread each; ``backend="ray"`` runs each
+life as a Ray task, here or on a cluster (:mod:`cogrun.experiments.ray_backend`). Every
+backend drives a life through :func:`life_events`.
 
 Examples:
     >>> import tempfile
@@ -29,7 +31,7 @@ import json
 import multiprocessing as mp
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,8 +40,11 @@ from typing import Any
 from cogrun.runtime.checkpoint import latest_checkpoint
 from cogrun.runtime.config import RunConfig
 from cogrun.runtime.lock import LOCK_FILE, RunDirBusyError, RunDirLock
+from cogrun.runtime.report import trip_line
 
-__all__ = ["Life", "life_state", "run_lives"]
+__all__ = ["BACKENDS", "Life", "life_events", "life_state", "run_lives"]
+
+BACKENDS = ("local", "ray")
 
 
 @dataclass
@@ -66,82 +71,117 @@ def life_state(folder: Path, config: RunConfig) -> str:
     return "resume" if latest_checkpoint(folder) is not None else "new"
 
 
+def life_events(folder: str | Path, config: RunConfig) -> Iterator[dict[str, Any]]:
+    """Runs (or resumes) the life ``config`` in ``folder`` to its end, one torch thread: yields
+    ``{"trip": row}`` after each trip (the row ``metrics.csv`` gets), then ``{"summary": ...}``.
+    A folder another process holds yields only ``{"summary": {"busy": holder, "trips": 0}}``.
+    Every backend drives a life through this one loop."""
+    import torch
+
+    from cogrun.runtime.loop import RuntimeLearner
+
+    threads = torch.get_num_threads()  # (given back: run in this process with jobs=1)
+    torch.set_num_threads(1)
+    path = Path(folder)
+    try:
+        try:
+            lock = RunDirLock(path)  # before the folder is read or cleared
+        except RunDirBusyError as busy:
+            yield {"summary": {"busy": busy.holder, "trips": 0}}
+            return
+        try:
+            state = life_state(path, config)
+            if state == "done":
+                yield {"summary": json.loads((path / "summary.json").read_text())}
+                return
+            if state == "new":  # died before its first checkpoint: nothing kept (but the lock)
+                for child in path.iterdir():
+                    if child.name != LOCK_FILE:
+                        shutil.rmtree(child) if child.is_dir() else child.unlink()
+            learner = RuntimeLearner(config, path, resume=state == "resume")
+            try:
+                while learner.trips < config.loop.episodes:
+                    yield {"trip": learner.trip()}
+                learner.run()  # the final checkpoint, summary.json and the plot
+            finally:
+                learner.close()
+            yield {"summary": learner.summary()}
+        finally:
+            lock.release()
+    finally:
+        torch.set_num_threads(threads)
+
+
 def _live(folder: str, config: dict[str, Any], label: str, echo: bool) -> dict[str, Any]:
     """Runs (or resumes) one life to its end; returns its summary (in a worker process)."""
     import logging
 
-    import torch
-
-    from cogrun.cli import trip_line
-    from cogrun.runtime.loop import RuntimeLearner
 
     logging.getLogger("torchrl").setLevel(logging.WARNING)
-    threads = torch.get_num_threads()  # (given back: run in this process with jobs=1)
-    torch.set_num_threads(1)
-    cfg = RunConfig.from_dict(config)
-    path = Path(folder)
-    try:
-        lock = RunDirLock(path)  # before the folder is read or cleared
-    except RunDirBusyError as busy:
-        torch.set_num_threads(threads)
-        return {"busy": busy.holder, "trips": 0}
-    try:
-        state = life_state(path, cfg)
-        if state == "done":
-            return json.loads((path / "summary.json").read_text())
-        if state == "new":  # died before its first checkpoint: nothing kept (but the lock)
-            for child in path.iterdir():
-                if child.name != LOCK_FILE:
-                    shutil.rmtree(child) if child.is_dir() else child.unlink()
-        learner = RuntimeLearner(cfg, path, resume=state == "resume")
-        try:
-            while learner.trips < cfg.loop.episodes:
-                row = learner.trip()
-                if echo:
-                    print(f"[{label}] {trip_line(row)}", flush=True)
-            learner.run()  # the final checkpoint, summary.json and the plot
-        finally:
-            learner.close()
-    finally:
-        lock.release()
-        torch.set_num_threads(threads)
-    return learner.summary()
+    summary: dict[str, Any] = {}
+    for event in life_events(folder, RunConfig.from_dict(config)):
+        if "trip" in event and echo:
+            print(f"[{label}] {trip_line(event['trip'])}", flush=True)
+        summary = event.get("summary", summary)
+    return summary
 
 
-def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int = 1,
-              log: Callable[[str], None] | None = print) -> list[dict[str, Any]]:
+def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int | None = None,
+              backend: str = "local", address: str | None = None, results: str = "shared",
+              gpus: float = 0.0, log: Callable[[str], None] | None = print
+              ) -> list[dict[str, Any]]:
     """Runs every life not yet done (see the module docstring); returns their summaries in
-    the order given. ``log`` gets one line per life started and finished (``None``: silent)."""
+    the order given. ``log`` gets one line per life started and finished (``None``: silent).
+
+    ``backend="local"`` runs ``jobs`` lives at a time (default 1) in processes here;
+    ``backend="ray"`` runs each life as a Ray task (:mod:`cogrun.experiments.ray_backend`:
+    ``address``, ``results`` ``"shared"`` or ``"driver"``, each life's ``gpus``; ``jobs`` caps
+    the lives in flight, default none), with a progress line per trip."""
     out = Path(out_dir)
     names = [life.name for life in lives]
     if len(set(names)) != len(names):
         raise ValueError(f"life names must be unique, got {names}")
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
         raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+    if backend == "local" and (address is not None or results != "shared" or gpus):
+        raise ValueError("address, results and gpus are the Ray backend's: use backend='ray'")
     states = {life.name: life_state(out / life.name, life.config.validate()) for life in lives}
     if log is not None:
         todo = [n for n in names if states[n] != "done"]
+        at_a_time = f"{jobs or 1} at a time" if backend == "local" else \
+            f"on Ray{'' if jobs is None else f', {jobs} at a time'}"
         log(f"{len(lives)} lives in {out}: {len(lives) - len(todo)} done, "
             f"{sum(states[n] == 'resume' for n in todo)} to resume, "
-            f"{sum(states[n] == 'new' for n in todo)} to start ({jobs} at a time)")
-    results: dict[str, dict[str, Any]] = {}
+            f"{sum(states[n] == 'new' for n in todo)} to start ({at_a_time})")
+    summaries: dict[str, dict[str, Any]] = {}
     start = time.perf_counter()
 
     def finished(name: str, summary: dict[str, Any]) -> None:
-        results[name] = summary
+        summaries[name] = summary
         if log is not None and "busy" in summary:
-            log(f"[{len(results)}/{len(lives)}] {name}: skipped, in use by another process "
+            log(f"[{len(summaries)}/{len(lives)}] {name}: skipped, in use by another process "
                 f"({summary['busy']})")
         elif log is not None and states[name] != "done":
             t = summary.get("totals", {})
-            log(f"[{len(results)}/{len(lives)}] {name}: {summary['trips']} trips, "
+            log(f"[{len(summaries)}/{len(lives)}] {name}: {summary['trips']} trips, "
                 f"{t.get('collisions', 0)} collisions, {t.get('loss_of_balance', 0)} falls, "
                 f"{t.get('goals', 0)} goals ({time.perf_counter() - start:.0f} s into this "
                 f"command)")
 
     args = {life.name: (str(out / life.name), life.config.to_dict(), life.name,
                         log is not None) for life in lives}
-    if jobs == 1:
+    if backend == "ray":
+        from cogrun.experiments.ray_backend import run_on_ray
+
+        todo = [n for n in names if states[n] != "done"]
+        for name in names:
+            if states[name] == "done":
+                summaries[name] = json.loads((out / name / "summary.json").read_text())
+        summaries.update(run_on_ray({n: args[n][:2] for n in todo}, out, address=address,
+                                    jobs=jobs, gpus=gpus, results=results, log=log))
+    elif (jobs or 1) == 1:
         for name in names:
             finished(name, _live(*args[name]))
     else:
@@ -149,4 +189,4 @@ def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int = 1,
             futures = {pool.submit(_live, *args[name]): name for name in names}
             for future in as_completed(futures):
                 finished(futures[future], future.result())
-    return [results[name] for name in names]
+    return [summaries[name] for name in names]
