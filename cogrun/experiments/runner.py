@@ -116,7 +116,6 @@ def _live(folder: str, config: dict[str, Any], label: str, echo: bool) -> dict[s
     """Runs (or resumes) one life to its end; returns its summary (in a worker process)."""
     import logging
 
-
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     summary: dict[str, Any] = {}
     for event in life_events(folder, RunConfig.from_dict(config)):
@@ -179,8 +178,10 @@ def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int | None = None
         for name in names:
             if states[name] == "done":
                 summaries[name] = json.loads((out / name / "summary.json").read_text())
-        summaries.update(run_on_ray({n: args[n][:2] for n in todo}, out, address=address,
-                                    jobs=jobs, gpus=gpus, results=results, log=log))
+        if todo:  # (nothing to run: no Ray started)
+            summaries.update(run_on_ray({n: args[n][:2] for n in todo}, out,
+                                        address=address, jobs=jobs, gpus=gpus,
+                                        results=results, log=log))
     elif (jobs or 1) == 1:
         for name in names:
             finished(name, _live(*args[name]))
