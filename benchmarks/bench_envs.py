@@ -136,8 +136,15 @@ def main(argv=None) -> dict[str, float]:
         rows[name], share, _ = real_time_factor(env, base.frequency, args.steps, zero)
         notes[name] = f"(30 Hz learning, 300 Hz fast loop; rational {100 * share:.0f}% of steps)"
     torch.set_num_threads(threads)
+    # issue 17: the coordinated env against the bare one, in the same run
+    for name, bare_name, target, before in (
+            ("forest vehicle + coordinator", "forest vehicle bare", 0.8, "8.0x against 14.6x"),
+            ("cartpole + coordinator", "cartpole bare", 0.6, "8.4x against 33x")):
+        key = f"{name} / bare"
+        rows[key] = rows[name] / rows[bare_name]
+        notes[key] = f"(target >= {target}; before {before})"
     for name, value in rows.items():
-        unit = "x real time" if not name.endswith(("ms per step", "call us")) else ""
+        unit = "x real time" if not name.endswith(("ms per step", "call us", "/ bare")) else ""
         print(f"{name:45s} {value:8.1f}{' ' + unit if unit else ''} {notes[name]}")
     return rows
 

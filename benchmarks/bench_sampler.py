@@ -18,9 +18,15 @@ for each N:
 * the options against the exact top-K: stochastic retrieval (softmax(rank/τ)) and a bounded
   candidate pool, with their overlap with the exact top-K and mean rank.
 
+* the draw against the one-read floor on isotropic Gaussian features (where distances
+  concentrate: the hardest case for a certificate) and on robot-like data (:func:`trajectory`),
+  with the candidates ranked in float64 and the slack of the result (0: certified exact);
+* the first draws after filling a buffer, on a quiet machine and with another process busy.
+
 Targets (issue 2): cognitive/roofline <= 2 at N = 1e6; cognitive/prioritized <= 3 at N = 1e4;
-extend ratio <= 2; state <= 16 bytes per item. Figures are ratios measured in the same run,
-since this machine is noisy.
+extend ratio <= 2; state <= 16 bytes per item. Issue 17: draw/floor <= 3 (isotropic, 1e5 and
+1e6) and <= 1.5 (robot-like, 1e6); busy first draws <= 2x quiet. Figures are ratios measured
+in the same run, since this machine is noisy.
 
     python benchmarks/bench_sampler.py            # all sizes
     python benchmarks/bench_sampler.py --sizes 10000 --repeats 5
@@ -31,6 +37,8 @@ from __future__ import annotations
 import argparse
 import logging
 import statistics
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 
@@ -50,6 +58,8 @@ parser.add_argument("--offset", type=float, default=0.0,
                     help="shift the observations away from the origin (e.g. 30 for positions "
                          "in metres far from the map origin)")
 parser.add_argument("--spread", type=float, default=1.0, help="scale of the observations")
+parser.add_argument("--busy", type=int, default=1_000_000,
+                    help="buffer size of the busy-neighbour check (0: skip it)")
 
 
 def make_data(n: int, seed: int, offset: float = 0.0, spread: float = 1.0) -> TensorDict:
@@ -191,49 +201,87 @@ def bench(n: int, args) -> dict[str, float]:
 
 
 def trajectory(n: int, seed: int, step: float = 0.3, stopped: int = 2400,
-               noise: float = 0.03) -> TensorDict:
+               noise: float = 0.03, smooth: bool = False) -> TensorDict:
     """Robot-like data: a drive along a random walk (``step`` per dimension per transition),
     and then ``stopped`` transitions held in one place (``noise`` per dimension around it), as
     a robot held at a gap for a whole trip is. The newest transition's nearest thousands lie
     within ``noise·√72 ≈ 0.36``, while the buffer spreads tens of units wide (the comparison's
-    buffers: norms up to 72, the top-192 within 0.3 of the query)."""
+    buffers: norms up to 72, the top-192 within 0.3 of the query). Actions and rewards are
+    drawn afresh for every transition; ``smooth`` makes them change by about 0.05 a step, as
+    a robot's commands and rewards do ("drive" in the table)."""
     g = torch.Generator().manual_seed(seed)
     route = torch.cumsum(step * torch.randn(n - stopped + 1, 36, generator=g), 0)
     held = route[-1] + noise * torch.randn(stopped, 36, generator=g)
     obs = torch.cat([route, held])
-    return TensorDict({"observation": obs[:n], "action": torch.rand(n, 3, generator=g) * 2 - 1,
-                       "next": {"observation": obs[1:n + 1],
-                                "reward": torch.randn(n, 1, generator=g)}}, [n])
+    if smooth:
+        walk = torch.cumsum(0.05 * torch.randn(n, 4, generator=g), 0)
+        action, reward = walk[:, :3].sin(), walk[:, 3:].cos()
+    else:
+        action, reward = torch.rand(n, 3, generator=g) * 2 - 1, torch.randn(n, 1, generator=g)
+    return TensorDict({"observation": obs[:n], "action": action,
+                       "next": {"observation": obs[1:n + 1], "reward": reward}}, [n])
 
 
-def bench_wide(n: int, args) -> dict[str, float]:
-    """The robot-like :func:`trajectory`: the centred pass's round-off bound grows with the
-    spread and cannot certify a top-K without ranking much of the buffer exactly; the direct
-    pass can. Draw times with the fallback to the direct pass (the default) and without it
-    (the centred pass alone), interleaved; the same top-K either way."""
+def bench_floor(n: int, data: TensorDict, args, label: str) -> dict[str, float]:
+    """Draws against the one-read floor on the same storage, interleaved round by round, as in
+    runtime learning: the next transition of ``data`` (``n + repeats`` rows) is written before
+    each draw, so the query moves. ``draw / floor`` is the median of the per-round ratios;
+    ``anchored`` the share of draws answered without reading the features."""
     k, reps = args.batch, args.repeats
-    data = trajectory(n, args.seed + 2)
-    rbs = {}
-    for name, fallback in (("direct", True), ("centred", False)):
-        rb, sampler = cognitive_rb(n)
-        sampler._direct_fallback = fallback
-        rb.extend(data)
-        rb.sample(k)
-        rbs[name] = (rb, sampler)
-    rounds = {name: [] for name in rbs}
-    for _ in range(reps):
-        for name, (rb, _) in rbs.items():
-            rounds[name].append(median_ms(lambda rb=rb: rb.sample(k), 1))
-    out: dict[str, float] = {"N": n}
-    for name, (_rb, sampler) in rbs.items():
-        out[f"{name}_ms"] = statistics.median(rounds[name])
-        out[f"{name}_candidates"] = float(sampler.last_candidates)
-        out[f"{name}_pass"] = sampler.last_pass
-    out["centred_over_direct"] = statistics.median(
-        c / d for c, d in zip(rounds["centred"], rounds["direct"], strict=True))
-    same = [set(rb.sample(k)["index"].tolist()) for rb, _ in rbs.values()]
-    out["same_topk"] = float(same[0] == same[1])
+    rb, sampler = cognitive_rb(n)
+    rb.extend(data[:n - 1])
+    rb.sample(k)
+    floor, draw, anchored = [], [], 0
+    for i in range(reps):
+        rb.extend(data[n - 1 + i:n + i])
+        view = rb.storage.get(slice(0, len(rb)))
+        parts = [view.get(key).as_subclass(torch.Tensor) for key in sampler.instance_keys]
+        floor.append(median_ms(lambda parts=parts: [p.sum() for p in parts], 1))
+        draw.append(median_ms(lambda: rb.sample(k), 1))
+        anchored += sampler.last_pass == "anchored"
+    return {"N": n, "data": label, "floor_ms": statistics.median(floor),
+            "draw_ms": statistics.median(draw),
+            "ratio": statistics.median(d / f for d, f in zip(draw, floor, strict=True)),
+            "candidates": float(sampler.last_candidates), "slack": sampler.last_slack,
+            "anchored": anchored / reps}
+
+
+_NEIGHBOUR = ("import torch\ntorch.set_num_threads(1)\na = torch.randn(512, 512)\na @ a\n"
+              "print('busy', flush=True)\nwhile True:\n    a @ a\n")
+
+
+def first_draws(n: int, data: TensorDict, stream: TensorDict, args, draws: int = 5):
+    """The first ``draws`` draws after filling a fresh buffer (the first one featurises every
+    item and computes the activations in full), one new transition written before each."""
+    rb, _ = cognitive_rb(n)
+    rb.extend(data)
+    out = []
+    for i in range(draws):
+        out.append(median_ms(lambda: rb.sample(args.batch), 1))
+        rb.extend(stream[i:i + 1])
     return out
+
+
+def bench_busy(n: int, args) -> dict[str, object]:
+    """First draws on a quiet machine and with another process busy on one core (a torch
+    loop on one thread, as a robot's acting process is), alternated twice; each draw's busy
+    time against the same draw's quiet time."""
+    data, stream = make_data(n, args.seed), make_data(16, args.seed + 1)
+    quiet, busy = [], []
+    for _ in range(2):
+        quiet.append(first_draws(n, data, stream, args))
+        neighbour = subprocess.Popen([sys.executable, "-c", _NEIGHBOUR], stdout=subprocess.PIPE,
+                                     text=True)
+        try:
+            neighbour.stdout.readline()  # it has imported torch and is multiplying
+            busy.append(first_draws(n, data, stream, args))
+        finally:
+            neighbour.kill()
+            neighbour.wait()
+    q = [min(v) for v in zip(*quiet, strict=True)]
+    b = [max(v) for v in zip(*busy, strict=True)]
+    return {"quiet_ms": q, "busy_ms": b, "worst_ratio": max(x / y for x, y in zip(b, q,
+                                                                                strict=True))}
 
 
 def main(argv: list[str] | None = None) -> list[dict[str, float]]:
@@ -258,15 +306,37 @@ def main(argv: list[str] | None = None) -> list[dict[str, float]]:
               f"{r['extend_cog_s'] / r['extend_random_s']:>6.2f} "
               f"{r['extend_feat_cog_s'] / r['extend_random_s']:>8.2f} "
               f"{r['state_bytes_per_item']:>6.1f} {int(r['cog_candidates']):>6}")
-    print("\nrobot-like data (a drive, then 2400 transitions held in one place): with the "
-          "direct pass vs the centred pass alone")
+    # the issue-17 table: each row with the figure before the one-pass kernel
+    print("\nthe draw against the one-read floor (interleaved; before = the centred pass "
+          "with a direct fallback, issue 17)")
+    before = {("isotropic", 1_000_000): "130 ms (13x)", ("isotropic", 100_000): "16 ms (16x)",
+              ("robot-like", 1_000_000): "28 ms"}
+    targets = {"isotropic": 3.0, "robot-like": 1.5}
     for n in args.sizes:
-        w = bench_wide(n, args)
-        rows[args.sizes.index(n)]["wide"] = w
-        print(f"  N={n:>8}: direct {w['direct_ms']:7.2f} ms ({int(w['direct_candidates'])} "
-              f"ranked exactly, pass {w['direct_pass']}), centred alone {w['centred_ms']:7.2f} "
-              f"ms ({int(w['centred_candidates'])}): {w['centred_over_direct']:.1f}x; same "
-              f"top-K {bool(w['same_topk'])}")
+        m = n + args.repeats
+        for label, data in (("isotropic", make_data(m, args.seed)),
+                            ("robot-like", trajectory(m, args.seed + 2, stopped=2400)),
+                            ("drive", trajectory(m, args.seed + 3, stopped=2400, smooth=True))):
+            f = bench_floor(n, data, args, label)
+            rows[args.sizes.index(n)][label] = f
+            print(f"  N={n:>8} {label:>10}: draw {f['draw_ms']:7.2f} ms, floor "
+                  f"{f['floor_ms']:6.2f} ms, draw/floor {f['ratio']:5.2f} (target <= "
+                  f"{targets.get(label, '-')}; before {before.get((label, n), '-')}); "
+                  f"anchored {100 * f['anchored']:.0f}% of draws, last: "
+                  f"{int(f['candidates'])} ranked in float64, slack {f['slack']:.1e}")
+    if args.busy:
+        print(f"\nfirst draws at N={args.busy}, quiet vs another process busy on one core "
+              f"(target: never more than 2x quiet; before 3-11 s each), per thread count of "
+              f"the draw (the neighbour takes one of the cores the quiet draw had)")
+        threads = torch.get_num_threads()
+        for count in sorted({1, threads}):
+            torch.set_num_threads(count)
+            b = bench_busy(args.busy, args)
+            rows[0]["busy" if count == threads else f"busy_{count}"] = b
+            print(f"  {count} thread(s), quiet ms: " + " ".join(f"{v:7.1f}" for v in b["quiet_ms"]))
+            print(f"  {count} thread(s), busy  ms: " + " ".join(f"{v:7.1f}" for v in b["busy_ms"]))
+            print(f"  {count} thread(s), worst busy/quiet: {b['worst_ratio']:.2f}")
+        torch.set_num_threads(threads)
     print("\noptions vs the exact top-K (overlap = share of the exact top-K retrieved; "
           "mean rank of the batch, exact in brackets)")
     for r in rows:

@@ -16,12 +16,13 @@ def load(name: str):
 
 
 def test_sampler_benchmark_runs(capsys):
-    rows = load("bench_sampler").main(["--sizes", "3000", "--repeats", "2"])
-    assert rows[0]["N"] == 3000 and rows[0]["state_bytes_per_item"] == 16.0
-    # the robot-like data: the same top-K with and without the direct pass
-    assert rows[0]["wide"]["same_topk"] == 1.0
-    assert rows[0]["wide"]["centred_pass"] == "centred"
-    assert "cold/roof" in capsys.readouterr().out
+    rows = load("bench_sampler").main(["--sizes", "3000", "--repeats", "2", "--busy", "3000"])
+    assert rows[0]["N"] == 3000 and rows[0]["state_bytes_per_item"] == 12.0
+    for data in ("isotropic", "robot-like"):
+        assert rows[0][data]["slack"] == 0.0 and rows[0][data]["ratio"] > 0
+    assert len(rows[0]["busy"]["busy_ms"]) == 5
+    out = capsys.readouterr().out
+    assert "cold/roof" in out and "worst busy/quiet" in out
 
 
 def test_coordinator_benchmark_runs(capsys):
@@ -41,7 +42,11 @@ def test_runtime_benchmark_runs(capsys):
     rows = load("bench_runtime").main(["--steps", "12", "--warmup", "4", "--hidden", "16",
                                        "--batch", "8"])
     assert rows["learner thread"]["steps"] == 12 and rows["update split"]["sample_ms"] > 0
-    assert "deadline misses" in capsys.readouterr().out
+    parts = rows["breakdown"]
+    assert parts["_steps"] == 12 and parts["physics"] > 0 and parts["gradient step"] > 0
+    assert rows["flops"]["achieved_gflops"] > 0
+    out = capsys.readouterr().out
+    assert "deadline misses" in out and "one learning step" in out
 
 
 def test_checkpoint_benchmark_runs(capsys):

@@ -358,11 +358,7 @@ class SafetyCoordinator(Transform):
                 "sub-steps (set_supervisor) but did not call the supervisor"
             )
         if isinstance(acc["n"], int):  # the single-robot path kept plain numbers
-            acc = {"n": torch.tensor(acc["n"]), "rational": torch.tensor(acc["rational"]),
-                   "applied": torch.from_numpy(acc["applied"]),
-                   "fault": torch.tensor(acc["fault"]),
-                   "emergency": torch.tensor(acc["emergency"]),
-                   "stall": torch.tensor(acc["stall"])}
+            return self._step_single(acc, proposed, next_tensordict)
         n = acc["n"].clamp_min(1)
         rational = acc["rational"] > 0
         shape = (*rational.shape, 1)
@@ -383,6 +379,28 @@ class SafetyCoordinator(Transform):
         if self.activation_weight:
             reward = next_tensordict.get("reward")
             next_tensordict.set("reward", reward + self.activation_weight * term.to(reward.dtype))
+        self._acc, self._learning_action = None, None
+        return next_tensordict
+
+    def _step_single(self, acc: dict, proposed: torch.Tensor, next_tensordict: TensorDictBase
+                     ) -> TensorDictBase:
+        """:meth:`_step` for one robot: the same keys, from plain numbers, in two tensors."""
+        n = max(acc["n"], 1)
+        flags = torch.tensor([acc["rational"] > 0, acc["fault"], acc["emergency"],
+                              acc["stall"] > 0]).reshape(4, 1)
+        fractions = torch.tensor([acc["rational"] / n, acc["stall"] / n, -float(
+            acc["rational"] > 0)], dtype=torch.float32).reshape(3, 1)
+        out = {"rational": flags[0], "rational_fraction": fractions[0], "fault": flags[1],
+               "emergency": flags[2], REWARD_TERM: fractions[2],
+               "action_learning": proposed.clone(),
+               "action_applied": torch.from_numpy(acc["applied"] / n).to(
+                   proposed.dtype).reshape(proposed.shape)}
+        if self._records_stall:
+            out["stall"], out["stall_fraction"] = flags[3], fractions[1]
+        if self.activation_weight:
+            reward = next_tensordict.get("reward")
+            out["reward"] = reward + self.activation_weight * fractions[2].to(reward.dtype)
+        next_tensordict.update(out)
         self._acc, self._learning_action = None, None
         return next_tensordict
 

@@ -93,6 +93,7 @@ class _LinearFeedback(TensorDictModuleBase):
         self.state_key, self.action_key = state_key, action_key
         self.in_keys, self.out_keys = [state_key], [action_key]
         self.on_violation = on_violation
+        self._np_cache: tuple | None = None  # numpy copies of the buffers, for one state
 
     @classmethod
     def from_envelope(cls, envelope, **kwargs):
@@ -107,6 +108,9 @@ class _LinearFeedback(TensorDictModuleBase):
     def control(self, state: torch.Tensor) -> torch.Tensor:
         """The checked action for a batch of states ``[..., n]`` (dtype of the state)."""
         s = torch.as_tensor(state)
+        if s.ndim == 1 and s.device.type == "cpu" and s.shape[0] == self.gain.shape[1] \
+                and type(self)._reference is _LinearFeedback._reference:
+            return self._control_one(s)
         if s.shape[-1] != self.gain.shape[1]:
             raise ValueError(
                 f"{type(self).__name__} expects a {self.gain.shape[1]}-dim state, got "
@@ -126,6 +130,30 @@ class _LinearFeedback(TensorDictModuleBase):
             )
         dtype = s.dtype if s.is_floating_point() else torch.get_default_dtype()
         return u.to(dtype)
+
+    def _control_one(self, s: torch.Tensor) -> torch.Tensor:
+        """:meth:`control` for one state with a fixed setpoint, in numpy (the fast loop calls
+        it at every sub-step; a handful of torch ops on 4-vectors cost ten times more)."""
+        cache = self._np_cache
+        if cache is None or cache[0] is not self.gain:
+            cache = self._np_cache = (self.gain, *(t.detach().numpy() for t in (
+                self.gain, self.setpoint, self.low, self.high)))
+        _, K, s0, low, high = cache
+        x = s.detach().numpy()
+        u = K @ (x.astype(np.float64) - s0)
+        if not np.isfinite(u).all():
+            raise RationalPolicyError(
+                f"{type(self).__name__} computed a non-finite action from state {x.tolist()}"
+            )
+        if self.on_violation == "clip":
+            u = np.minimum(np.maximum(u, low), high)  # saturate, as the actuator would
+        elif ((u < low) | (u > high)).any():
+            raise RationalPolicyError(
+                f"{type(self).__name__} action {u.tolist()} is outside "
+                f"[{low.tolist()}, {high.tolist()}]"
+            )
+        dtype = s.dtype if s.is_floating_point() else torch.get_default_dtype()
+        return torch.from_numpy(u).to(dtype)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         state = tensordict.get(self.state_key, None)

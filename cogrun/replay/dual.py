@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -136,6 +136,11 @@ class DualReplayBuffer:
             e.g. :class:`EnergySplit` (Real-DRL). The newest transition is ``None`` before the
             first write.
         device: device of the in-memory storages.
+        keys: the keys stored, after the applied-action swap, of those the data has
+            (``None``, the default: every key written). A life's transitions carry some 60
+            leaves (events, metrics, reward terms…) that learning never reads; storing only
+            what the loss and the samplers read makes a write and a draw several times
+            cheaper. The newest transition (the query, what ``split`` reads) keeps every key.
 
     Batch composition. ``sample()`` draws ``K_L + K_R`` items; ``sample(n)`` with another ``n``
     keeps the ratio ``K_R / (K_L + K_R)`` (or asks ``split``). When one buffer holds fewer
@@ -184,6 +189,7 @@ class DualReplayBuffer:
         split: SplitRule | None = None,
         draw_rational: bool = True,
         device: torch.device | str | None = None,
+        keys: Sequence[NestedKey] | None = None,
     ) -> None:
         if rational_capacity is None:
             rational_capacity = capacity
@@ -213,6 +219,10 @@ class DualReplayBuffer:
         self.routing_key, self.routing_rule = routing_key, routing_rule
         self.applied_action_key = applied_action_key
         self.split = split
+        self.keys = None if keys is None else tuple(
+            tuple(k) if isinstance(k, list) else k for k in keys)
+        if self.keys is not None and not self.keys:
+            raise ValueError("keys must name at least one key to store (or be None: all)")
         make_sampler = sampler if sampler is not None else RandomSampler
         make_storage = _storage_factory(storage, scratch_dir, device)
         buffers = []
@@ -277,6 +287,9 @@ class DualReplayBuffer:
             data = data.clone(recurse=False)
             data.set("action_learning", data.get("action"))
             data.set("action", applied)
+        newest = data[-1] if n else None
+        if self.keys is not None:  # (keys the data lacks are not stored; the samplers and
+            data = data.select(*self.keys, strict=False)  # the loss name their own)
         with self._lock:
             for rb in (self.learning, self.rational):
                 check = getattr(rb.sampler, "check_instances", None)
@@ -290,7 +303,7 @@ class DualReplayBuffer:
                                             (self.rational, data[flag]))):
                 if part.shape[0]:
                     written[i] = rb.extend(part)
-            self._latest = data[-1].clone()
+            self._latest = newest.clone()  # every key, stored or not (a split rule reads it)
         return written[0], written[1]
 
     # ------------------------------------------------------------------ sampling

@@ -22,6 +22,13 @@ from cogrun.replay.memory import (
     infusion_from_norms,
     instance_features,
 )
+from cogrun.replay.topk import (
+    anchored_topk,
+    approx_ranks,
+    certified_topk,
+    exact_ranks,
+    single_intra_op_thread,
+)
 
 __all__ = ["DEFAULT_INFUSION_KEYS", "DEFAULT_INSTANCE_KEYS", "CognitiveSampler"]
 
@@ -40,11 +47,14 @@ DEFAULT_INFUSION_KEYS: tuple[NestedKey, NestedKey, NestedKey] = (
 _PENDING = -1  # family id of a slot written but not yet featurised (queued in _pending)
 _UNWRITTEN = -2  # family id of a slot never written
 _STATE_FILE = "cognitive_sampler.pt"
-_EXACT_CHUNK = 1 << 16  # rows per chunk when ranks are computed exactly on many rows
+_STATE_VERSION = 2  # 1 (unversioned): also held centred norms, a centre and two maxima
 _FEATURE_CHUNK = 1 << 14  # rows per chunk when new items are featurised
 _SMALL_BATCH = 64  # up to this many new rows, featurise them concatenated
-_DIRECT_DRAWS = 256  # after the centred pass could not certify: direct passes before retrying
-_DIRECT_CHUNK = 1 << 12  # rows per chunk of the direct pass (its temporaries stay in cache)
+# Below this many stored items a full pass (about 35 ns an item) costs about what the anchored
+# draw's fixed work does (the bound pass, two selections, the float64 ranks). On a vehicle
+# life's buffers (29k learning, 12k rational items, the query moving along its last steps) the
+# anchored dual draw took 5.3 ms against 6.1 ms for full passes, interleaved.
+_ANCHOR_MIN_ITEMS = 1 << 13
 
 
 class CognitiveSampler(Sampler):
@@ -74,26 +84,32 @@ class CognitiveSampler(Sampler):
             only ``M`` uniformly drawn instances (frequency and recency still count the whole
             buffer), for very large buffers. ``benchmarks/bench_sampler.py`` measures both
             options against the exact top-K.
+        threads: workers of the read of the stored features; ``None`` (default) follows
+            ``torch.get_num_threads()`` at each draw.
 
-    Exactness. The full pass evaluates ``‖I_i − I_t‖²`` from the stored centred norms
-    ``‖I_i − μ‖²`` and one matrix-vector product per key (one read of the stored features),
-    then recomputes the distances of the leading candidates directly in float64 and widens the
-    candidate set until a floating-point error bound certifies that no other instance can enter
-    the top-K. The returned indices are the exact top-K; ties are broken arbitrarily. The
-    centre ``μ`` (the mean of the first instances, moved to the query when queries drift far
-    from it) keeps the bound tight for data far from the origin. That bound grows with the
-    features' spread, so where the nearest neighbours are far closer than the spread (a robot's
-    recent experience in a buffer of everything it has seen: spread ~50, neighbours ~0.3 in the
-    comparison's buffers) it cannot certify a top-K without ranking much of the buffer exactly.
-    The sampler then switches to a direct pass, float32 ``Σ (x − q)²`` in chunks, whose error is
-    relative to each distance, for that draw and the next 256 (then it tries the centred pass
-    again): on the comparison's 23,659-item learning buffer a 192-item draw takes 2.7 ms
-    instead of 7.1 ms (ranking 216 instances exactly instead of 13,824), with the same top-K.
-    The family activations are kept current by
-    :class:`~cogrun.replay.activation.ActivationTracker` rather than a pass per write.
+    Exactness. A draw reads the stored features once, computing every rank in float32 from the
+    direct distance ``Σ (x − q)²``, whose error is relative to the distance itself: at most
+    about 4e-6 on a rank (76-float instances, activations below 5), whatever the data's shape
+    (:mod:`cogrun.replay.topk`). The leading
+    candidates are ranked again in float64 and an error bound certifies that no other instance
+    can enter the top-K; the returned indices are then the exact top-K (ties broken
+    arbitrarily). Where near-ties make that impossible within ``8·(K + 16)`` candidates
+    (duplicates, or more instances than that within 4e-6 of the boundary), the batch is the
+    top-K up to ``last_slack``: no instance left out has an exact rank above the K-th returned
+    one plus ``last_slack`` (at most twice the rank error, about 9e-6; 0 when certified). So a draw
+    costs one read of the features plus a bounded amount, for any data. The family activations
+    are kept current by :class:`~cogrun.replay.activation.ActivationTracker` rather than a pass
+    per write.
 
-    Contract with the replay buffer. The sampler keeps 16 bytes of state per slot (write step,
-    family id, centred squared norm) in step with the storage, ring-buffer overwrite included; new
+    Threads. The read runs on ``threads`` workers (default: ``torch.get_num_threads()`` at the
+    time of the draw) that each take the next chunk of rows when they are free, so a core taken
+    by another process slows a draw to the other workers' pace instead of stalling it. The rest
+    of a draw runs its torch ops on one intra-op thread (set for the calling thread and
+    restored after): OpenMP's statically split loops wait at a barrier for their slowest
+    thread, and on a machine shared with a busy process that is one scheduler slice per op.
+
+    Contract with the replay buffer. The sampler keeps 12 bytes of state per slot (write step,
+    family id) in step with the storage, ring-buffer overwrite included; new
     items are featurised lazily, at the next :meth:`sample`. Data that TorchRL writes without
     telling the sampler (``storage.set``) needs ``rb.mark_update(index)``. Requests for more
     items than are stored return all of them. Do not use the buffer's ``prefetch``: the batch
@@ -122,8 +138,6 @@ class CognitiveSampler(Sampler):
         True
     """
 
-    _direct_fallback = True  # False: the centred pass alone (benchmarks/bench_sampler.py)
-
     def __init__(
         self,
         num_families: int = 10,
@@ -134,6 +148,7 @@ class CognitiveSampler(Sampler):
         infusion_keys: Sequence[NestedKey] = DEFAULT_INFUSION_KEYS,
         temperature: float | None = None,
         candidate_pool: int | None = None,
+        threads: int | None = None,
     ) -> None:
         _check_family_args(num_families, family_criterion)
         _check_decay(decay)
@@ -144,6 +159,10 @@ class CognitiveSampler(Sampler):
             or candidate_pool < 1
         ):
             raise ValueError(f"candidate_pool must be an integer >= 1, got {candidate_pool!r}")
+        if threads is not None and (
+            isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+        ):
+            raise ValueError(f"threads must be None or an integer >= 1, got {threads!r}")
         self.instance_keys = tuple(_as_key(k) for k in instance_keys)
         if not self.instance_keys:
             raise ValueError("instance_keys must name at least one key")
@@ -157,6 +176,7 @@ class CognitiveSampler(Sampler):
         self.decay = float(decay)
         self.temperature = temperature
         self.candidate_pool = candidate_pool
+        self.threads = threads
         self._excluded = num_families + 1  # family id of slots kept out of sampling
         self._keys = tuple(dict.fromkeys(self.instance_keys + self.infusion_keys))
         self._tracker = ActivationTracker(num_families, self.decay)
@@ -167,21 +187,23 @@ class CognitiveSampler(Sampler):
     def _empty(self) -> None:
         self._write_step = torch.empty(0, dtype=torch.int64)
         self._family = torch.empty(0, dtype=torch.int32)
-        self._sqnorm = torch.empty(0, dtype=torch.float32)
         self._count = 0  # writes so far; the newest write has step count - 1
         self._high = 0  # one past the largest slot ever written
         self._last_index = -1
         self._pending: list[torch.Tensor] = []
         self._pending_count = 0
-        self._sqnorm_max = 0.0  # max over slots of ‖I_i − μ‖² (the stored centred norms)
-        self._norm_max = 0.0  # max over slots of ‖I_i‖
-        self._center: torch.Tensor | None = None  # μ, float32 [D]: distances are centred on it
-        self._wide = False  # the last certificate needed many candidates
-        self._direct_left = 0  # draws left that go straight to the direct pass
-        self.last_pass = ""  # "centred" or "direct": the approximate pass of the last draw
-        self._centered_at = 0  # write count when μ was set
+        self.last_candidates = 0  # instances ranked in float64 in the last draw (diagnostics)
+        self.last_pass = ""  # "full": the features were read; "anchored": from the anchor
+        # the float32 distance of every slot to the query of the last full pass (the anchor):
+        # a cache, rebuilt by the next full pass, not saved
+        self._anchor: torch.Tensor | None = None
+        self._anchor_q: torch.Tensor | None = None
+        self._anchor_dq = 0.0
+        self._anchor_skip = 0  # draws left that go straight to the full pass
+        self._anchor_backoff = 0  # doubles after each failed anchored draw, 0 after a success
+        self.last_slack = 0.0  # 0: the last top-K was certified exact; see the class docstring
         self._n_excluded = 0
-        self._table_cache: tuple[tuple[int, int], torch.Tensor, torch.Tensor] | None = None
+        self._table_cache: tuple[tuple[int, int], torch.Tensor] | None = None
         self._tracker.reset()
 
     def _grow(self, size: int, exact: bool = False) -> None:
@@ -201,7 +223,7 @@ class CognitiveSampler(Sampler):
 
         self._write_step = resized(self._write_step, -1)
         self._family = resized(self._family, _UNWRITTEN)
-        self._sqnorm = resized(self._sqnorm, 0.0)
+        self._anchor = None
 
     def extend(self, index: torch.Tensor) -> None:
         index = torch.as_tensor(index).reshape(-1).to(torch.int64)
@@ -260,7 +282,8 @@ class CognitiveSampler(Sampler):
                 f"set_query expects a single instance (batch size [] or [1]), "
                 f"got batch size {list(instance.batch_size)}"
             )
-        inst = instance.reshape(1).select(*self.instance_keys, strict=False)
+        # select first: a life's transition holds some 60 leaves, an instance four
+        inst = instance.select(*self.instance_keys, strict=False).reshape(1)
         rows = {key: _get_key(inst, key).reshape(1, -1) for key in self.instance_keys}
         if not all(bool(torch.isfinite(v).all()) for v in rows.values()):
             raise ValueError(
@@ -283,12 +306,16 @@ class CognitiveSampler(Sampler):
             raise ValueError(f"non-finite values in the data: {_non_finite_detail(rows, index)}")
 
     def state_bytes(self) -> int:
-        """Bytes of per-slot state this sampler holds (16 per slot)."""
-        return sum(t.numel() * t.element_size() for t in
-                   (self._write_step, self._family, self._sqnorm))
+        """Bytes of per-slot state this sampler holds (12 per slot)."""
+        return sum(t.numel() * t.element_size() for t in (self._write_step, self._family))
 
     # ------------------------------------------------------------------ sampling
     def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        workers = torch.get_num_threads() if self.threads is None else self.threads
+        with single_intra_op_thread():
+            return self._sample(storage, batch_size, workers)
+
+    def _sample(self, storage: Storage, batch_size: int, threads: int):
         n, tensors = self._prepare(storage)
         n_valid = n - self._n_excluded
         if n_valid <= 0:
@@ -302,22 +329,23 @@ class CognitiveSampler(Sampler):
         parts = [tensors[key] for key in self.instance_keys]
         q = self._query_features(parts, n)
         fam = self._family[:n]
-        table64, table32 = self._tables(n)
+        table64 = self._table(n)
         if self.candidate_pool is not None and self.candidate_pool < n_valid:
             idx, rank, sim = self._sample_pool(parts, n, k, q, table64)
+        elif self.temperature is not None:
+            approx, _ = approx_ranks(parts, q, fam, table64.to(torch.float32), self._excluded,
+                                     threads)
+            keys = approx / self.temperature + self._gumbel(n, approx.device)
+            idx = keys.topk(k).indices
+            rank, sim = exact_ranks(parts, idx, q, fam, table64)
+            order = rank.argsort(descending=True)
+            idx, rank, sim = idx[order], rank[order], sim[order]
         else:
-            approx = None if self._direct_left > 0 and self.temperature is None else \
-                self._approx_rank(parts, n, q, table32)
-            if self.temperature is not None:
-                keys = approx / self.temperature + self._gumbel(n, approx.device)
-                idx = keys.topk(k).indices
-                rank, sim = self._exact_rank(parts, idx, q, table64)
-                order = rank.argsort(descending=True)
-                idx, rank, sim = idx[order], rank[order], sim[order]
-            else:
-                idx, rank, sim = self._certified(parts, n, n_valid, k, q, approx, table64,
-                                                 table32)
-                self._maybe_recentre(tensors, n, q)
+            found = self._anchored(parts, q, fam, table64, k, n, n_valid)
+            if found is None:
+                found = self._full(parts, q, fam, table64, k, n, n_valid, threads)
+            idx, rank, sim = found.index, found.rank, found.similarity
+            self.last_candidates, self.last_slack = found.candidates, found.slack
         activation = table64[fam[idx].long()]
         info = {
             "rank": rank.to(torch.float32),
@@ -325,6 +353,44 @@ class CognitiveSampler(Sampler):
             "activation": activation.to(torch.float32),
         }
         return idx, info
+
+    def _anchored(self, parts, q, fam, table64, k, n, n_valid):
+        """The top-K from the anchor's distances (:func:`~cogrun.replay.topk.anchored_topk`),
+        or ``None``. After a failed attempt (queries that jump, as in isotropic data) the next
+        1, 2, 4, … 64 draws go straight to the full pass, so failures cost a bounded share."""
+        if self._anchor is None or n < _ANCHOR_MIN_ITEMS:
+            return None
+        if self._anchor_skip:
+            self._anchor_skip -= 1
+            return None
+        found = anchored_topk(parts, q, fam, table64, k, self._anchor, self._anchor_q,
+                              anchor_dq=self._anchor_dq, n_valid=n_valid,
+                              excluded=self._excluded,
+                              max_candidates=max(8 * (k + 16), n // 64))
+        if found is None:
+            self._anchor_backoff = min(64, 2 * self._anchor_backoff + 1)
+            self._anchor_skip = self._anchor_backoff
+        else:
+            self._anchor_backoff = 0
+            self.last_pass = "anchored"
+        return found
+
+    def _full(self, parts, q, fam, table64, k, n, n_valid, threads):
+        """One read of the features; their distances to ``q`` become the new anchor (kept only
+        where it pays, from ``_ANCHOR_MIN_ITEMS`` items: new rows then get theirs too)."""
+        if n < _ANCHOR_MIN_ITEMS:
+            self._anchor = None
+        elif self._anchor is None or self._anchor.device != fam.device:
+            self._anchor = torch.zeros(self._family.numel(), dtype=torch.float32,
+                                       device=fam.device)
+        table32 = table64.to(torch.float32)
+        approx = approx_ranks(parts, q, fam, table32, self._excluded, threads,
+                              distances=None if self._anchor is None else self._anchor[:n])
+        found = certified_topk(parts, q, fam, table64, k, n_valid=n_valid,
+                               excluded=self._excluded, approx=approx)
+        self._anchor_q, self._anchor_dq = q.clone(), approx[1]
+        self.last_pass = "full"
+        return found
 
     def _prepare(self, storage: Storage) -> tuple[int, dict[NestedKey, torch.Tensor]]:
         if not isinstance(storage, TensorStorage):
@@ -347,11 +413,9 @@ class CognitiveSampler(Sampler):
         if self._write_step.device != device:
             self._write_step = self._write_step.to(device)
             self._family = self._family.to(device)
-            self._sqnorm = self._sqnorm.to(device)
-            if self._center is not None:
-                self._center = self._center.to(device)
             self._pending = [p.to(device) for p in self._pending]
             self._table_cache = None
+            self._anchor = None
             self._tracker.reset()
         if self._write_step.numel() != storage.max_size:
             self._grow(storage.max_size, exact=True)
@@ -391,6 +455,12 @@ class CognitiveSampler(Sampler):
     def _featurise_rows(self, rows: dict[NestedKey, torch.Tensor], sel: torch.Tensor):
         """Featurises ``rows`` (``[P, d]`` per key, stored at slots ``sel``); returns the
         slots that hold non-finite values."""
+        if self._anchor is not None:  # their distance to the anchor query, as the pass has it
+            dist = torch.empty(sel.numel(), dtype=torch.float32, device=sel.device)
+            approx_ranks([rows[key] for key in self.instance_keys], self._anchor_q,
+                         torch.zeros(sel.numel(), dtype=torch.int32, device=sel.device),
+                         torch.zeros(1), distances=dist)
+            self._anchor[sel] = dist
         bad = []
         for start in range(0, sel.numel(), _FEATURE_CHUNK):
             part = {k: v[start:start + _FEATURE_CHUNK] for k, v in rows.items()}
@@ -405,91 +475,36 @@ class CognitiveSampler(Sampler):
             raw = x.square().sum(1)
             norms = {k: torch.linalg.vector_norm(rows[k], dim=1) for k in (o_key, a_key)}
         else:
-            x = None
             norms = {k: torch.linalg.vector_norm(v, dim=1) for k, v in rows.items()}
             raw = torch.stack([norms[k] for k in self.instance_keys]).square_().sum(0)
-        if self._center is None:  # the first (finite) instances written fix the centre μ
-            finite = torch.isfinite(raw)
-            if not bool(finite.any()):
-                return sel
-            self._center = torch.cat(
-                [rows[k][finite].double().mean(0) for k in self.instance_keys]
-            ).to(torch.float32)
-            self._centered_at = self._count
-        if x is not None:
-            sq = (x - self._center.to(x.dtype)).square_().sum(1).to(torch.float32)
-        else:
-            sq = self._centred_sqnorm(rows)
         o_norm, a_norm = norms[o_key], norms[a_key]
         reward = rows[r_key].reshape(-1)
-        # A non-finite value anywhere makes the norm non-finite (a finite row whose norm
-        # overflows float32 is refused the same way: its distances could not be computed).
-        ok = torch.isfinite(sq) & torch.isfinite(raw)
+        # A non-finite value anywhere makes the squared norm non-finite (a finite row whose
+        # squared norm overflows float32 is refused the same way: its distances would too).
+        ok = torch.isfinite(raw.to(torch.float32))
         if not set(self.infusion_keys) <= set(self.instance_keys):
             ok &= torch.isfinite(o_norm + a_norm + reward)
         inf = infusion_from_norms(o_norm.double(), a_norm.double(), reward.double())
         fam = family_id(inf, self.num_families, self.family_criterion).to(torch.int32)
         if bool(ok.all()):
             self._family[sel] = fam
-            self._sqnorm[sel] = sq
-            self._note_norms(sq, raw)
             return sel[:0]
         good = sel[ok]
         if good.numel():
             self._family[good] = fam[ok]
-            self._sqnorm[good] = sq[ok]
-            self._note_norms(sq[ok], raw[ok])
         return sel[~ok]
 
-    def _centred_sqnorm(self, rows: dict[NestedKey, torch.Tensor]) -> torch.Tensor:
-        """``‖I_i − μ‖²`` per row: the stored norm of the centred distance formula."""
-        sq, start = None, 0
-        for key in self.instance_keys:
-            v = rows[key]
-            mu = self._center[start:start + v.shape[1]].to(v.dtype)
-            start += v.shape[1]
-            term = torch.linalg.vector_norm(v - mu, dim=1).square_().to(torch.float32)
-            sq = term if sq is None else sq.add_(term)
-        return sq
-
-    def _note_norms(self, sq: torch.Tensor, raw: torch.Tensor) -> None:
-        if sq.numel():
-            self._sqnorm_max = max(self._sqnorm_max, float(sq.max()))
-            self._norm_max = max(self._norm_max, math.sqrt(float(raw.max())))
-
-    def _maybe_recentre(self, tensors: dict[NestedKey, torch.Tensor], n: int, q: torch.Tensor):
-        """When the certificate needed many candidates (the round-off grows with ‖q − μ‖, so
-        queries that moved away from μ widen it), centres on the query: one pass over the stored
-        features, at most once every n/16 writes."""
-        if self._wide and self._count - self._centered_at >= max(1, n // 16):
-            self._recentre(tensors, n, q)
-
-    def _recentre(self, tensors: dict[NestedKey, torch.Tensor], n: int, center: torch.Tensor):
-        """Moves μ to ``center`` and recomputes every stored centred norm (one pass)."""
-        self._center = center.to(torch.float32)
-        self._centered_at = self._count
-        self._sqnorm_max = 0.0
-        for start in range(0, n, _FEATURE_CHUNK):
-            stop = min(n, start + _FEATURE_CHUNK)
-            sq = self._centred_sqnorm({k: t[start:stop] for k, t in tensors.items()})
-            self._sqnorm[start:stop] = sq
-            valid = self._family[start:stop] >= 0
-            if bool(valid.any()):
-                self._sqnorm_max = max(self._sqnorm_max, float(sq[valid].max()))
-
-    def _tables(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """The per-family activation table (float64) and its float32 copy with the
-        excluded-family slot at ``-inf``; cached until the next write."""
+    def _table(self, n: int) -> torch.Tensor:
+        """The per-family activation table (float64), with the excluded family's entry at
+        ``-inf``; cached until the next write."""
         key = (self._count, n)
         if self._table_cache is not None and self._table_cache[0] == key:
-            return self._table_cache[1], self._table_cache[2]
+            return self._table_cache[1]
         table = self._tracker.table(self._family[:n], self._write_step[:n], self._count - 1,
                                     all_valid=not self._n_excluded)
         table64 = torch.cat([table, table.new_full((1,), -math.inf)])
-        table32 = table64.to(torch.float32)
-        self._table_cache = (key, table64, table32)
-        self._table_values = table32[: self.num_families + 1].tolist()  # for the bound
-        return table64, table32
+        self._table_cache = (key, table64)
+        return table64
 
     def _key_tensors(self, storage: Storage, n: int) -> dict[NestedKey, torch.Tensor]:
         """``[n, d]`` views of the stored tensors of every instance and infusion key."""
@@ -524,188 +539,6 @@ class CognitiveSampler(Sampler):
             last = int(ws.argmax())
         return torch.cat([p[last] for p in parts]).double()
 
-    def _approx_rank(
-        self, parts: list[torch.Tensor], n: int, q: torch.Tensor, table32: torch.Tensor
-    ) -> torch.Tensor:
-        """Ranks of all stored instances from one matrix-vector pass (fp32 round-off)."""
-        # Centred on μ, with w = q − μ: ‖x − q‖² = ‖x − μ‖² + ‖w‖² + 2μ·w − 2 Σ_k x_k·w_k,
-        # accumulated in place: one read of each key tensor. Centring keeps the round-off
-        # proportional to ‖w‖ rather than ‖q‖ (data far from the origin).
-        mu = self._center.double()
-        w = q - mu
-        ww, mw = (float(v) for v in torch.stack([w @ w, mu @ w]))
-        self._w_norm = math.sqrt(ww)  # ‖q − μ‖, for the error bound
-        d2 = torch.add(self._sqnorm[:n], ww + 2 * mw)
-        start = 0
-        for p in parts:
-            d = p.shape[1]
-            qk = w[start:start + d].to(p.dtype)
-            start += d
-            if p.dtype == d2.dtype:
-                d2.addmv_(p, qk, alpha=-2.0)
-            else:
-                d2.add_((p @ qk).to(d2.dtype), alpha=-2.0)
-        sim = d2.clamp_min_(0).sqrt_().add_(1).reciprocal_()
-        approx = sim.add_(table32.index_select(0, self._family[:n]))
-        if self._n_excluded:  # their stored values may be NaN: -inf must win over NaN
-            approx.masked_fill_(self._family[:n] == self._excluded, -math.inf)
-        return approx
-
-    def _exact_rank(
-        self,
-        parts: list[torch.Tensor],
-        idx: torch.Tensor,
-        q: torch.Tensor,
-        table64: torch.Tensor,
-        dtype: torch.dtype = torch.float64,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Ranks of ``idx`` from directly computed distances (no cancellation)."""
-        ranks, sims = [], []
-        qd = q.to(dtype)
-        for chunk in idx.split(_EXACT_CHUNK):
-            f = torch.cat([p.index_select(0, chunk) for p in parts], 1).to(dtype)
-            sim = torch.linalg.vector_norm(f.sub_(qd), dim=-1).add_(1).reciprocal_().double()
-            sims.append(sim)
-            ranks.append(sim + table64.index_select(0, self._family.index_select(0, chunk)))
-        if len(ranks) == 1:
-            return ranks[0], sims[0]
-        return torch.cat(ranks), torch.cat(sims)
-
-    def _certified(self, parts, n, n_valid, k, q, approx, table64, table32):
-        """The exact top-``k``. The centred pass (``approx``) is tried first; where its
-        round-off bound cannot certify a top-``k`` without ranking an eighth of the buffer
-        exactly (stored features spread far wider than the distances between neighbours), the
-        direct pass takes over, for this draw and the next ``_DIRECT_DRAWS``."""
-        if approx is not None:
-            dim = q.numel()
-            w_norm = self._w_norm  # from the approximate pass
-            mu_norm = float(torch.linalg.vector_norm(self._center.double()))
-            # Bound on |fl(d²) − d²| in float32 for the centred formula of _approx_rank:
-            # Higham's γ_D for x·w (≤ ‖x‖‖w‖), the additions of terms up to
-            # 2(‖x‖ + ‖μ‖)‖w‖, and (2D + 12)u for the stored centred norms and ‖w‖²; doubled
-            # for safety.
-            u = 2.0**-24
-            err_d2 = 2.0 * (2 * (dim + 4) * u * (self._norm_max + mu_norm) * w_norm
-                            + (2 * dim + 12) * u * (self._sqnorm_max + w_norm**2))
-            found = self._certified_topk(
-                parts, n_valid, k, q, approx, table64,
-                lambda b: self._excluded_bound(b, table32, err_d2),
-                give_up=max(4 * (k + 16), n_valid // 8) if self._direct_fallback else None)
-            if found is not None:
-                self.last_pass = "centred"
-                return found
-            self._wide = True  # (recentring may make the centred pass work again)
-            self._direct_left = _DIRECT_DRAWS
-        self._direct_left -= 1
-        approx, rel, dq = self._direct_rank(parts, n, q, table32)
-        self.last_pass = "direct"
-        found = self._certified_topk(parts, n_valid, k, q, approx, table64,
-                                     lambda b: self._excluded_bound_direct(b, table32, rel, dq))
-        self._wide = True  # the centred pass needs recentring (at most every n/16 writes)
-        return found
-
-    def _certified_topk(self, parts, n_valid, k, q, approx, table64, excluded_bound,
-                        give_up: int | None = None):
-        """Widens the candidates (the top of ``approx``) until ``excluded_bound(boundary)``,
-        an upper bound on the exact rank of any instance left out, certifies the top-``k``;
-        ``None`` when that would take more than ``give_up`` candidates."""
-        m = min(n_valid, k + max(16, k // 8))
-        while True:
-            top_approx, cand = _topk(approx, m)
-            rank, sim = self._exact_rank(parts, cand, q, table64)
-            top = rank.topk(k)
-            if m >= n_valid:
-                break
-            kth = float(top.values[-1])
-            if kth >= excluded_bound(float(top_approx[-1])):
-                break
-            m = min(n_valid, 4 * m)
-            if give_up is not None and m > give_up:
-                return None
-        self.last_candidates = m  # instances ranked exactly in the last draw (diagnostics)
-        self._wide = m > 8 * k + 64
-        sel = top.indices
-        return cand[sel], top.values, sim[sel]
-
-    def _direct_rank(self, parts: list[torch.Tensor], n: int, q: torch.Tensor,
-                     table32: torch.Tensor) -> tuple[torch.Tensor, float, float]:
-        """Ranks of all stored instances from float32 distances computed directly,
-        ``Σ (x − q₃₂)²`` (one read of the stored features, in chunks), with the two numbers
-        that bound their error: the relative error of ``d²`` and ``δ = ‖q − q₃₂‖``.
-
-        Each term is one rounded subtraction and one rounded square, and any order of summing
-        D + P non-negative terms (P parts) errs by at most γ_{D+P}: so
-        ``|fl(d²) − d²₃₂| ≤ γ_{D+P+2} · d²₃₂``, doubled for safety, relative to the distance
-        itself. Neighbours closer than the features' spread keep their order, unlike the
-        centred pass, whose error grows with the spread."""
-        dim = q.numel()
-        q32 = q.to(torch.float32)
-        dq = float(torch.linalg.vector_norm(q - q32.double()))
-        d2 = torch.zeros(n, dtype=torch.float32, device=parts[0].device)
-        start = 0
-        pieces = []
-        for p in parts:
-            d = p.shape[1]
-            pieces.append((p, q32[start:start + d].to(p.device)))
-            start += d
-        for a in range(0, n, _DIRECT_CHUNK):
-            b = min(n, a + _DIRECT_CHUNK)
-            for p, qk in pieces:
-                diff = p[a:b].to(torch.float32) - qk
-                d2[a:b] += diff.mul_(diff).sum(1)
-        u = 2.0**-24
-        g = (dim + len(parts) + 2) * u
-        rel = 2.0 * g / (1 - g)
-        sim = d2.sqrt_().add_(1).reciprocal_()
-        approx = sim.add_(table32.index_select(0, self._family[:n]))
-        if self._n_excluded:  # their stored values may be NaN: -inf must win over NaN
-            approx.masked_fill_(self._family[:n] == self._excluded, -math.inf)
-        return approx, rel, dq
-
-    def _excluded_bound_direct(self, boundary: float, table32: torch.Tensor, rel: float,
-                               dq: float) -> float:
-        """Upper bound on the exact rank of any instance whose direct-pass rank is at most
-        ``boundary``. In family f its approximate distance is at least ``D_f = 1 / (boundary
-        − FR_f) − 1`` (or 0); its exact distance is then at least ``D_f / √(1 + rel)``, less
-        the roundings of the square root and less ``δ``, and its similarity at most
-        ``1 / (1 + that)``."""
-        u = 2.0**-24
-        worst = -math.inf
-        for f in self._table_values:
-            if not math.isfinite(f):
-                continue
-            slack = 16 * u * (abs(boundary) + abs(f) + 2.0)
-            gap = boundary - f
-            if gap <= 0:  # only S̃ = 0 fits: an infinitely distant instance
-                worst = max(worst, boundary + slack)
-                continue
-            d_approx = 1.0 / gap - 1.0 if gap < 1 else 0.0
-            d_exact = max(0.0, d_approx / math.sqrt(1.0 + rel) * (1.0 - 4 * u) - dq)
-            worst = max(worst, f + 1.0 / (1.0 + d_exact) + slack)
-        return worst
-
-    def _excluded_bound(self, boundary: float, table32: torch.Tensor, err_d2: float) -> float:
-        """Upper bound on the exact rank of any instance whose approximate rank is at most
-        ``boundary``. In family f such an instance has ``S̃ ≤ min(boundary − FR_f, 1)``, so
-        its approximate distance is at least ``D_f = 1 / (boundary − FR_f) − 1`` (or 0); the
-        rank and its error bound both fall with the distance, so the worst case is at ``D_f``."""
-        sqrt_e = math.sqrt(err_d2)
-        worst = -math.inf
-        for f in self._table_values:
-            if not math.isfinite(f):
-                continue
-            gap = boundary - f
-            if gap <= 0:  # only S̃ = 0 fits: an infinitely distant instance
-                worst = max(worst, boundary + 16 * 2.0**-24 * (abs(boundary) + abs(f) + 2.0))
-                continue
-            dmin = 1.0 / gap - 1.0 if gap < 1 else 0.0
-            dd = sqrt_e if dmin <= 0 else min(sqrt_e, err_d2 / dmin)
-            delta = dd / (1.0 + max(dmin - dd, 0.0)) ** 2  # |dS/dd| = (1 + d)⁻²
-            # round-off of S̃, of the float32 table entry and of their sum
-            slack = 16 * 2.0**-24 * (abs(boundary) + abs(f) + 2.0)
-            worst = max(worst, min(boundary, f + 1.0) + delta + slack)
-        return worst
-
     def _sample_pool(self, parts, n, k, q, table64):
         device = self._family.device
         draw = torch.randint(0, n, (self.candidate_pool,), generator=self._rng_for(device),
@@ -713,7 +546,7 @@ class CognitiveSampler(Sampler):
         pool = draw.unique()
         pool = pool[self._family[pool] != self._excluded]
         # float32 direct distances: accurate to round-off, and fast on a large pool
-        rank, sim = self._exact_rank(parts, pool, q, table64, dtype=torch.float32)
+        rank, sim = exact_ranks(parts, pool, q, self._family, table64, dtype=torch.float32)
         if self.temperature is not None:
             keys = rank / self.temperature + self._gumbel(pool.numel(), device).double()
         else:
@@ -738,30 +571,33 @@ class CognitiveSampler(Sampler):
         """The sampler's state. The per-slot arrays are saved up to the last slot ever touched
         (written, or queued by ``mark_update``), with ``size`` their length: the slots above
         hold the unwritten fills, and the arrays are sized to the storage's capacity, so a
-        buffer a few % full saves a few % of them."""
+        buffer a few % full saves a few % of them. ``version`` is the layout's schema version
+        (:meth:`load_state_dict` reads this one and the unversioned first one)."""
         pending = torch.cat(self._pending) if self._pending else torch.empty(0, dtype=torch.int64)
         touched = (self._family != _UNWRITTEN).nonzero()
         high = max(self._high, int(touched.max()) + 1 if touched.numel() else 0)
         return {
+            "version": _STATE_VERSION,
             "config": self._config(),
             "size": self._write_step.numel(),
             "write_step": self._write_step[:high].cpu().clone(),
             "family": self._family[:high].cpu().clone(),
-            "sqnorm": self._sqnorm[:high].cpu().clone(),
             "pending": pending.cpu(),
             "count": self._count,
             "high": self._high,
             "last_index": self._last_index,
-            "sqnorm_max": self._sqnorm_max,
-            "norm_max": self._norm_max,
-            "center": None if self._center is None else self._center.cpu().clone(),
-            "centered_at": self._centered_at,
             "n_excluded": self._n_excluded,
             "query": None if self._query is None else self._query.cpu().clone(),
             "tracker": {k: _to_cpu(v) for k, v in self._tracker.state_dict().items()},
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        version = state_dict.get("version", 1)
+        if version not in (1, _STATE_VERSION):
+            raise ValueError(
+                f"CognitiveSampler state has schema version {version!r}; this version of "
+                f"cogrun reads versions 1 and {_STATE_VERSION}"
+            )
         config = state_dict.get("config")
         if config != self._config():
             raise ValueError(
@@ -770,7 +606,9 @@ class CognitiveSampler(Sampler):
             )
         device = self._write_step.device
         high = int(state_dict["high"])
-        rows = {name: state_dict[name] for name in ("write_step", "family", "sqnorm")}
+        # version 1 also held per-slot centred norms ("sqnorm"): checked, then not needed
+        names = ("write_step", "family") + (("sqnorm",) if version == 1 else ())
+        rows = {name: state_dict[name] for name in names}
         saved = {t.numel() for t in rows.values()}
         # "size": the compact state (rows [0, high)); without it, an older full-length one
         size = int(state_dict.get("size", next(iter(saved))))
@@ -780,28 +618,24 @@ class CognitiveSampler(Sampler):
                 f"{[t.numel() for t in rows.values()]} rows for {high} slots written and a "
                 f"length of {size}"
             )
-        fills = {"write_step": -1, "family": _UNWRITTEN, "sqnorm": 0.0}
+        fills = {"write_step": -1, "family": _UNWRITTEN}
         full = {}
-        for name, saved_rows in rows.items():
+        for name in fills:
+            saved_rows = rows[name]
             full[name] = torch.full((size,), fills[name], dtype=saved_rows.dtype, device=device)
             full[name][: saved_rows.numel()] = saved_rows.to(device)
-        self._write_step, self._family, self._sqnorm = (
-            full["write_step"], full["family"], full["sqnorm"])
+        self._write_step, self._family = full["write_step"], full["family"]
         pending = state_dict["pending"].to(device)
         self._pending = [pending] if pending.numel() else []
         self._pending_count = pending.numel()
         self._count = int(state_dict["count"])
         self._high = int(state_dict["high"])
         self._last_index = int(state_dict["last_index"])
-        self._sqnorm_max = float(state_dict["sqnorm_max"])
-        self._norm_max = float(state_dict["norm_max"])
-        center = state_dict["center"]
-        self._center = None if center is None else center.to(device)
-        self._centered_at = int(state_dict["centered_at"])
         self._n_excluded = int(state_dict["n_excluded"])
         query = state_dict["query"]
         self._query = None if query is None else query.clone()
         self._table_cache = None
+        self._anchor = None
         self._tracker.load_state_dict(state_dict["tracker"], device)
 
     def dumps(self, path: str | Path) -> None:

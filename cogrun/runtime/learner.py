@@ -38,6 +38,14 @@ from cogrun.safety import SafetyEnvelope
 __all__ = ["DDPGLearner", "make_replay"]
 
 
+#: what a life stores of each transition: what DDPGLoss and the samplers read, the routing
+#: flags and the policy's own proposal (the env's events, metrics and reward terms are in
+#: steps.csv and the recording, not in the buffers)
+STORED_KEYS = ("observation", "action", "action_learning", ("next", "observation"),
+               ("next", "reward"), ("next", "done"), ("next", "terminated"),
+               ("next", "truncated"), ("next", "rational"), ("next", "rational_fraction"))
+
+
 def make_replay(config: RunConfig, scratch_dir: str | Path | None = None,
                 device: torch.device | str | None = None,
                 envelope: SafetyEnvelope | None = None) -> DualReplayBuffer:
@@ -65,7 +73,8 @@ def make_replay(config: RunConfig, scratch_dir: str | Path | None = None,
     return DualReplayBuffer(capacity=r.capacity, k_learning=k_l, k_rational=k_r,
                             sampler=sampler, storage=r.storage, scratch_dir=scratch_dir,
                             routing_key=routing, routing_rule=r.rational_rule,
-                            draw_rational=r.learn_rational, split=split, **kwargs)
+                            draw_rational=r.learn_rational, split=split, keys=STORED_KEYS,
+                            **kwargs)
 
 
 class DDPGLearner:

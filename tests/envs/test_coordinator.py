@@ -327,3 +327,31 @@ def test_a_stall_over_the_batched_path_matches_the_fast_path():
         assert rational == bool(out["rational"][0])
         assert bool(stall_a.stalled) == bool(out["stall"][0])
         assert np.allclose(applied, out["applied"][0].numpy())
+
+
+def test_the_single_robot_step_writes_what_the_batched_path_writes(monkeypatch):
+    """The per-step keys of one robot (plain numbers, two tensors) equal those of the tensor
+    path on the same sub-stepping env, actions and states: values, dtypes and shapes."""
+    outputs = []
+    for single in (True, False):
+        env, _, _ = cart_env(seed=4, activation_weight=0.3)
+        if not single:
+            monkeypatch.setattr(SafetyCoordinator, "_single_path", lambda self, y: False)
+        torch.manual_seed(5)
+        td = env.reset()
+        steps = []
+        for _ in range(25):
+            td.set("action", torch.rand(env.action_spec.shape) * 6 - 1)  # drifts out of S
+            td = env.step(td)
+            steps.append(td["next"].clone())
+            td = td["next"]
+        outputs.append(steps)
+        monkeypatch.undo()
+    keys = ["rational", "rational_fraction", "fault", "emergency", REWARD_TERM,
+            "action_learning", "action_applied", "reward"]
+    assert any(bool(s["rational"]) for s in outputs[0]), "the teacher must act at some step"
+    for fast, slow in zip(*outputs, strict=True):
+        for key in keys:
+            a, b = fast.get(key), slow.get(key)
+            assert a.dtype == b.dtype and a.shape == b.shape, key
+            assert torch.allclose(a.double(), b.double(), atol=1e-6), key

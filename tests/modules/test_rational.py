@@ -84,3 +84,25 @@ def test_faults_are_named():
         pi(TensorDict({"observation": torch.zeros(2)}, []))
     with pytest.raises(ValueError, match="finite"):
         LQRPolicy([[float("inf"), 0.0]])
+
+
+def test_one_state_takes_the_numpy_path_and_agrees_with_the_batched_one():
+    """control() of one state (the fast loop's call) runs in numpy: the same action, dtype and
+    errors as the same state in a batch of one, in both violation modes."""
+    K = dlqr_gain(A_DI, B_DI, np.eye(2), [[1.0]])
+    g = torch.Generator().manual_seed(3)
+    for mode in ("clip", "raise"):
+        pi = LQRPolicy(K, setpoint=[0.2, -0.1], low=-2.0, high=2.0, on_violation=mode)
+        for dtype in (torch.float32, torch.float64):
+            for s in torch.randn(50, 2, generator=g, dtype=dtype) * 3:
+                try:
+                    batched = pi.control(s.unsqueeze(0))[0]
+                except RationalPolicyError:
+                    with pytest.raises(RationalPolicyError, match="outside"):
+                        pi.control(s)
+                    continue
+                one = pi.control(s)
+                assert one.dtype == s.dtype and one.shape == batched.shape
+                assert torch.allclose(one, batched, rtol=1e-6, atol=1e-7)
+    with pytest.raises(RationalPolicyError, match="non-finite"):
+        LQRPolicy(K).control(torch.tensor([float("nan"), 0.0]))

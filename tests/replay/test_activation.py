@@ -139,7 +139,7 @@ def test_default_tracker_in_a_large_buffer_matches_the_full_pass():
         batch = rb.sample(64)
         fam = sampler._family[:cap].long()
         want = family_activation(fam, age(sampler._write_step[:cap], sampler._count - 1), 10, 0.5)
-        got = sampler._tables(cap)[0][:11]
+        got = sampler._table(cap)[:11]
         assert torch.allclose(got, want, rtol=1e-11), i
         assert torch.allclose(batch["activation"].double(), want[fam[batch["index"]]], rtol=1e-6)
     assert sampler._tracker.full_passes <= 1 + (12 * 13 // 2 * 7) // sampler._tracker.max_shift

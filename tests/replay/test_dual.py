@@ -309,3 +309,31 @@ def test_energy_split_on_an_envelope_uses_its_energy():
     assert rule(100, far) == 10
     # the envelope is the box's inscribed ellipse: centre (1.5, 0), semi-axes (1, 1)
     assert rule(100, near) == math.floor(100 * (10 * (0.1 ** 2 + 0.1 ** 2) + 0.1))
+
+
+def test_keys_store_only_what_is_named_and_the_newest_keeps_everything():
+    """``keys``: the buffers hold the named leaves only (after the applied-action swap); the
+    newest transition, which the split rule and the query read, keeps every key; a write that
+    lacks an instance key is still refused whole (the sampler names it)."""
+    P = torch.diag(torch.tensor([1.0, 2.0]))
+    keys = ["observation", "action", "action_learning", ("next", "observation"),
+            ("next", "reward")]
+    rb = DualReplayBuffer(capacity=100, k_learning=6, k_rational=2, sampler=cognitive,
+                          split=EnergySplit(P, rho1=10.0, rho2=0.1), keys=keys)
+    data, flags = routed(40, seed=11)
+    data["state"] = torch.full((40, 2), 0.05)
+    data["next", "action_applied"] = data["action"] + 1.0
+    rb.extend(data)
+    stored = rb.learning.storage.get(slice(0, len(rb.learning)))
+    assert set(stored.keys(True, True)) - {"index"} == {"observation", "action", "action_learning",
+                                            ("next", "observation"), ("next", "reward")}
+    assert torch.equal(stored["action"], data["action"][~flags] + 1.0)  # the applied one
+    assert torch.equal(stored["action_learning"], data["action"][~flags])
+    assert "state" in rb.latest and rb.split_sizes()[1] >= 1  # the split reads it
+    assert set(rb.sample().keys(True, True)) >= set(stored.keys(True, True))
+    before = len(rb)
+    with pytest.raises(KeyError, match="missing"):
+        rb.extend(data.exclude(("next", "reward")))
+    assert len(rb) == before
+    with pytest.raises(ValueError, match="at least one key"):
+        DualReplayBuffer(capacity=10, keys=[])

@@ -123,11 +123,11 @@ def test_memmap_storage(tmp_path):
     check_against_reference(rb, 250, 400, 20)
 
 
-def test_sampler_state_is_sixteen_bytes_per_slot():
+def test_sampler_state_is_twelve_bytes_per_slot():
     rb, sampler = make_rb(1000)
     rb.extend(transitions(1000, seed=8))
     rb.sample(4)
-    assert sampler.state_bytes() == 16 * 1000
+    assert sampler.state_bytes() == 12 * 1000
 
 
 @settings(max_examples=25, deadline=None)
@@ -307,28 +307,24 @@ def test_certified_topk_is_exact_on_hard_buffers(seed, n, k, offset, scale, dup)
     check_against_reference(rb, total, total + 10, k)
 
 
-def test_centring_keeps_the_certificate_tight_far_from_the_origin():
-    """Positions ≈ 30 with a spread of 0.1 (a robot far from its map origin): uncentred, the
-    round-off bound would force every instance into the exact pass."""
+def test_the_certificate_is_tight_far_from_the_origin():
+    """Positions ≈ 30 with a spread of 0.1 (a robot far from its map origin): the direct pass's
+    error is relative to each distance, so a few candidates certify the top-K."""
     rb, sampler = make_rb(20_000)
     rb.extend(transitions(20_000, seed=40, offset=30.0, scale=0.1, obs_dim=36))
     rb.sample(64)
-    assert sampler.last_candidates <= 4 * (64 + 16)
+    assert sampler.last_slack == 0.0 and sampler.last_candidates <= 64 + 16
 
 
-def test_recentring_follows_a_drifting_robot_and_stays_exact():
+def test_a_drifting_robot_stays_exact():
     cap = 3000
     rb, sampler = make_rb(cap)
     total = 0
-    first_center = None
     for leg, offset in enumerate([0.0, 100.0, 100.0, 100.0]):  # the robot drives far away
         rb.extend(transitions(700, seed=50 + leg, offset=offset, scale=0.1, obs_dim=6))
         total += 700
         check_against_reference(rb, total, cap, 8)
-        if first_center is None:
-            first_center = sampler._center.clone()
-    assert not torch.allclose(sampler._center, first_center), "μ should have moved"
-    assert float(sampler._center[0]) > 90  # to where the robot is now
+        assert sampler.last_slack == 0.0
 
 
 def _wide_with_a_tight_cluster(n, cluster, spread, radius, seed, obs_dim=8):
@@ -345,28 +341,15 @@ def _wide_with_a_tight_cluster(n, cluster, spread, radius, seed, obs_dim=8):
     return data
 
 
-def test_the_direct_pass_certifies_where_the_centred_pass_cannot(monkeypatch):
-    import cogrun.replay.sampler as sampler_module
-
+def test_neighbours_far_closer_than_the_spread_are_certified_from_few_candidates():
+    """Instances 50 wide, 300 of them within 0.05 of the query: an expansion
+    ‖x‖² − 2x·q + ‖q‖² in float32 could not order them; the direct pass does."""
     n = 4000
     rb, sampler = make_rb(n + 10)
     rb.extend(_wide_with_a_tight_cluster(n, 300, spread=50.0, radius=0.05, seed=3))
-    check_against_reference(rb, n, n + 10, 64)
-    assert sampler.last_pass == "direct" and sampler.last_candidates <= 4 * (64 + 16)
-    # the next draws go straight to the direct pass, and stay exact
-    monkeypatch.setattr(sampler_module, "_DIRECT_DRAWS", 2)
-    sampler._direct_left = 2
-    for _ in range(2):
-        check_against_reference(rb, n, n + 10, 16)
-        assert sampler.last_pass == "direct"
-    # then the centred pass is tried again (it still cannot certify: direct once more)
-    check_against_reference(rb, n, n + 10, 16)
-    assert sampler.last_pass == "direct" and sampler._direct_left == 1
-    # on well-spread data the centred pass certifies on its own
-    rb2, sampler2 = make_rb(2000)
-    rb2.extend(transitions(2000, seed=4))
-    check_against_reference(rb2, 2000, 2000, 64)
-    assert sampler2.last_pass == "centred"
+    for k in (64, 16):
+        check_against_reference(rb, n, n + 10, k)
+        assert sampler.last_slack == 0.0 and sampler.last_candidates <= k + 16
 
 
 @settings(max_examples=20, deadline=None)
@@ -381,24 +364,114 @@ def test_certified_topk_is_exact_when_neighbours_are_far_closer_than_the_spread(
     check_against_reference(rb, n, n, k)
 
 
-def test_the_direct_pass_error_bound_holds_for_every_instance():
-    """An independent check of the bound's soundness: every instance's exact rank is at most
-    the bound evaluated at its own direct-pass rank."""
+@pytest.mark.parametrize("shape", ["wide_cluster", "isotropic", "far"])
+def test_the_pass_error_bounds_hold_for_every_instance(shape):
+    """An independent check of the bounds' soundness on every row: each exact rank is within
+    rank_error of its float32 rank, and at most left_out_bound of it; both are tight."""
+    from cogrun.replay.topk import (
+        approx_ranks,
+        exact_ranks,
+        left_out_bound,
+        rank_error,
+        relative_sqdist_error,
+    )
+
     n = 3000
     rb, sampler = make_rb(n)
-    rb.extend(_wide_with_a_tight_cluster(n, 500, spread=100.0, radius=0.01, seed=9))
+    if shape == "wide_cluster":
+        data = _wide_with_a_tight_cluster(n, 500, spread=100.0, radius=0.01, seed=9)
+    else:
+        data = transitions(n, seed=10, obs_dim=36, offset=1000.0 if shape == "far" else 0.0)
+    rb.extend(data)
     rb.sample(8)  # featurises, sets the tables
     size, tensors = sampler._prepare(rb.storage)
     parts = [tensors[key] for key in sampler.instance_keys]
     q = sampler._query_features(parts, size)
-    table64, table32 = sampler._tables(size)
-    approx, rel, dq = sampler._direct_rank(parts, size, q, table32)
-    exact, _ = sampler._exact_rank(parts, torch.arange(size), q, table64)
-    bounds = torch.tensor([sampler._excluded_bound_direct(float(a), table32, rel, dq)
-                           for a in approx])
+    fam = sampler._family[:size]
+    table64 = sampler._table(size)
+    approx, dq = approx_ranks(parts, q, fam, table64.float())
+    exact, _ = exact_ranks(parts, torch.arange(size), q, fam, table64)
+    dim = sum(p.shape[1] for p in parts)
+    err = rank_error(dim, len(parts), float(table64[:F + 1].abs().max()))
+    assert float((approx.double() - exact).abs().max()) <= err
+    rho = relative_sqdist_error(dim, len(parts))
+    values = table64.float().tolist()
+    bounds = torch.tensor([left_out_bound(float(a), values, rho, dq) for a in approx])
     assert bool((exact <= bounds.double()).all())
-    # and it is tight: within a few float32 roundings of the rank itself
-    assert float((bounds.double() - exact).max()) < 1e-4
+    assert float((bounds.double() - exact).max()) < 1e-4  # tight: a few float32 roundings
+
+
+def test_near_ties_return_the_topk_up_to_the_stated_slack():
+    """Many exact duplicates straddle the boundary, so no certificate exists: the cost stays
+    bounded (at most 8·(k + 16) rows ranked in float64) and no row left out ranks above the
+    k-th returned one plus ``last_slack``, itself at most twice rank_error."""
+    from cogrun.replay.topk import rank_error
+
+    base = transitions(3, seed=60, obs_dim=6)
+    data = torch.cat([base] * 1000)  # each instance 1000 times, the query's too
+    n = data.shape[0]
+    rb, sampler = make_rb(n)
+    rb.extend(data)
+    k = 70  # cuts through the query's 1000 copies: more than 8·(k + 16) tied rows
+    stored = rb.storage.get(slice(0, n))
+    ranks, _, _ = reference_ranks(stored, ring_write_steps(n, n), n - 1,
+                                  flat_instance(stored[n - 1]), F, C, DECAY, ())
+    batch = rb.sample(k)
+    assert sampler.last_candidates <= 8 * (k + 16)
+    got = set(batch["index"].tolist())
+    kth = min(ranks[i] for i in got)
+    best_left_out = max(r for i, r in ranks.items() if i not in got)
+    assert sampler.last_slack > 0.0  # no certificate: the stated guarantee is what holds
+    assert best_left_out <= kth + sampler.last_slack + 1e-12
+    table_max = max(abs(float(v)) for v in sampler._table(n)[:F + 1] if math.isfinite(v))
+    assert sampler.last_slack <= 2 * rank_error(sum(p for p in (6, 2, 6, 1)), 4, table_max)
+
+
+def test_the_torch_and_compiled_passes_and_any_worker_count_agree():
+    """The pass on CUDA (torch ops) and on the CPU (compiled, any number of workers) must give
+    the same top-K; the compiled one must be identical whatever the workers."""
+    import cogrun.replay.topk as topk
+
+    n = 70_000  # above two kernel chunks: the workers really split it
+    data = _wide_with_a_tight_cluster(n, 400, spread=20.0, radius=0.05, seed=11)
+    results = []
+    for threads in (1, 2, 3):
+        rb, sampler = make_rb(n, threads=threads)
+        rb.extend(data)
+        results.append(rb.sample(48))
+    for other in results[1:]:
+        assert torch.equal(results[0]["index"], other["index"])
+        assert torch.equal(results[0]["rank"], other["rank"])
+    rb, sampler = make_rb(n)
+    rb.extend(data)
+    sampler.sample(rb.storage, 1)  # featurises
+    size, tensors = sampler._prepare(rb.storage)
+    parts = [tensors[key] for key in sampler.instance_keys]
+    q, fam = sampler._query_features(parts, size), sampler._family[:size]
+    table32 = sampler._table(size).float()
+    compiled, _ = topk.approx_ranks(parts, q, fam, table32, threads=2)
+    plain = torch.empty_like(compiled)
+    pieces, start = [], 0
+    for p in parts:
+        pieces.append((p, q[start:start + p.shape[1]].float()))
+        start += p.shape[1]
+    topk._torch_pass(plain, pieces, fam, table32)
+    assert float((compiled - plain).abs().max()) < 1e-5  # both within the float32 bound
+    assert torch.equal(results[0]["index"], rb.sample(48)["index"])
+
+
+def test_threads_is_validated_and_a_draw_leaves_torch_threads_as_they_were():
+    with pytest.raises(ValueError, match="threads"):
+        make_rb(10, threads=0)
+    rb, _ = make_rb(100)
+    rb.extend(transitions(100, seed=12))
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        rb.sample(5)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_saved_state_holds_the_written_slots_only_and_loads_to_the_same_sampler(tmp_path):
@@ -408,14 +481,14 @@ def test_saved_state_holds_the_written_slots_only_and_loads_to_the_same_sampler(
     rb.extend(transitions(7, seed=31))  # queued, not yet featurised
     state = sampler.state_dict()
     assert sampler._write_step.numel() == 100_000
-    assert [state[k].numel() for k in ("write_step", "family", "sqnorm")] == [307] * 3
-    assert state["size"] == 100_000
+    assert [state[k].numel() for k in ("write_step", "family")] == [307] * 2
+    assert state["size"] == 100_000 and state["version"] == 2
     rb.dumps(tmp_path / "rb")
     saved = (tmp_path / "rb" / "sampler" / "cognitive_sampler.pt").stat().st_size
-    assert saved < 16 * 100_000 / 50  # the full arrays would be 1.6 MB
+    assert saved < 12 * 100_000 / 50  # the full arrays would be 1.2 MB
     rb2, sampler2 = make_rb(100_000)
     rb2.loads(tmp_path / "rb")
-    for name in ("_write_step", "_family", "_sqnorm"):  # every slot, the unwritten ones too
+    for name in ("_write_step", "_family"):  # every slot, the unwritten ones too
         assert torch.equal(getattr(sampler, name), getattr(sampler2, name)), name
     for more in (None, transitions(40, seed=32)):
         if more is not None:
@@ -425,20 +498,85 @@ def test_saved_state_holds_the_written_slots_only_and_loads_to_the_same_sampler(
         assert torch.equal(a["index"], b["index"]) and torch.equal(a["rank"], b["rank"])
 
 
-def test_a_full_length_state_from_before_the_compact_one_still_loads():
+def _version_one(state: dict, capacity: int) -> dict:
+    """``state`` as the first (unversioned, full-length) layout wrote it: with per-slot centred
+    norms, a centre, two maxima, and no ``size``."""
+    old = dict(state)
+    del old["version"], old["size"]
+    high = old["write_step"].numel()
+    for name, fill, dtype in (("write_step", -1, torch.int64), ("family", -2, torch.int32),
+                              ("sqnorm", 0.0, torch.float32)):
+        full = torch.full((capacity,), fill, dtype=dtype)
+        if name in old:
+            full[:high] = old[name]
+        old[name] = full
+    old.update(sqnorm_max=1.0, norm_max=1.0, center=torch.zeros(15), centered_at=0)
+    return old
+
+
+def test_a_state_of_the_first_layout_still_loads():
     rb, sampler = make_rb(500)
     rb.extend(transitions(120, seed=33))
     rb.sample(8)
-    old = sampler.state_dict()
-    for name, fill in (("write_step", -1), ("family", -2), ("sqnorm", 0.0)):
-        full = torch.full((500,), fill, dtype=old[name].dtype)
-        full[:120] = old[name]
-        old[name] = full
-    del old["size"]  # the earlier format: the arrays as they were, no length
+    old = _version_one(sampler.state_dict(), 500)
     rb2, sampler2 = make_rb(500)
     rb2.storage.load_state_dict(rb.storage.state_dict())
     sampler2.load_state_dict(old)
     assert torch.equal(rb.sample(24)["index"], rb2.sample(24)["index"])
+    with pytest.raises(ValueError, match="schema version 3"):
+        make_rb(500)[1].load_state_dict({**sampler.state_dict(), "version": 3})
     old["family"] = old["family"][:50]  # fewer rows than the slots it says were written
     with pytest.raises(ValueError, match="inconsistent: per-slot arrays"):
         make_rb(500)[1].load_state_dict(old)
+
+
+def test_a_moving_robot_draws_from_the_anchor_and_stays_exact(monkeypatch):
+    """A drive, one transition written before each draw (the query moves a step): most draws
+    are answered from the distances to the last full pass's query, and every one is the
+    reference top-K."""
+    import cogrun.replay.sampler as sampler_module
+
+    monkeypatch.setattr(sampler_module, "_ANCHOR_MIN_ITEMS", 0)  # (a small buffer, for speed)
+    cap, total = 2500, 1500
+    walk = torch.randn(cap, 6, generator=torch.Generator().manual_seed(70)).mul_(0.05).cumsum(0)
+    data = transitions(cap, seed=71, obs_dim=6)
+    data["observation"], data["next", "observation"] = walk, walk + 0.01
+    data["action"] = walk[:, :2].sin()  # commands and rewards change smoothly too
+    data["next", "reward"] = walk[:, 2:3].cos()
+    rb, sampler = make_rb(cap)
+    rb.extend(data[:total])
+    passes = []
+    for i in range(total, total + 12):
+        rb.extend(data[i:i + 1])
+        check_against_reference(rb, i + 1, cap, 24)
+        passes.append(sampler.last_pass)
+    assert passes.count("anchored") >= 8, passes
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), jump=st.sampled_from([0.0, 0.01, 0.3, 3.0]),
+       k=st.integers(1, 30), spread=st.sampled_from([0.1, 1.0, 50.0]))
+def test_the_anchored_topk_is_exact_or_declines(seed, jump, k, spread):
+    """Against the float64 brute force, for queries near and far from the anchor's: the
+    anchored top-K is the exact one, or None (then the full pass runs)."""
+    from cogrun.replay.topk import anchored_topk, approx_ranks, exact_ranks
+
+    g = torch.Generator().manual_seed(seed)
+    n = 3000
+    parts = [spread * torch.randn(n, 5, generator=g), torch.randn(n, 1, generator=g)]
+    fam = torch.randint(0, 4, (n,), generator=g, dtype=torch.int32)
+    table = torch.randn(4, generator=g, dtype=torch.float64)
+    anchor_q = torch.cat([p[0] for p in parts]).double()
+    query = anchor_q + jump * torch.randn(6, generator=g, dtype=torch.float64)
+    anchor = torch.empty(n)
+    _, dq = approx_ranks(parts, anchor_q, fam, table.float(), distances=anchor)
+    found = anchored_topk(parts, query, fam, table, k, anchor, anchor_q, anchor_dq=dq)
+    exact, _ = exact_ranks(parts, torch.arange(n), query, fam, table)
+    if found is None:
+        assert jump > 0
+        return
+    kth = float(found.rank[-1])
+    left_out = torch.ones(n, dtype=torch.bool)
+    left_out[found.index] = False
+    assert float(exact[left_out].max()) <= kth + 1e-12
+    assert torch.allclose(found.rank, exact[found.index], rtol=0, atol=1e-12)

@@ -1,0 +1,595 @@
+"""The top-K of eq. (rank) over stored features: one direct pass, then a certificate.
+
+Pure functions; :class:`~cogrun.replay.CognitiveSampler` orchestrates them. Instances are
+split into *parts* (one ``[n, d_p]`` tensor per instance key, as TorchRL stores them), the
+query is one float64 vector, and ``family`` / ``table`` give each stored instance its
+frequency+recency activation ``table[family[i]]`` (eq. fr).
+
+How the top-K is found (:func:`certified_topk`):
+
+1. :func:`approx_ranks` reads the stored features once and computes every rank in float32
+   from the direct distance ``Σ (x − q)²`` (never the expansion ``‖x‖² − 2x·q + ‖q‖²``,
+   whose cancellation grows with the data's spread). Its error is relative to each distance,
+   so the rank error is at most :func:`rank_error` (about ``4·10⁻⁶``) whatever the data's
+   shape: far from the origin, isotropic, or a tight cluster in a wide buffer.
+2. The leading candidates are ranked again in float64 (:func:`exact_ranks`), and
+   :func:`left_out_bound` bounds the exact rank of every instance left out. When the
+   ``k``-th float64 rank clears that bound, the top-K is certified exact.
+3. Otherwise the candidates are widened once, to ``max_candidates``. If the bound is still
+   not cleared (near-ties: duplicates, or more instances than ``max_candidates`` within the
+   float32 error of the boundary), the result is the top-K *up to* ``slack``: no instance left
+   out has an exact rank above the ``k``-th returned rank plus ``slack``, and ``slack`` is at
+   most twice :func:`rank_error`.
+
+The cost is therefore one read of the features, at most two selections and at most
+``max_candidates`` float64 ranks, for any data. On the CPU the pass is a compiled kernel
+(numba) that runs over row chunks on a few threads that pull the next chunk when they are
+free: a core taken by another process slows it to the remaining threads' pace instead of
+stalling a barrier. Elsewhere (CUDA, or numba missing) it is plain torch, in chunks.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import torch
+
+__all__ = [
+    "TopK",
+    "anchored_topk",
+    "approx_ranks",
+    "certified_topk",
+    "exact_ranks",
+    "left_out_bound",
+    "rank_error",
+    "relative_sqdist_error",
+    "single_intra_op_thread",
+    "top_candidates",
+]
+
+_U32 = 2.0**-24  # unit round-off of float32
+_EXACT_CHUNK = 1 << 16  # rows per chunk of the float64 ranks
+_TORCH_CHUNK = 1 << 14  # rows per chunk of the torch pass (its temporaries stay in cache)
+_KERNEL_CHUNK = 1 << 15  # rows per task of the compiled pass
+_GROUP = 4  # parts per call of the compiled kernel
+
+
+@dataclass(frozen=True)
+class TopK:
+    """The result of :func:`certified_topk`.
+
+    Attributes:
+        index: ``[k]`` int64 row indices, highest rank first.
+        rank: ``[k]`` float64 ranks ``S + FR`` of those rows.
+        similarity: ``[k]`` float64 similarities ``S``.
+        candidates: rows ranked in float64.
+        slack: ``0.0`` when the top-K is certified exact; else no row left out has a rank
+            above ``rank[-1] + slack``.
+    """
+
+    index: torch.Tensor
+    rank: torch.Tensor
+    similarity: torch.Tensor
+    candidates: int
+    slack: float
+
+
+def relative_sqdist_error(dim: int, parts: int) -> float:
+    """``ρ`` with ``|fl(d²) − d²| ≤ ρ·d²`` for the float32 direct pass over ``dim`` features in
+    ``parts`` parts: each term is one rounded subtraction and one rounded square (or fused
+    multiply-add), and any order of summing ``dim + parts`` non-negative terms errs by at most
+    ``γ_{dim+parts}`` (Higham, Thm 3.1), so ``ρ = γ_{dim+parts+2}``, doubled for safety.
+
+    Examples:
+        >>> round(relative_sqdist_error(76, 4) * 1e6, 2)
+        9.78
+    """
+    g = (dim + parts + 2) * _U32
+    return 2.0 * g / (1.0 - g)
+
+
+def rank_error(dim: int, parts: int, table_max: float = 0.0) -> float:
+    """An upper bound on ``|approx − rank|`` for every row of :func:`approx_ranks` (from a
+    float32 query), whatever the data, and on ``left_out_bound(b) − b``: ``S = 1/(1 + d)``
+    moves by at most ``|Δd|/(1 + d)² ≤ (ρ/2)·d/(1 + d)² ≤ ρ/8``, plus the float32 roundings
+    of the square root, the sum ``1 + d``, the reciprocal, the activation entry
+    (``|FR| ≤ table_max``) and the rank, each allowed twice over.
+
+    Examples:
+        >>> round(rank_error(76, 4, table_max=5.0) * 1e6, 1)
+        4.3
+    """
+    rho = relative_sqdist_error(dim, parts)
+    return rho / 8 * (1 + 8 * _U32) + 4 * _U32 * (2 * table_max + 3) + 1e-12
+
+
+def left_out_bound(boundary: float, table: Sequence[float], rho: float, dq: float = 0.0) -> float:
+    """An upper bound on the exact rank of any row whose :func:`approx_ranks` value is at most
+    ``boundary``. In family ``f`` (activation ``FR_f = table[f]``) such a row's float32
+    distance is at least ``D_f = 1/(boundary − FR_f) − 1`` (or 0); its exact distance is at
+    least ``D_f / √(1 + ρ)``, less the square root's rounding and ``dq`` (the distance between
+    the float64 query and the float32 one the pass used), so its similarity is at most
+    ``1/(1 + that)``. Non-finite entries (empty families) are skipped.
+
+    Examples:
+        >>> b = left_out_bound(0.5, [0.0, -1.0], rho=1e-5)
+        >>> 0.5 < b < 0.5 + 1e-5
+        True
+    """
+    worst = -math.inf
+    for f in table:
+        if not math.isfinite(f):
+            continue
+        slack = 4 * _U32 * (abs(boundary) + abs(f) + 1.0)  # S̃'s, FR's and the sum's roundings
+        gap = boundary - f
+        if gap <= 0:  # only S̃ = 0 fits: an infinitely distant row
+            worst = max(worst, boundary + slack)
+            continue
+        d_approx = 1.0 / gap - 1.0 if gap < 1 else 0.0
+        d_exact = max(0.0, d_approx / math.sqrt(1.0 + rho) * (1.0 - 4 * _U32) - dq)
+        worst = max(worst, f + 1.0 / (1.0 + d_exact) + slack)
+    return worst
+
+
+def top_candidates(x: torch.Tensor, k: int, stride: int = 16) -> tuple[torch.Tensor, torch.Tensor]:
+    """``x.topk(k)`` for a long 1-d ``x``, faster: a threshold from every ``stride``-th element
+    (its ``2⌈k/stride⌉ + 8``-th largest) keeps about ``2k`` elements for the full selection; if
+    fewer than ``k`` pass it, the sample's ``k``-th largest (a lower bound of the ``k``-th
+    largest overall) is used instead.
+
+    Examples:
+        >>> x = torch.arange(100_000.0)
+        >>> top_candidates(x, 3)[1].tolist()
+        [99999, 99998, 99997]
+    """
+    n = x.numel()
+    if n < 64 * stride or 4 * k > n:
+        return x.topk(k)
+    sample = x[::stride]
+    order = min(k, 2 * -(-k // stride) + 8)
+    kernel = _kernels() if x.device.type == "cpu" and x.dtype == torch.float32 else None
+    keep = None
+    for j in dict.fromkeys((order, k)):  # the guaranteed threshold second
+        threshold = sample.topk(j).values[-1]
+        if kernel is not None:  # one compiled scan: no intra-op threads to stall
+            out = torch.empty(n, dtype=torch.int64)
+            keep = out[:kernel.at_least(x.numpy(), float(threshold), out.numpy())]
+        else:
+            keep = (x >= threshold).nonzero().reshape(-1)
+        if keep.numel() >= k:
+            break
+    values, sel = x[keep].topk(k)
+    return values, keep[sel]
+
+
+def exact_ranks(
+    parts: Sequence[torch.Tensor],
+    idx: torch.Tensor,
+    query: torch.Tensor,
+    family: torch.Tensor,
+    table: torch.Tensor,
+    dtype: torch.dtype = torch.float64,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ranks and similarities (float64) of rows ``idx``, from distances computed directly in
+    ``dtype`` (float64 by default: exact to about 1e-16).
+
+    Examples:
+        >>> parts = [torch.tensor([[0.0, 0.0], [3.0, 4.0]])]
+        >>> q, fam = torch.zeros(2, dtype=torch.float64), torch.zeros(2, dtype=torch.int32)
+        >>> rank, sim = exact_ranks(parts, torch.tensor([1]), q, fam, torch.tensor([1.0]).double())
+        >>> sim.item(), rank.item()
+        (0.16666666666666666, 1.1666666666666667)
+    """
+    ranks, sims = [], []
+    qd = query.to(dtype)
+    table = table.to(torch.float64)
+    for chunk in idx.split(_EXACT_CHUNK):
+        f = torch.cat([p.index_select(0, chunk) for p in parts], 1).to(dtype)
+        sim = torch.linalg.vector_norm(f.sub_(qd), dim=-1).add_(1).reciprocal_().double()
+        sims.append(sim)
+        ranks.append(sim + table.index_select(0, family.index_select(0, chunk).long()))
+    if len(ranks) == 1:
+        return ranks[0], sims[0]
+    return torch.cat(ranks), torch.cat(sims)
+
+
+def approx_ranks(
+    parts: Sequence[torch.Tensor],
+    query: torch.Tensor,
+    family: torch.Tensor,
+    table: torch.Tensor,
+    excluded: int | None = None,
+    threads: int = 1,
+    distances: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, float]:
+    """Float32 ranks ``1/(1 + √Σ(x − q)²) + table[family]`` of all ``n`` rows, in one read of
+    ``parts``, and ``dq``, the distance between ``query`` and the query the pass used
+    (``query`` rounded to each part's working precision; 0 for a query taken from the data).
+
+    Rows of family ``excluded`` get ``-inf`` (their stored values may be NaN). ``table`` is
+    float32, indexed by family. Every row's error is at most :func:`rank_error` (plus the
+    effect of ``dq``); :func:`left_out_bound` is the per-boundary form of that bound.
+    ``threads`` workers pull row chunks of the compiled CPU pass. ``distances``, a float32
+    ``[n]`` tensor, receives each row's float32 distance (what :func:`anchored_topk` reads).
+
+    Examples:
+        >>> parts = [torch.tensor([[0.0, 0.0], [3.0, 4.0]])]
+        >>> q, fam = torch.zeros(2, dtype=torch.float64), torch.tensor([0, 1], dtype=torch.int32)
+        >>> approx, dq = approx_ranks(parts, q, fam, torch.tensor([0.0, 1.0]))
+        >>> approx.tolist(), dq
+        ([1.0, 1.1666666269302368], 0.0)
+    """
+    n = family.numel()
+    table = table.to(torch.float32)
+    pieces, start, dq2 = [], 0, 0.0
+    for p in parts:
+        d = p.shape[1]
+        work = torch.float64 if p.dtype == torch.float64 else torch.float32
+        q = query[start:start + d]
+        qw = q.to(work)
+        dq2 += float(torch.linalg.vector_norm(q.double() - qw.double())) ** 2
+        pieces.append((p, qw.to(p.device)))
+        start += d
+    out = torch.empty(n, dtype=torch.float32, device=family.device)
+    kernel = _kernels() if out.device.type == "cpu" else None
+    if kernel is not None and all(p.dtype == torch.float32 for p, _ in pieces):
+        _compiled_pass(kernel, out, pieces, family, table, excluded, threads, distances)
+    else:
+        _torch_pass(out, pieces, family, table, distances)
+        if excluded is not None:
+            out.masked_fill_(family == excluded, -math.inf)
+    return out, math.sqrt(dq2)
+
+
+def certified_topk(
+    parts: Sequence[torch.Tensor],
+    query: torch.Tensor,
+    family: torch.Tensor,
+    table: torch.Tensor,
+    k: int,
+    *,
+    n_valid: int | None = None,
+    excluded: int | None = None,
+    max_candidates: int | None = None,
+    threads: int = 1,
+    approx: tuple[torch.Tensor, float] | None = None,
+    distances: torch.Tensor | None = None,
+) -> TopK:
+    """The top-``k`` rows by ``rank = 1/(1 + ‖x − q‖) + table[family]`` (eq. rank).
+
+    Args:
+        parts: ``[n, d_p]`` features per instance key.
+        query: the ``[Σ d_p]`` query, float64.
+        family: ``[n]`` int32 family per row.
+        table: float64 activation per family (``-inf`` for ``excluded``).
+        k: how many rows to return (``≤ n_valid``).
+
+    Keyword Args:
+        n_valid: rows not in family ``excluded`` (default: all).
+        excluded: a family id whose rows are never returned.
+        max_candidates: the most rows ranked in float64 (default ``8·(k + 16)``).
+        threads: workers of the compiled pass.
+        approx: the result of :func:`approx_ranks`, when the caller already has it.
+        distances: receives the pass's float32 distances (see :func:`anchored_topk`).
+
+    Returns:
+        :class:`TopK`; see the module docstring for what ``slack`` guarantees.
+
+    Examples:
+        >>> g = torch.Generator().manual_seed(0)
+        >>> parts = [torch.randn(5000, 6, generator=g), torch.randn(5000, 1, generator=g)]
+        >>> fam = torch.zeros(5000, dtype=torch.int32)
+        >>> q = torch.cat([p[0] for p in parts]).double()
+        >>> top = certified_topk(parts, q, fam, torch.zeros(1, dtype=torch.float64), 10)
+        >>> top.index[0].item(), top.slack, top.candidates < 5000
+        (0, 0.0, True)
+    """
+    n = family.numel()
+    n_valid = n if n_valid is None else n_valid
+    dim = sum(p.shape[1] for p in parts)
+    rho = relative_sqdist_error(dim, len(parts))
+    table32 = table.to(torch.float32)
+    values = table32.tolist()
+    scores, dq = approx if approx is not None else approx_ranks(
+        parts, query, family, table32, excluded, threads, distances)
+    cap = max(k, 8 * (k + 16) if max_candidates is None else max_candidates)
+    m = min(n_valid, k + max(16, k // 8))
+    while True:
+        top_approx, cand = top_candidates(scores, m)
+        rank, sim = exact_ranks(parts, cand, query, family, table)
+        top = rank.topk(k)
+        slack = 0.0
+        if m < n_valid:
+            bound = left_out_bound(float(top_approx[-1]), values, rho, dq)
+            slack = max(0.0, bound - float(top.values[-1]))
+        if slack == 0.0 or m >= min(n_valid, cap):
+            break
+        m = min(n_valid, cap)
+    sel = top.indices
+    return TopK(cand[sel], top.values, sim[sel], m, slack)
+
+
+def anchored_topk(
+    parts: Sequence[torch.Tensor],
+    query: torch.Tensor,
+    family: torch.Tensor,
+    table: torch.Tensor,
+    k: int,
+    anchor: torch.Tensor,
+    anchor_query: torch.Tensor,
+    *,
+    anchor_dq: float = 0.0,
+    n_valid: int | None = None,
+    excluded: int | None = None,
+    max_candidates: int | None = None,
+) -> TopK | None:
+    """The top-``k`` of :func:`certified_topk` from the float32 distances ``anchor`` of every
+    row to an earlier query ``anchor_query`` (:func:`approx_ranks`'s ``distances``), without
+    reading the features of most rows; ``None`` when that cannot certify a top-K within
+    ``max_candidates`` rows (then run the full pass).
+
+    By the triangle inequality a row's distance to ``query`` is at least its distance to the
+    anchor less ``δ = ‖query − anchor_query‖``; with the float32 error of ``anchor`` (relative,
+    :func:`relative_sqdist_error`) and ``anchor_dq`` (the anchor query's rounding) that gives
+    an upper bound on every row's rank from 8 bytes a row (its anchor distance and family)
+    instead of the 4·D of its features. The rows of highest bound are ranked in float64; the
+    top-K is certified when its ``k``-th rank clears the bound of every row left out; if not,
+    the rows whose bound reaches the ``k``-th rank found so far are ranked, when they are at
+    most ``max_candidates``. A robot's query moves little from one draw to the next, so this is
+    the usual case; it returns only certified results (``slack == 0``).
+
+    Examples:
+        >>> g = torch.Generator().manual_seed(0)
+        >>> walk = torch.randn(20_000, 4, generator=g).mul_(0.05).cumsum(0)  # a slow drive
+        >>> parts, fam = [walk], torch.zeros(20_000, dtype=torch.int32)
+        >>> table = torch.zeros(1, dtype=torch.float64)
+        >>> old_q, new_q = walk[-2].double(), walk[-1].double()
+        >>> anchor = torch.empty(20_000)
+        >>> _ = approx_ranks(parts, old_q, fam, table.float(), distances=anchor)
+        >>> fast = anchored_topk(parts, new_q, fam, table, 16, anchor, old_q)
+        >>> full = certified_topk(parts, new_q, fam, table, 16)
+        >>> torch.equal(fast.index.sort().values, full.index.sort().values), fast.candidates < 500
+        (True, True)
+    """
+    n = family.numel()
+    n_valid = n if n_valid is None else n_valid
+    dim = sum(p.shape[1] for p in parts)
+    rho = relative_sqdist_error(dim, len(parts))
+    table32 = table.to(torch.float32)
+    values = [v for v in table32.tolist() if math.isfinite(v)]
+    table_max = max((abs(v) for v in values), default=0.0)
+    # d_exact ≥ d̃_a·(1 − ρ) − dq_a − δ; the float32 product, difference, sum and reciprocal
+    # each round once (u relative): the margin below covers them and the table's rounding.
+    delta = float(torch.linalg.vector_norm(query.double() - anchor_query.double()))
+    scale = 1.0 - rho - 4 * _U32
+    shift = (anchor_dq + delta) * (1 + 4 * _U32) + 1e-30
+    bound = torch.empty(n, dtype=torch.float32, device=family.device)
+    kernel = _kernels() if bound.device.type == "cpu" else None
+    if kernel is not None:
+        kernel.upper_ranks(bound.numpy(), anchor[:n].numpy(), family.numpy(), table32.numpy(),
+                           scale, shift, -1 if excluded is None else int(excluded))
+    else:
+        low = anchor[:n].mul(scale).sub_(shift).clamp_min_(0)
+        bound = low.add_(1).reciprocal_().add_(table32.index_select(0, family.long()))
+        if excluded is not None:
+            bound.masked_fill_(family == excluded, -math.inf)
+    cap = min(n_valid, max(k, 8 * (k + 16) if max_candidates is None else max_candidates))
+    m = min(n_valid, k + max(16, k // 8))
+    threshold = None
+    while True:
+        top_bound, cand = top_candidates(bound, m)
+        rank, sim = exact_ranks(parts, cand, query, family, table)
+        top = rank.topk(k)
+        kth = float(top.values[-1])
+        if m >= n_valid:
+            break
+        if threshold is not None:  # every row left out has a bound below the first k-th rank
+            if kth >= threshold:
+                break
+            return None  # (cannot happen: the candidates grew)
+        margin = 8 * _U32 * (abs(kth) + table_max + 2.0)
+        if kth >= float(top_bound[-1]) + margin:
+            break
+        # every row that could still beat the k-th rank found so far; if they fit, rank them
+        threshold = kth - margin
+        m = int((bound >= threshold).sum())
+        if m > cap:
+            return None
+    sel = top.indices
+    return TopK(cand[sel], top.values, sim[sel], m, 0.0)
+
+
+@contextlib.contextmanager
+def single_intra_op_thread() -> Iterator[None]:
+    """Runs the block's torch ops on one intra-op thread, then restores the setting.
+
+    ``torch.set_num_threads`` sets OpenMP's thread count for the calling thread (the one that
+    opens the parallel regions), so other threads keep theirs.
+
+    Examples:
+        >>> before = torch.get_num_threads()
+        >>> with single_intra_op_thread():
+        ...     torch.get_num_threads()
+        1
+        >>> torch.get_num_threads() == before
+        True
+    """
+    before = torch.get_num_threads()
+    if before == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+# ---------------------------------------------------------------------------- the passes
+def _torch_pass(out, pieces, family, table, distances=None) -> None:
+    """The pass in torch ops, in chunks (CUDA, float64 or half data, or no numba)."""
+    n = out.numel()
+    for a in range(0, n, _TORCH_CHUNK):
+        b = min(n, a + _TORCH_CHUNK)
+        d2 = None
+        for p, q in pieces:
+            diff = p[a:b].to(q.dtype) - q  # half -> float32 is exact
+            term = diff.mul_(diff).sum(1).to(torch.float32)
+            d2 = term if d2 is None else d2.add_(term)
+        d = d2.sqrt_()
+        if distances is not None:
+            distances[a:b] = d
+        out[a:b] = d.add_(1).reciprocal_().add_(table.index_select(0, family[a:b].long()))
+
+
+def _compiled_pass(kernel, out, pieces, family, table, excluded, threads, distances) -> None:
+    """The pass as numba kernels over row chunks; ``threads`` workers pull the chunks."""
+    n = out.numel()
+    np_parts = [(p.detach().numpy(), q.numpy()) for p, q in pieces]
+    fam = family.numpy()
+    tab = table.numpy()
+    excl = -1 if excluded is None else int(excluded)
+    out_np = out.numpy()
+    groups = [np_parts[i:i + _GROUP] for i in range(0, len(np_parts), _GROUP)]
+    acc = None if len(groups) == 1 else torch.zeros(n, dtype=torch.float32).numpy()
+    empty = kernel.empty
+    dist = empty[1] if distances is None else distances.numpy()
+
+    def run(a: int, b: int) -> None:
+        for g, group in enumerate(groups):
+            args = []
+            for x, q in group + [empty] * (_GROUP - len(group)):
+                args += [x, q]
+            if g < len(groups) - 1:
+                kernel.sq_rows(acc, a, b, *args)
+            else:
+                base = acc if acc is not None else empty[1]
+                kernel.rank_rows(out_np, a, b, base, acc is not None, *args, fam, tab, excl,
+                                 dist, distances is not None)
+
+    threads = max(1, int(threads))
+    if threads == 1 or n < 2 * _KERNEL_CHUNK:
+        run(0, n)
+        return
+    pool = _pool(threads)
+    tasks = [pool.submit(run, a, min(n, a + _KERNEL_CHUNK)) for a in range(0, n, _KERNEL_CHUNK)]
+    for t in tasks:
+        t.result()
+
+
+_POOL: tuple[int, ThreadPoolExecutor] | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _pool(threads: int) -> ThreadPoolExecutor:
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None or _POOL[0] != threads:
+            if _POOL is not None:
+                _POOL[1].shutdown(wait=False)
+            _POOL = (threads, ThreadPoolExecutor(threads, thread_name_prefix="cogrun-topk"))
+        return _POOL[1]
+
+
+class _Kernels:
+    """The compiled kernels (built on first use)."""
+
+    def __init__(self, numba) -> None:
+        import numpy as np
+
+        fast = {"reassoc", "contract", "nsz"}  # any summation order: the bound allows it
+        jit = numba.njit(fastmath=fast, boundscheck=False, nogil=True, cache=True)
+        f32 = np.float32
+
+        @numba.njit(fastmath=fast, boundscheck=False, nogil=True, cache=True, inline="always")
+        def row_sq(i, x0, q0, x1, q1, x2, q2, x3, q3):  # pragma: no cover - compiled
+            """``Σ (x − q)²`` of row ``i`` over four parts (each summed on its own)."""
+            s0 = f32(0.0)
+            for j in range(x0.shape[1]):
+                t = x0[i, j] - q0[j]
+                s0 += t * t
+            s1 = f32(0.0)
+            for j in range(x1.shape[1]):
+                t = x1[i, j] - q1[j]
+                s1 += t * t
+            s2 = f32(0.0)
+            for j in range(x2.shape[1]):
+                t = x2[i, j] - q2[j]
+                s2 += t * t
+            s3 = f32(0.0)
+            for j in range(x3.shape[1]):
+                t = x3[i, j] - q3[j]
+                s3 += t * t
+            return (s0 + s1) + (s2 + s3)
+
+        @jit
+        def sq_rows(acc, a, b, x0, q0, x1, q1, x2, q2, x3, q3):  # pragma: no cover - compiled
+            for i in range(a, b):
+                acc[i] += row_sq(i, x0, q0, x1, q1, x2, q2, x3, q3)
+
+        @jit
+        def rank_rows(out, a, b, base, use_base, x0, q0, x1, q1, x2, q2, x3, q3,
+                      family, table, excluded, dist, keep_dist):  # pragma: no cover - compiled
+            for i in range(a, b):
+                f = family[i]
+                if f == excluded:
+                    out[i] = -np.inf
+                    continue
+                s = row_sq(i, x0, q0, x1, q1, x2, q2, x3, q3)
+                if use_base:
+                    s += base[i]
+                d = np.sqrt(s)
+                if keep_dist:
+                    dist[i] = d
+                out[i] = f32(1.0) / (f32(1.0) + d) + table[f]
+
+        @jit
+        def upper_ranks(out, dist, family, table, scale, shift, excluded):  # pragma: no cover
+            for i in range(out.shape[0]):
+                f = family[i]
+                if f == excluded:
+                    out[i] = -np.inf
+                    continue
+                low = dist[i] * scale - shift
+                if low < 0:
+                    low = f32(0.0)
+                out[i] = f32(1.0) / (f32(1.0) + low) + table[f]
+
+        @jit
+        def at_least(x, threshold, out):  # pragma: no cover - compiled
+            count = 0
+            for i in range(x.shape[0]):
+                if x[i] >= threshold:
+                    out[count] = i
+                    count += 1
+            return count
+
+        self.at_least = at_least
+        self.upper_ranks = upper_ranks
+        self.sq_rows = sq_rows
+        self.rank_rows = rank_rows
+        # a zero-width part that pads a group to four (its loops never run)
+        self.empty = (np.empty((0, 0), np.float32), np.empty(0, np.float32))
+
+
+_KERNELS: _Kernels | bool | None = False  # False: not built yet; None: numba unavailable
+_KERNELS_LOCK = threading.Lock()
+
+
+def _kernels() -> _Kernels | None:
+    global _KERNELS
+    if _KERNELS is False:
+        with _KERNELS_LOCK:
+            if _KERNELS is False:
+                try:
+                    import numba
+                except ImportError:  # pragma: no cover - numba is a dependency
+                    _KERNELS = None
+                else:
+                    _KERNELS = _Kernels(numba)
+    return _KERNELS
