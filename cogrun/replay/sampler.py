@@ -305,6 +305,12 @@ class CognitiveSampler(Sampler):
             index = torch.arange(flat.shape[0])
             raise ValueError(f"non-finite values in the data: {_non_finite_detail(rows, index)}")
 
+    def _sampleable_count(self, storage: Storage, batch_size: int) -> int:
+        """What a draw can return: the stored instances not excluded for non-finite values
+        (TorchRL's ``can_sample`` reads it). Items written since the last draw count; their
+        values are checked at the next one."""
+        return max(0, len(storage) - self._n_excluded)
+
     def state_bytes(self) -> int:
         """Bytes of per-slot state this sampler holds (12 per slot)."""
         return sum(t.numel() * t.element_size() for t in (self._write_step, self._family))

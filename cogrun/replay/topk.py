@@ -22,7 +22,10 @@ How the top-K is found (:func:`certified_topk`):
    most twice :func:`rank_error`.
 
 The cost is therefore one read of the features, at most two selections and at most
-``max_candidates`` float64 ranks, for any data. On the CPU the pass is a compiled kernel
+``max_candidates`` float64 ranks, for any data. Between full passes, :func:`anchored_topk`
+answers a query that moved a little (a robot's next step) from each row's float32 distance to
+the previous pass's query, by the triangle inequality: 8 bytes a row instead of its features,
+and only certified results. On the CPU the pass is a compiled kernel
 (numba) that runs over row chunks on a few threads that pull the next chunk when they are
 free: a core taken by another process slows it to the remaining threads' pace instead of
 stalling a barrier. Elsewhere (CUDA, or numba missing) it is plain torch, in chunks.

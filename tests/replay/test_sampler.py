@@ -283,6 +283,21 @@ def test_non_finite_reward_is_reported_by_index_and_excluded():
     assert 7 in rb.sample(100)["index"].tolist()
 
 
+def test_can_sample_says_false_when_every_stored_instance_is_excluded():
+    rb, _ = make_rb(10)
+    data = transitions(3, seed=22)
+    data["next", "reward"][:] = float("nan")
+    rb.extend(data)
+    assert rb.can_sample(2)  # not featurised yet: checked at the draw
+    with pytest.raises(ValueError, match="non-finite"):
+        rb.sample(2)
+    assert not rb.can_sample(2)
+    with pytest.raises(RuntimeError, match="every stored instance is excluded"):
+        rb.sample(2)
+    rb.extend(transitions(1, seed=23))
+    assert rb.can_sample(2) and rb.sample(2)["index"].tolist() == [3]
+
+
 def test_non_finite_query_is_refused():
     _, sampler = make_rb(10)
     q = transitions(1, seed=21)[0]
