@@ -509,26 +509,23 @@ class _Kernels:
         jit = numba.njit(fastmath=fast, boundscheck=False, nogil=True, cache=True)
         f32 = np.float32
 
-        @numba.njit(fastmath=fast, boundscheck=False, nogil=True, cache=True, inline="always")
+        inline = numba.njit(fastmath=fast, boundscheck=False, nogil=True, cache=True,
+                            inline="always")
+
+        @inline
+        def part_sq(i, x, q):  # pragma: no cover - compiled
+            """``Σ_j (x[i, j] − q[j])²`` of one part (vectorised over ``j``)."""
+            s = f32(0.0)
+            for j in range(x.shape[1]):
+                t = x[i, j] - q[j]
+                s += t * t
+            return s
+
+        @inline
         def row_sq(i, x0, q0, x1, q1, x2, q2, x3, q3):  # pragma: no cover - compiled
             """``Σ (x − q)²`` of row ``i`` over four parts (each summed on its own)."""
-            s0 = f32(0.0)
-            for j in range(x0.shape[1]):
-                t = x0[i, j] - q0[j]
-                s0 += t * t
-            s1 = f32(0.0)
-            for j in range(x1.shape[1]):
-                t = x1[i, j] - q1[j]
-                s1 += t * t
-            s2 = f32(0.0)
-            for j in range(x2.shape[1]):
-                t = x2[i, j] - q2[j]
-                s2 += t * t
-            s3 = f32(0.0)
-            for j in range(x3.shape[1]):
-                t = x3[i, j] - q3[j]
-                s3 += t * t
-            return (s0 + s1) + (s2 + s3)
+            return (part_sq(i, x0, q0) + part_sq(i, x1, q1)) + (
+                part_sq(i, x2, q2) + part_sq(i, x3, q3))
 
         @jit
         def sq_rows(acc, a, b, x0, q0, x1, q1, x2, q2, x3, q3):  # pragma: no cover - compiled
