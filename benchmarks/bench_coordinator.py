@@ -28,6 +28,8 @@ from cogrun.modules import BlendedActor, LQRPolicy
 from cogrun.replay import CognitiveSampler, DualReplayBuffer
 from cogrun.safety import SafetySet, safety_envelope
 
+ROUNDS = 5  # interleaved rounds of the env-step rows
+
 parser = argparse.ArgumentParser(description="safety-layer benchmark")
 parser.add_argument("--repeats", type=int, default=200)
 parser.add_argument("--rational", type=int, default=100_000, help="instances in B_R")
@@ -129,8 +131,9 @@ def main(argv=None) -> dict[str, float]:
     out["substep_inside_ms"] = median_ms(lambda: coordinator.supervise(y_in, y_in, a),
                                          args.repeats)
 
-    # overhead over the bare env step (InvertedPendulum, one decision per env step)
-    rates = {}
+    # overhead over the bare env step (InvertedPendulum, one decision per env step), in
+    # interleaved rounds (the machine's speed drifts): the medians over the rounds
+    steppers = {}
     for name, flag in (("bare", False), ("coordinated", True), ("keys", "keys")):
         env = pendulum(flag)
         td = env.reset()
@@ -144,7 +147,16 @@ def main(argv=None) -> dict[str, float]:
                 nxt = env.reset()
             holder[0] = nxt
 
-        rates[name] = median_ms(step, args.repeats)
+        steppers[name] = step
+    rounds = {name: [] for name in steppers}
+    for _ in range(ROUNDS):
+        for name, step in steppers.items():
+            rounds[name].append(median_ms(step, args.repeats))
+    rates = {name: statistics.median(times) for name, times in rounds.items()}
+    out["env_step_ratio"] = statistics.median(
+        c / b for c, b in zip(rounds["coordinated"], rounds["bare"], strict=True))
+    out["env_step_keys_ratio"] = statistics.median(
+        k / b for k, b in zip(rounds["keys"], rounds["bare"], strict=True))
     out["env_step_bare_ms"], out["env_step_coordinated_ms"] = rates["bare"], rates["coordinated"]
     out["env_step_keys_only_ms"] = rates["keys"]
 
@@ -162,9 +174,10 @@ def main(argv=None) -> dict[str, float]:
           f"acting, {out['substep_inside_ms']:.3f} ms inside S (target <= 0.5 ms)")
     print(f"env step InvertedPendulum: bare {out['env_step_bare_ms']:.3f} ms, with the "
           f"coordinator {out['env_step_coordinated_ms']:.3f} ms "
-          f"(x{out['env_step_coordinated_ms'] / out['env_step_bare_ms']:.2f}; target <= x1.3, "
-          f"issue 17; before 1.42 ms against 0.75 ms); writing the coordinator's output keys "
-          f"alone, deciding nothing: {out['env_step_keys_only_ms']:.3f} ms")
+          f"(x{out['env_step_ratio']:.2f}, median of {ROUNDS} interleaved rounds; target <= "
+          f"x1.3, issue 17; before 1.42 ms against 0.75 ms); writing the coordinator's output "
+          f"keys alone, deciding nothing: {out['env_step_keys_only_ms']:.3f} ms "
+          f"(x{out['env_step_keys_ratio']:.2f})")
     print(f"BlendedActor forward, B_R = {args.rational}, a write before each: "
           f"{out['blended_forward_drive_ms']:.2f} ms along a drive, "
           f"{out['blended_forward_isotropic_ms']:.2f} ms on isotropic data "

@@ -20,6 +20,7 @@ import statistics
 import time
 
 import numpy as np
+import scipy.ndimage  # noqa: F401 - imported by the navigator's first plan: a one-time cost
 import torch
 from torchrl.envs import TransformedEnv
 
@@ -27,14 +28,22 @@ from cogrun.envs import SafetyCoordinator
 from cogrun.envs.cartpole import SafeCartPole
 from cogrun.envs.forest import ForestNav
 
+WARMUP = 20  # untimed steps before each row
+
 parser = argparse.ArgumentParser(description="env speed benchmark")
 parser.add_argument("--steps", type=int, default=600, help="learning-rate steps per row")
+parser.add_argument("--pairs", type=int, default=5,
+                    help="interleaved bare/coordinated runs for the issue-17 ratios")
 
 
 def real_time_factor(env, frequency: float, steps: int, policy) -> tuple[float, float, float]:
     """``(real-time factor of the steps, share of fast steps the Rational-Agent acted in,
     mean wall seconds of a reset)``: resets (a new world for ForestNav) are timed apart, as an
     episode pays one of them."""
+    td = env.reset()
+    for _ in range(WARMUP):  # one-time costs (a compiled kernel's load) are not a step's
+        td.set("action", policy())
+        td = env.step(td)["next"]
     td = env.reset()
     rational, stepping, resets, reset_time = 0.0, 0.0, 0, 0.0
     for _ in range(steps):
@@ -71,6 +80,16 @@ def forest(robot: str, coordinator: bool = True, **kwargs):
     env = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.safety_set,
                                                  activation_weight=base.activation_weight))
     return env, base
+
+
+def cartpole(coordinated: bool):
+    """``(env, base)``: SafeCartPole from the unsafe initial conditions, with the coordinator
+    on its switching set, or bare."""
+    base = SafeCartPole(seed=0, reset_mode="unsafe")
+    if not coordinated:
+        return base, base
+    return TransformedEnv(base, SafetyCoordinator(base.rational_agent(),
+                                                  base.switching_set())), base
 
 
 def navigator_call_us(steps: int) -> float:
@@ -135,17 +154,25 @@ def main(argv=None) -> dict[str, float]:
         env = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.switching_set()))
         rows[name], share, _ = real_time_factor(env, base.frequency, args.steps, zero)
         notes[name] = f"(30 Hz learning, 300 Hz fast loop; rational {100 * share:.0f}% of steps)"
+    # issue 17: the coordinated env against the bare one, in interleaved pairs (the machine's
+    # speed drifts by tens of percent within a minute): the median of the pairs' ratios
+    pairs = [("forest vehicle + coordinator / bare", 0.8, "8.0x against 14.6x",
+              lambda coordinated: forest("vehicle", coordinated), lambda: forward_policy(3)),
+             ("cartpole + coordinator / bare", 0.6, "8.4x against 33x", cartpole, lambda: zero)]
+    for key, target, before, make, policy in pairs:
+        (bare_env, bare_base), (env, base) = make(False), make(True)
+        ratios = []
+        for _ in range(args.pairs):
+            bare_rtf, _, _ = real_time_factor(bare_env, bare_base.frequency, args.steps, policy())
+            rtf, _, _ = real_time_factor(env, base.frequency, args.steps, policy())
+            ratios.append(rtf / bare_rtf)
+        rows[key] = statistics.median(ratios)
+        notes[key] = (f"(target >= {target}; median of {args.pairs} interleaved pairs, "
+                      f"{min(ratios):.2f} to {max(ratios):.2f}; before {before})")
     torch.set_num_threads(threads)
-    # issue 17: the coordinated env against the bare one, in the same run
-    for name, bare_name, target, before in (
-            ("forest vehicle + coordinator", "forest vehicle bare", 0.8, "8.0x against 14.6x"),
-            ("cartpole + coordinator", "cartpole bare", 0.6, "8.4x against 33x")):
-        key = f"{name} / bare"
-        rows[key] = rows[name] / rows[bare_name]
-        notes[key] = f"(target >= {target}; before {before})"
     for name, value in rows.items():
         unit = "x real time" if not name.endswith(("ms per step", "call us", "/ bare")) else ""
-        print(f"{name:45s} {value:8.1f}{' ' + unit if unit else ''} {notes[name]}")
+        print(f"{name:45s} {value:8.2f}{' ' + unit if unit else ''} {notes[name]}")
     return rows
 
 

@@ -114,8 +114,13 @@ class SafetySet:
         half = torch.where(two, (upper - lower) / 2, torch.ones_like(lower))
         self._half = torch.where(half > 0, half, torch.ones_like(half))  # normalisers
         self.names = names or [f"row{i}" for i in range(p)]
-        # numpy copies for margin_single (one robot per call, no tensor dispatch)
-        self._np = tuple(t.detach().cpu().numpy() for t in (C, lower, upper, self._half))
+        # plain-float rows for margin_single (one robot per call, no array dispatch): each
+        # condition's nonzero (index, coefficient) pairs, its bounds and its normaliser
+        self._rows_single = tuple(
+            (tuple((j, float(c)) for j, c in enumerate(row.tolist()) if c != 0.0), float(lo),
+             float(up), float(h))
+            for row, lo, up, h in zip(C, lower.tolist(), upper.tolist(), self._half.tolist(),
+                                      strict=True))
 
     @property
     def state_dim(self) -> int:
@@ -157,13 +162,26 @@ class SafetySet:
         """The smallest :meth:`row_margins` entry: ``> 0`` strictly inside, ``< 0`` outside."""
         return self.row_margins(y).min(-1).values
 
-    def margin_single(self, y: np.ndarray) -> float:
-        """:meth:`margin` of one safety state given as a numpy vector (a Python float; NaN for
-        a NaN state): the coordinator's per-sub-step check for a single robot."""
-        C, lo, up, half = self._np
-        cy = C @ y
-        with np.errstate(invalid="ignore"):
-            return float((np.fmin(cy - lo, up - cy) / half).min())
+    def margin_single(self, y: np.ndarray | Sequence[float]) -> float:
+        """:meth:`margin` of one safety state given as a numpy vector or a sequence (a Python
+        float; NaN for a NaN state): the coordinator's per-sub-step check for a single robot,
+        in plain floats (a handful of numpy calls on a 4-vector cost several times more)."""
+        values = y.tolist() if isinstance(y, np.ndarray) else [float(v) for v in y]
+        if len(values) != self.state_dim:
+            raise ValueError(f"the safety state has {len(values)} entries, the safety set "
+                             f"expects {self.state_dim}")
+        margin = math.inf
+        for terms, lo, up, half in self._rows_single:
+            cy = 0.0
+            for j, c in terms:
+                cy += c * values[j]
+            if cy != cy:  # NaN: never inside
+                return math.nan
+            # as torch.fmin in row_margins: a NaN side (inf − inf) gives way to the other
+            below, above = cy - lo, up - cy
+            row = above if below != below else below if above != above else min(below, above)
+            margin = min(margin, row / half)
+        return margin
 
     def violated(self, y: torch.Tensor) -> list[str]:
         """Names of the conditions a single safety state violates."""

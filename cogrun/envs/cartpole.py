@@ -35,6 +35,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from cogrun.envs.gym_adapter import TorchRLGymEnv
+from cogrun.envs.scalars import flag, scalar
 from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
 
 __all__ = [
@@ -279,7 +280,9 @@ class SafeCartPole(EnvBase):
 
     # ------------------------------------------------------------------ the fast loop protocol
     def set_supervisor(self, fn) -> None:
-        """``fn(safety_state, state, learning_action) -> applied_action`` at every fast step."""
+        """``fn(safety_state, state, learning_action) -> applied_action`` at every fast step,
+        with float64 numpy vectors (the learning action held for the env step); the action
+        returned may be an array or a tensor."""
         self.supervisor = fn
 
     def _state(self) -> np.ndarray:
@@ -329,19 +332,19 @@ class SafeCartPole(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         s_before = self._state()
-        a_learn = tensordict.get("action").to(torch.float64).reshape(1)
+        a_learn = tensordict.get("action").detach().cpu().numpy().astype(np.float64).reshape(1)
         if self.disturbance:
             b = self._rng.beta(*self.disturbance_ab, size=2)
             a_learn = a_learn + self.disturbance * float(b[0] - b[1])
-        applied_sum = 0.0
+        applied_sum, limit = 0.0, self.force_limit
         for _ in range(self.substeps):
-            s = self._state()
             if self.supervisor is not None:
-                st = torch.as_tensor(s)
-                a = self.supervisor(st, st, a_learn)
+                s = self._state()
+                a = self.supervisor(s, s, a_learn)  # one robot: numpy float64 vectors
             else:
                 a = a_learn
-            force = float(np.clip(float(a.reshape(-1)[0]), -self.force_limit, self.force_limit))
+            force = float(np.asarray(a).reshape(-1)[0])
+            force = min(max(force, -limit), limit)  # as np.clip: a NaN stays NaN
             if self.actuator_noise:
                 force += self._rng.normal(0.0, self.actuator_noise)
             applied_sum += force
@@ -360,13 +363,13 @@ class SafeCartPole(EnvBase):
         action_term = -self.action_weight * mean_force**2
         failure = not bool(SAFETY_SET.contains(sa))
         truncated = self._steps >= self.max_steps and not failure
-        out.set(("reward_terms", "lyapunov"), torch.tensor([lyapunov], dtype=torch.float32))
-        out.set(("reward_terms", "action"), torch.tensor([action_term], dtype=torch.float32))
-        out.set("reward", torch.tensor([lyapunov + action_term], dtype=torch.float32))
-        out.set("failure", torch.tensor([failure]))
-        out.set("terminated", torch.tensor([failure]))
-        out.set("truncated", torch.tensor([truncated]))
-        out.set("done", torch.tensor([failure or truncated]))
+        out.set(("reward_terms", "lyapunov"), scalar(lyapunov))
+        out.set(("reward_terms", "action"), scalar(action_term))
+        out.set("reward", scalar(lyapunov + action_term))
+        out.set("failure", flag(failure))
+        out.set("terminated", flag(failure))
+        out.set("truncated", flag(truncated))
+        out.set("done", flag(failure or truncated))
         return out
 
     def _set_seed(self, seed: int | None) -> None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -12,6 +14,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
+from cogrun.envs.scalars import flag, scalar
 from cogrun.envs.triggers import (
     EnergyTrigger,
     NeverTrigger,
@@ -27,7 +30,29 @@ __all__ = ["REWARD_TERM", "SafetyCoordinator"]
 log = logging.getLogger("cogrun")
 
 REWARD_TERM = ("reward_terms", "rational_activation")
+_NP_FLOATS = {torch.float32: np.float32, torch.float64: np.float64, torch.float16: np.float16}
 FLAG_KEYS = ("rational", "fault", "emergency")
+
+
+class _PolicyCalls(NamedTuple):
+    """A rational policy's fast-loop methods (None where it has none)."""
+
+    policy: Any
+    control: Callable | None
+    activate: Callable | None
+    numpy: bool  # control() takes one numpy state (numpy_control)
+
+
+@dataclass(slots=True)
+class _StepState:
+    """What the coordinator holds through one env step: the learning action, the fast
+    sub-steps' accumulated flags, and one robot's held action with its fault check. Kept in
+    one plain object changed in place: setting an attribute on a transform (an ``nn.Module``)
+    costs microseconds, and the fast loop would pay it at every sub-step."""
+
+    learning_action: torch.Tensor | None = None
+    acc: dict | None = None
+    held: tuple[np.ndarray, bool] | None = None
 
 
 class SafetyCoordinator(Transform):
@@ -131,8 +156,8 @@ class SafetyCoordinator(Transform):
         self._emergency = None if emergency_action is None else torch.as_tensor(emergency_action)
         self._supervised: bool | None = None  # decided on first use: does the env sub-step?
         self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None
-        self._acc: dict[str, torch.Tensor] | None = None
-        self._learning_action: torch.Tensor | None = None
+        self._now = _StepState()  # what one env step holds, mutated in place
+        self._calls: _PolicyCalls | None = None
         self._np_bounds: tuple[np.ndarray, ...] | None = None  # () once known to be unbounded
 
     # ------------------------------------------------------------------ set-up
@@ -198,8 +223,19 @@ class SafetyCoordinator(Transform):
         return torch.as_tensor(action, dtype=like.dtype, device=like.device).expand_as(like)
 
     # ------------------------------------------------------------------ the decision
+    def _policy_calls(self) -> _PolicyCalls:
+        """The rational policy's methods, looked up once per policy (a submodule's attribute
+        costs a microsecond through ``nn.Module.__getattr__``, a missing one an exception)."""
+        policy = self.rational_policy
+        calls = self._calls
+        if calls is None or calls.policy is not policy:
+            calls = self._calls = _PolicyCalls(
+                policy, getattr(policy, "control", None), getattr(policy, "activate", None),
+                bool(getattr(policy, "numpy_control", False)))
+        return calls
+
     def _rational_control(self, state: torch.Tensor) -> torch.Tensor:
-        control = getattr(self.rational_policy, "control", None)
+        control = self._policy_calls().control
         if control is not None:
             return control(state)
         td = TensorDict({self.state_key: state}, batch_size=state.shape[:-1])
@@ -249,33 +285,26 @@ class SafetyCoordinator(Transform):
         if bool(rising.any()):
             activate(state, mask=rising if rising.ndim else None)
 
-    def decide_single(self, safety_state: np.ndarray, state: torch.Tensor,
+    def decide_single(self, safety_state: np.ndarray, state: np.ndarray | torch.Tensor,
                       learning_action: np.ndarray) -> tuple[np.ndarray, bool, bool, bool]:
-        """:meth:`decide` for one robot (a ``"set"`` trigger, vectors, numpy): the same
-        decision without tensor dispatch, for the fast loop. Returns ``(applied, rational,
-        fault, emergency)``."""
-        if self._np_bounds is None:
-            bounds = self._action_bounds()
-            self._np_bounds = () if bounds is None else tuple(
-                b.detach().cpu().numpy().astype(np.float64).reshape(-1) for b in bounds)
-        bounds = self._np_bounds or None
-        with np.errstate(invalid="ignore"):
-            if bounds is not None:  # NaN fails both comparisons, inf the bound
-                fault = not bool(((learning_action >= bounds[0])
-                                  & (learning_action <= bounds[1])).all())
-            else:
-                fault = not bool(np.isfinite(learning_action).all())
+        """:meth:`decide` for one robot (a trigger with ``step_single``; float64 numpy vectors,
+        ``state`` a vector or a tensor): the same decision without tensor dispatch, for the
+        fast loop. Returns ``(applied, rational, fault, emergency)``."""
+        fault = self._fault_single(learning_action)
         trigger = self.trigger
-        was_active = trigger.active is not None and bool(trigger.active)
+        was_active = trigger.active_single()
         rational = trigger.step_single(safety_state, state=state) or fault
         if not rational:
             return learning_action, False, fault, False
-        activate = getattr(self.rational_policy, "activate", None)
-        if activate is not None and not was_active:
-            activate(state)
+        calls = self._policy_calls()
+        if isinstance(state, np.ndarray) and not calls.numpy:
+            state = torch.from_numpy(state)  # a policy that has not said it takes numpy
+        if calls.activate is not None and not was_active:
+            calls.activate(state)
         try:
-            a_r = np.asarray(self._rational_control(state), dtype=np.float64).reshape(
-                learning_action.shape)
+            a_r = calls.control(state) if calls.control is not None else \
+                self._rational_control(state)
+            a_r = np.asarray(a_r, dtype=np.float64).reshape(learning_action.shape)
             if not np.isfinite(a_r).all():
                 raise ValueError(f"non-finite rational action {a_r.tolist()}")
         except Exception as err:  # the rational agent failed: never apply garbage
@@ -284,37 +313,73 @@ class SafetyCoordinator(Transform):
             return self._emergency_action(like).numpy(), True, fault, True
         return a_r, True, fault, False
 
-    def _single_path(self, safety_state: torch.Tensor) -> bool:
+    def _fault_single(self, action: np.ndarray) -> bool:
+        """Whether one robot's learning action is non-finite or outside the action spec. The
+        action is held for the env step, so the answer is kept for that array until the next
+        step."""
+        held = self._now.held
+        if held is not None and held[0] is action:
+            return held[1]
+        if self._np_bounds is None:
+            bounds = self._action_bounds()
+            self._np_bounds = () if bounds is None else tuple(
+                b.detach().cpu().numpy().astype(np.float64).reshape(-1) for b in bounds)
+        bounds = self._np_bounds
+        if bounds:  # NaN fails both comparisons, inf the bound: one test for all
+            fault = not bool(((action >= bounds[0]) & (action <= bounds[1])).all())
+        else:
+            fault = not bool(np.isfinite(action).all())
+        self._now.held = (action, fault)
+        return fault
+
+    def _single_path(self, safety_state: torch.Tensor | np.ndarray) -> bool:
         """One robot with a set trigger (or a stall rule over one): the numpy fast path
         applies."""
         trigger = self.trigger.inner if self._records_stall else self.trigger
         return safety_state.ndim == 1 and hasattr(trigger, "step_single")
 
-    def supervise(self, safety_state: torch.Tensor, state: torch.Tensor,
-                  learning_action: torch.Tensor) -> torch.Tensor:
+    def supervise(self, safety_state: torch.Tensor | np.ndarray,
+                  state: torch.Tensor | np.ndarray,
+                  learning_action: torch.Tensor | np.ndarray) -> torch.Tensor | np.ndarray:
         """The base env's per-sub-step hook: returns the action to apply and accumulates the
-        transition's flags."""
+        transition's flags. One robot's vectors as numpy arrays (what CogRun's envs pass)
+        give a float64 numpy action; tensors give a tensor."""
+        numpy_in = isinstance(safety_state, np.ndarray)
         if self._single_path(safety_state):
-            applied, rational, fault, emergency = self.decide_single(
-                safety_state.detach().cpu().numpy(), state,
-                learning_action.detach().cpu().numpy().astype(np.float64))
-            acc = self._acc
+            if numpy_in:
+                y, s = safety_state, state
+                a = learning_action if learning_action.dtype == np.float64 else \
+                    learning_action.astype(np.float64)
+            else:
+                y = safety_state.detach().cpu().numpy()
+                s = state.detach().cpu().numpy() if isinstance(state, torch.Tensor) else state
+                a = learning_action.detach().cpu().numpy().astype(np.float64)
+            applied, rational, fault, emergency = self.decide_single(y, s, a)
+            acc = self._now.acc
             if acc is None:
-                self._acc = acc = {"n": 0, "rational": 0, "applied": np.zeros(applied.shape),
+                self._now.acc = acc = {"n": 0, "rational": 0, "applied": np.zeros(applied.shape),
                                    "fault": False, "emergency": False, "stall": 0}
             acc["n"] += 1
-            acc["rational"] += rational
-            if self._records_stall:
-                acc["stall"] += bool(self.trigger.stalled) and not fault
+            if rational:
+                acc["rational"] += 1
+                if self._records_stall and self.trigger.stalled and not fault:
+                    acc["stall"] += 1
             acc["applied"] += applied
             acc["fault"] |= fault
             acc["emergency"] |= emergency
+            if numpy_in:
+                return applied
             return torch.from_numpy(np.asarray(applied, dtype=np.float64)).to(
                 learning_action.dtype)
+        if numpy_in:  # a trigger without a one-robot path: the tensor path, numpy back
+            applied = self.supervise(torch.from_numpy(np.asarray(safety_state)),
+                                     torch.from_numpy(np.asarray(state)),
+                                     torch.from_numpy(np.asarray(learning_action)))
+            return applied.numpy()
         out = self.decide(safety_state, state, learning_action)
-        acc = self._acc
+        acc = self._now.acc
         if acc is None:
-            self._acc = acc = {
+            self._now.acc = acc = {
                 "n": torch.zeros_like(out["rational"], dtype=torch.long),
                 "rational": torch.zeros_like(out["rational"], dtype=torch.long),
                 "applied": torch.zeros_like(out["applied"]),
@@ -337,8 +402,8 @@ class SafetyCoordinator(Transform):
         action = tensordict.get(self.action_key, None)
         if action is None:
             raise KeyError(f"SafetyCoordinator needs the learning action {self.action_key!r}")
-        self._learning_action = action
-        self._acc = None
+        now = self._now
+        now.learning_action, now.acc, now.held = action, None, None
         if self._supervised:
             return tensordict  # the base env calls supervise() at each fast sub-step
         for key in (self.safety_key, self.state_key):
@@ -351,7 +416,7 @@ class SafetyCoordinator(Transform):
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
               ) -> TensorDictBase:
-        acc, proposed = self._acc, self._learning_action
+        acc, proposed = self._now.acc, self._now.learning_action
         if acc is None:
             raise RuntimeError(
                 "SafetyCoordinator saw no safety decision for this step: the base env declares "
@@ -379,29 +444,29 @@ class SafetyCoordinator(Transform):
         if self.activation_weight:
             reward = next_tensordict.get("reward")
             next_tensordict.set("reward", reward + self.activation_weight * term.to(reward.dtype))
-        self._acc, self._learning_action = None, None
+        self._now.acc = self._now.learning_action = None
         return next_tensordict
 
     def _step_single(self, acc: dict, proposed: torch.Tensor, next_tensordict: TensorDictBase
                      ) -> TensorDictBase:
-        """:meth:`_step` for one robot: the same keys, from plain numbers, in two tensors."""
-        n = max(acc["n"], 1)
-        flags = torch.tensor([acc["rational"] > 0, acc["fault"], acc["emergency"],
-                              acc["stall"] > 0]).reshape(4, 1)
-        fractions = torch.tensor([acc["rational"] / n, acc["stall"] / n, -float(
-            acc["rational"] > 0)], dtype=torch.float32).reshape(3, 1)
-        out = {"rational": flags[0], "rational_fraction": fractions[0], "fault": flags[1],
-               "emergency": flags[2], REWARD_TERM: fractions[2],
-               "action_learning": proposed.clone(),
-               "action_applied": torch.from_numpy(acc["applied"] / n).to(
-                   proposed.dtype).reshape(proposed.shape)}
+        """:meth:`_step` for one robot: the same keys, from plain numbers, in few tensor ops
+        (each costs microseconds)."""
+        n, rational = max(acc["n"], 1), acc["rational"] > 0
+        applied = acc["applied"] / n
+        np_dtype = _NP_FLOATS.get(proposed.dtype)
+        out = {"rational": flag(rational), "rational_fraction": scalar(acc["rational"] / n),
+               "fault": flag(acc["fault"]), "emergency": flag(acc["emergency"]),
+               REWARD_TERM: scalar(-float(rational)), "action_learning": proposed.clone(),
+               "action_applied": (torch.from_numpy(applied.astype(np_dtype)) if np_dtype
+                                  else torch.from_numpy(applied).to(proposed.dtype)
+                                  ).reshape(proposed.shape)}
         if self._records_stall:
-            out["stall"], out["stall_fraction"] = flags[3], fractions[1]
-        if self.activation_weight:
-            reward = next_tensordict.get("reward")
-            out["reward"] = reward + self.activation_weight * fractions[2].to(reward.dtype)
-        next_tensordict.update(out)
-        self._acc, self._learning_action = None, None
+            out["stall"], out["stall_fraction"] = flag(acc["stall"] > 0), scalar(acc["stall"] / n)
+        if self.activation_weight and rational:  # the term is −1, else 0
+            out["reward"] = next_tensordict.get("reward") - self.activation_weight
+        for key, value in out.items():  # (one set each: cheaper than update's checks)
+            next_tensordict.set(key, value)
+        self._now.acc = self._now.learning_action = None
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase

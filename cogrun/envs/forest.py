@@ -67,6 +67,7 @@ from torchrl.envs import EnvBase
 from cogrun.envs.forest_robots import ROBOTS, RobotConfig, robot_mjcf
 from cogrun.envs.forest_world import PRESETS, World, WorldConfig, draw_world, world_mjcf
 from cogrun.envs.gym_adapter import TorchRLGymEnv
+from cogrun.envs.scalars import flag, scalar
 from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
 
 __all__ = ["EVENTS", "REWARD_TERMS", "ForestNav", "ForestNavGym"]
@@ -111,6 +112,75 @@ def _ratio(high: float, low: float, names: str) -> int:
     if r < 1 or abs(r - round(r)) > 1e-9:
         raise ValueError(f"{names} must be an integer multiple, got {high} and {low}")
     return round(r)
+
+
+_NO_HAZARDS = np.zeros((0, 3))
+
+
+def braking_room(points: np.ndarray, hazards: np.ndarray, s: np.ndarray, brake: float,
+                 ray_range: float) -> float:
+    """The braking-aware ``d_min`` (the safety state's first entry): ``min_i (r_i −
+    max(0, v·(o_i − p)/r_i)² / (2a))`` over the perceived ``points`` ``o_i`` (rows ``(x, y)``)
+    and the remembered ``hazards`` (rows ``(x, y, ρ)``: ``r_i`` the distance to a hazard's
+    rim, negative inside it), with ``p`` and ``v`` the position and velocity in ``s``: the room
+    left after braking at ``brake`` from the speed closing on each point; and never more than
+    ``ray_range − |v|²/(2a)``, the room left inside the sensor's range (what lies beyond it is
+    unknown: faster than it can stop within what it sees, a robot has left S).
+
+    This is the reference form in numpy; the env computes it with a compiled loop (numba)
+    when it can. Both use the same plain products and sums, so they agree to the bit (the
+    tests check it); a matrix product would round through fused multiply-adds instead.
+
+    Examples:
+        >>> s = np.zeros(12); s[6] = 2.0                   # 2 m/s along x
+        >>> braking_room(np.array([[3.0, 0.0]]), np.zeros((0, 3)), s, 4.0, 10.0)  # 3 − 4/8
+        2.5
+    """
+    px, py, vx, vy = float(s[0]), float(s[1]), float(s[6]), float(s[7])
+    room = ray_range - (vx * vx + vy * vy) / (2.0 * brake)
+    for rows, rims in ((points, False), (hazards, True)):
+        if not len(rows):
+            continue
+        dx, dy = rows[:, 0] - px, rows[:, 1] - py
+        r = np.sqrt(dx * dx + dy * dy)
+        closing = np.maximum((dx * vx + dy * vy) / np.maximum(r, 1e-9), 0.0)
+        if rims:
+            r = r - rows[:, 2]
+        room = min(room, float((r - closing * closing / (2.0 * brake)).min()))
+    return room
+
+
+def _braking_room_loop(points, hazards, px, py, vx, vy, brake, ray_range):  # pragma: no cover
+    """:func:`braking_room` as one loop over the rows (compiled by numba: no temporaries; a
+    NaN anywhere gives NaN, as ``min`` over the numpy rows does)."""
+    room = ray_range - (vx * vx + vy * vy) / (2.0 * brake)
+    for rows, rims in ((points, False), (hazards, True)):
+        for i in range(rows.shape[0]):
+            dx, dy = rows[i, 0] - px, rows[i, 1] - py
+            r = math.sqrt(dx * dx + dy * dy)
+            closing = max((dx * vx + dy * vy) / max(r, 1e-9), 0.0)
+            if rims:
+                r = r - rows[i, 2]
+            value = r - closing * closing / (2.0 * brake)
+            if value != value or value < room:
+                room = value
+    return room
+
+
+_ROOM_KERNEL: Any = False  # False: not built yet; None: numba unavailable
+
+
+def _room_kernel():
+    """The compiled :func:`_braking_room_loop` (built on first use; None without numba)."""
+    global _ROOM_KERNEL
+    if _ROOM_KERNEL is False:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover - numba is a dependency
+            _ROOM_KERNEL = None
+        else:
+            _ROOM_KERNEL = numba.njit(nogil=True, cache=True)(_braking_room_loop)
+    return _ROOM_KERNEL
 
 
 class ForestNav(EnvBase):
@@ -479,7 +549,9 @@ class ForestNav(EnvBase):
         return np.array([s[0] + self._origin[0], s[1] + self._origin[1]])
 
     def set_supervisor(self, fn) -> None:
-        """``fn(safety_state, state, learning_action) -> applied_action`` at every fast step."""
+        """``fn(safety_state, state, learning_action) -> applied_action`` at every fast step,
+        with float64 numpy vectors (the learning action held for the env step); the action
+        returned may be an array or a tensor."""
         self.supervisor = fn
 
     # ------------------------------------------------------------------ the world and model
@@ -739,26 +811,16 @@ class ForestNav(EnvBase):
         return np.array([self._braking_distance(s), h, s[10], s[9]])
 
     def _braking_distance(self, s: np.ndarray) -> float:
-        """``min_i (r_i − max(0, v·(o_i − p)/r_i)² / (2 a))`` over the perceived points and the
-        remembered hazards (``r_i`` the distance to a hazard's rim: negative inside it): the
-        room left after braking at ``a`` from the speed closing on each point; and never more
-        than ``R − |v|²/(2a)``, the room left inside the sensor's range ``R`` (what lies beyond
-        it is unknown: faster than it can stop within what it sees, a robot has left S)."""
-        v = s[6:8]
-        room = self.ray_range - float(v @ v) / (2.0 * self._brake)
-        offsets = self._offsets(s)
-        if offsets is not None:
-            diff, r = offsets
-            closing = np.maximum((diff @ v) / np.maximum(r, 1e-9), 0.0)
-            room = min(room, float((r - closing * closing / (2.0 * self._brake)).min()))
+        """:func:`braking_room` of the perceived points and the remembered hazards at the
+        state ``s`` (computed at every fast sub-step while a coordinator supervises)."""
         hazards = None if self.runtime_map is None else self.runtime_map.hazards
-        if hazards is not None and len(hazards):  # a remembered hazard's rim is an obstacle
-            diff = hazards[:, :2] - s[:2]
-            r = np.sqrt((diff * diff).sum(1))
-            closing = np.maximum((diff @ v) / np.maximum(r, 1e-9), 0.0)
-            room = min(room, float((r - hazards[:, 2]
-                                    - closing * closing / (2.0 * self._brake)).min()))
-        return room
+        if hazards is None or not len(hazards):
+            hazards = _NO_HAZARDS
+        kernel = _room_kernel()
+        if kernel is None:
+            return braking_room(self._run.points, hazards, s, self._brake, self.ray_range)
+        return kernel(self._run.points, hazards, s[0], s[1], s[6], s[7], self._brake,
+                      self.ray_range)
 
     def _observe(self, s: np.ndarray) -> TensorDict:
         z = self._feature()
@@ -776,7 +838,7 @@ class ForestNav(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").detach()
-        a_learn = action.to(torch.float64).reshape(-1)
+        a_learn = action.cpu().numpy().astype(np.float64).reshape(-1)
         d, model, r, run, world = self.data, self.model, self.robot, self._run, self.world
         memory = self.runtime_map
         events = dict.fromkeys(EVENTS, False)
@@ -789,12 +851,10 @@ class ForestNav(EnvBase):
                 self._scan()
             run.fast_count += 1
             if self.supervisor is not None:
-                a = self.supervisor(torch.from_numpy(self._safety_state(s, height)),
-                                    torch.from_numpy(s),
-                                    a_learn)
+                a = self.supervisor(self._safety_state(s, height), s, a_learn)
                 a = np.asarray(a, dtype=np.float64).reshape(-1)
             else:
-                a = a_learn.numpy()
+                a = a_learn
             a = np.minimum(np.maximum(a, self._low), self._high)
             if not np.isfinite(a).all():
                 a = np.zeros_like(a)  # a non-finite command never reaches the motors
@@ -839,13 +899,13 @@ class ForestNav(EnvBase):
             else 0.0
         reward += self.reward_weights["fall"] * terms["fall"]
         for key, value in terms.items():
-            out.set(("reward_terms", key), torch.tensor([value], dtype=torch.float32))
-        out.set("reward", torch.tensor([reward], dtype=torch.float32))
+            out.set(("reward_terms", key), scalar(value))
+        out.set("reward", scalar(reward))
         for key, value in events.items():
-            out.set(("events", key), torch.tensor([value]))
+            out.set(("events", key), flag(value))
         time = run.steps / self.frequency
-        out.set(("metrics", "obstacle_distance"), torch.tensor([clearance], dtype=torch.float32))
-        out.set(("metrics", "time"), torch.tensor([time], dtype=torch.float32))
+        out.set(("metrics", "obstacle_distance"), scalar(clearance))
+        out.set(("metrics", "time"), scalar(time))
         summary = run.summary
         summary["min_obstacle_distance"] = min(summary["min_obstacle_distance"], clearance)
         summary["steps"], summary["time"] = run.steps, time
@@ -855,9 +915,9 @@ class ForestNav(EnvBase):
             summary["goal_reached"], summary["time_to_goal"] = True, time
         terminated = events["loss_of_balance"] or events["goal_reached"]
         truncated = run.steps >= self.max_steps and not terminated
-        out.set("terminated", torch.tensor([terminated]))
-        out.set("truncated", torch.tensor([truncated]))
-        out.set("done", torch.tensor([terminated or truncated]))
+        out.set("terminated", flag(terminated))
+        out.set("truncated", flag(truncated))
+        out.set("done", flag(terminated or truncated))
         return out
 
     def _reward_terms(self, s: np.ndarray, action: np.ndarray) -> dict[str, float]:

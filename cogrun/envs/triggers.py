@@ -40,6 +40,23 @@ class Trigger:
 
     def __init__(self) -> None:
         self.active: torch.Tensor | None = None
+        self._one: tuple[torch.Tensor, bool] | None = None  # one robot: (active, as a bool)
+
+    def active_single(self) -> bool:
+        """One robot's ``active`` as a bool (False before the first step)."""
+        one = self._one
+        if one is not None and one[0] is self.active:  # nothing changed it since step_single
+            return one[1]
+        return self.active is not None and bool(self.active)
+
+    def _set_single(self, now: bool) -> bool:
+        """Records one robot's state from ``step_single``; the ``active`` tensor is rebuilt
+        only when the state changes (the fast loop calls this at every sub-step)."""
+        one = self._one
+        if one is None or one[0] is not self.active or one[1] is not now:
+            self.active = torch.tensor(now)
+            self._one = (self.active, now)
+        return now
 
     def _state(self, batch_shape: torch.Size, device) -> torch.Tensor:
         if self.active is None or self.active.shape != batch_shape:
@@ -85,11 +102,8 @@ class SetTrigger(Trigger):
     def step_single(self, y, **_: object) -> bool:
         """:meth:`step` for one robot's safety state as a numpy vector (no tensor ops)."""
         margin = self.safety_set.margin_single(y)
-        was = self.active is not None and bool(self.active)
-        now = not (margin >= self.hysteresis) if was else not (margin >= 0)
-        if self.active is None or was != now or self.active.ndim:
-            self.active = torch.tensor(now)
-        return now
+        now = not (margin >= self.hysteresis) if self.active_single() else not (margin >= 0)
+        return self._set_single(now)
 
 
 class NeverTrigger(Trigger):
@@ -389,7 +403,4 @@ class StallTrigger(Trigger):
             one.update(holding=True, target=target, spells=one["spells"] + 1)
         holding = one["holding"]
         self.stalled = holding and not inner
-        now = inner or holding
-        if self.active is None or self.active.ndim or bool(self.active) != now:
-            self.active = torch.tensor(now)
-        return now
+        return self._set_single(inner or holding)

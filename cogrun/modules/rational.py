@@ -10,6 +10,8 @@ emergency action), and an action outside the action spec is saturated to it (or 
 from __future__ import annotations
 
 import math
+import operator
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -54,8 +56,15 @@ def dlqr_gain(A, B, Q, R) -> torch.Tensor:
     return torch.as_tensor(K, dtype=torch.float64)
 
 
+_SMALL_GAIN = 64  # entries of a gain up to which one state's action is computed in plain floats
+
+
 class _LinearFeedback(TensorDictModuleBase):
     """``action = u_ref + K (state − setpoint)``, checked against the action bounds."""
+
+    #: ``control`` takes one state as a numpy vector and returns a numpy action (the
+    #: coordinator's fast loop then skips the tensor conversions)
+    numpy_control: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -105,12 +114,17 @@ class _LinearFeedback(TensorDictModuleBase):
     def _reference(self, state: torch.Tensor) -> torch.Tensor:
         return self.setpoint
 
-    def control(self, state: torch.Tensor) -> torch.Tensor:
-        """The checked action for a batch of states ``[..., n]`` (dtype of the state)."""
+    def control(self, state: torch.Tensor | np.ndarray) -> torch.Tensor | np.ndarray:
+        """The checked action for a batch of states ``[..., n]`` (dtype of the state); one
+        state as a numpy vector gives a float64 numpy action (the fast loop's form)."""
+        fixed = type(self)._reference is _LinearFeedback._reference
+        if isinstance(state, np.ndarray) and state.ndim == 1 and fixed:
+            return self._control_one(state)
         s = torch.as_tensor(state)
         if s.ndim == 1 and s.device.type == "cpu" and s.shape[0] == self.gain.shape[1] \
-                and type(self)._reference is _LinearFeedback._reference:
-            return self._control_one(s)
+                and fixed:
+            dtype = s.dtype if s.is_floating_point() else torch.get_default_dtype()
+            return torch.from_numpy(self._control_one(s.detach().numpy())).to(dtype)
         if s.shape[-1] != self.gain.shape[1]:
             raise ValueError(
                 f"{type(self).__name__} expects a {self.gain.shape[1]}-dim state, got "
@@ -131,16 +145,37 @@ class _LinearFeedback(TensorDictModuleBase):
         dtype = s.dtype if s.is_floating_point() else torch.get_default_dtype()
         return u.to(dtype)
 
-    def _control_one(self, s: torch.Tensor) -> torch.Tensor:
-        """:meth:`control` for one state with a fixed setpoint, in numpy (the fast loop calls
-        it at every sub-step; a handful of torch ops on 4-vectors cost ten times more)."""
-        cache = self._np_cache
-        if cache is None or cache[0] is not self.gain:
-            cache = self._np_cache = (self.gain, *(t.detach().numpy() for t in (
-                self.gain, self.setpoint, self.low, self.high)))
-        _, K, s0, low, high = cache
-        x = s.detach().numpy()
-        u = K @ (x.astype(np.float64) - s0)
+    def _control_one(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`control` for one state with a fixed setpoint, in float64 (the fast loop
+        calls it at every sub-step): plain floats for a small gain, where a handful of array
+        calls on 4-vectors would cost twice as much, numpy beyond."""
+        cache, gain = self._np_cache, self._buffers["gain"]  # (no nn.Module lookup)
+        if cache is None or cache[0] is not gain:
+            K, s0, low, high = (t.detach().cpu().numpy() for t in (gain, self.setpoint,
+                                                                   self.low, self.high))
+            small = None if gain.numel() > _SMALL_GAIN else (  # rows, setpoint, bounds
+                tuple(map(tuple, K.tolist())), tuple(s0.tolist()),
+                tuple(zip(low.tolist(), high.tolist(), strict=True)))
+            cache = self._np_cache = (gain, K, s0, low, high, small)
+        _, K, s0, low, high, small = cache
+        if x.shape != s0.shape:
+            raise ValueError(f"{type(self).__name__} expects a {s0.shape[0]}-dim state, got "
+                             f"{x.shape[-1] if x.ndim else 0}")
+        if small is not None:
+            rows, setpoint, bounds = small
+            d = [xi - si for xi, si in zip(x.tolist(), setpoint, strict=True)]
+            u_ = [sum(map(operator.mul, row, d)) for row in rows]
+            if not all(map(math.isfinite, u_)):
+                raise RationalPolicyError(f"{type(self).__name__} computed a non-finite action "
+                                          f"from state {x.tolist()}")
+            if self.on_violation == "clip":  # saturate, as the actuator would
+                return np.array([min(max(v, lo), hi) for v, (lo, hi) in zip(u_, bounds,
+                                                                             strict=True)])
+            if any(v < lo or v > hi for v, (lo, hi) in zip(u_, bounds, strict=True)):
+                raise RationalPolicyError(f"{type(self).__name__} action {u_} is outside "
+                                          f"[{low.tolist()}, {high.tolist()}]")
+            return np.array(u_)
+        u = K @ (x - s0)  # float64 whatever the state's dtype (s0 is float64)
         if not np.isfinite(u).all():
             raise RationalPolicyError(
                 f"{type(self).__name__} computed a non-finite action from state {x.tolist()}"
@@ -152,8 +187,7 @@ class _LinearFeedback(TensorDictModuleBase):
                 f"{type(self).__name__} action {u.tolist()} is outside "
                 f"[{low.tolist()}, {high.tolist()}]"
             )
-        dtype = s.dtype if s.is_floating_point() else torch.get_default_dtype()
-        return torch.from_numpy(u).to(dtype)
+        return u
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         state = tensordict.get(self.state_key, None)
@@ -402,6 +436,10 @@ class CBFNavigator(TensorDictModuleBase):
         >>> nav.control(torch.zeros(12)).tolist()
         [0.5, 0.0, 0.0]
     """
+
+    #: ``control`` takes one state as a numpy vector and returns a numpy action (the
+    #: coordinator's fast loop then skips the tensor conversions)
+    numpy_control: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -695,8 +733,11 @@ class CBFNavigator(TensorDictModuleBase):
             raise RationalPolicyError(f"CBFNavigator computed a non-finite action {out}")
         return out
 
-    def control(self, state: torch.Tensor) -> torch.Tensor:
-        """The action for ``state`` (``[12]`` or ``[1, 12]``), as a tensor of its dtype."""
+    def control(self, state: torch.Tensor | np.ndarray) -> torch.Tensor | np.ndarray:
+        """The action for ``state`` (``[12]`` or ``[1, 12]``), as a tensor of its dtype; a
+        numpy vector gives a float64 numpy action (the fast loop's form)."""
+        if isinstance(state, np.ndarray) and state.ndim == 1:
+            return self.action(state)
         s = torch.as_tensor(state)
         out = torch.as_tensor(self.action(s.detach().cpu().numpy()))
         dtype = s.dtype if s.is_floating_point() else torch.get_default_dtype()
