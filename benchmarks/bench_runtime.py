@@ -33,6 +33,9 @@ parser.add_argument("--steps", type=int, default=1200, help="learning steps per 
 parser.add_argument("--warmup", type=int, default=256, help="transitions before updates")
 parser.add_argument("--hidden", type=int, nargs="+", default=[512, 256, 128])
 parser.add_argument("--batch", type=int, default=256)
+parser.add_argument("--threads", type=int, default=0,
+                    help="torch threads of every row (0: torch's default; 1: as an "
+                         "experiment's life runs, with taskset -c 0 for one core)")
 parser.add_argument("--life", default=None,
                     help="a life's folder with a checkpoint (e.g. results/dev/ablation/check/"
                          "cogrun/seed100): time the dual draw on its buffers")
@@ -180,7 +183,8 @@ def learner(args, mode: str, updates_per_step: int, folder: str) -> RuntimeLearn
         "agent": {"hidden": args.hidden},
         "replay": {"capacity": 100_000, "batch_size": args.batch},
         "loop": {"episodes": 1, "warmup_steps": args.warmup, "learner": mode,
-                 "updates_per_step": updates_per_step, "record": False}})
+                 "updates_per_step": updates_per_step, "record": False,
+                 "torch_threads": args.threads}})
     return RuntimeLearner(cfg, tempfile.mkdtemp(prefix="run-", dir=folder))
 
 
@@ -191,6 +195,8 @@ MODES = (("acting alone", "sync", 0), ("learner thread", "thread", 1),
 def main(argv=None) -> dict[str, dict]:
     args = parser.parse_args(argv)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     rows = {}
     scratch = tempfile.TemporaryDirectory(prefix="cogrun-bench-")  # run folders, removed after
     threads = torch.get_num_threads()

@@ -33,6 +33,7 @@ from cogrun.experiments.ray_backend import RESULTS
 from cogrun.experiments.runner import BACKENDS
 from cogrun.runtime.checkpoint import CheckpointError
 from cogrun.runtime.config import ENVS, RunConfig
+from cogrun.runtime.lock import RunDirBusyError
 from cogrun.runtime.presets import PRESETS, apply_preset
 from cogrun.runtime.report import report, seconds, trip_line
 
@@ -118,7 +119,8 @@ def _config(args) -> RunConfig:
         if args.episodes is not None:
             config.loop.episodes = args.episodes
         return config.validate()
-    data = {} if args.config is None else (yaml.safe_load(args.config.read_text()) or {})
+    data = {} if args.config is None else (_yaml(_config_text(args.config),
+                                                 f"--config {args.config}") or {})
     config = RunConfig.from_dict(data)
     if args.preset is not None:  # the method over the file; the flags over both
         config = apply_preset(config, args.preset)
@@ -135,8 +137,26 @@ def _config(args) -> RunConfig:
             raise SystemExit(f"--set expects SECTION.KEY=VALUE, got {item!r}")
         path, value = item.split("=", 1)
         section, key = path.split(".", 1)
-        flags.setdefault(section, {})[key] = yaml.safe_load(value)
+        flags.setdefault(section, {})[key] = _yaml(value, f"--set {item}")
     return config.merged(flags) if flags else config
+
+
+def _config_text(path: Path) -> str:
+    if path.is_dir():
+        raise ValueError(f"--config {path} is a folder; it takes a YAML file (a run folder's "
+                         f"config.yaml, for example)")
+    return path.read_text()
+
+
+def _yaml(text: str, where: str):
+    """``yaml.safe_load``, its error in one line naming ``where``."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        at = "" if mark is None else f" at line {mark.line + 1}, column {mark.column + 1}"
+        problem = getattr(err, "problem", None) or type(err).__name__
+        raise ValueError(f"{where}: not valid YAML ({problem}{at})") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -148,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "train":
             config = _config(args)
-            run_dir = args.run_dir or Path("runs") / (
+            run_dir = args.run_dir = args.run_dir or Path("runs") / (
                 f"{config.env.name}-{config.env.robot}-{config.seed}-"
                 f"{time.strftime('%Y%m%d-%H%M%S')}")
             learner = RuntimeLearner(config, run_dir, resume=args.resume,
@@ -190,10 +210,42 @@ def main(argv: list[str] | None = None) -> int:
                       f"{100 * row['rational_fraction']:.1f}%, collisions {row['collisions']}, "
                       f"goal {int(row['goal_reached'])}, time to goal {row['time_to_goal']}")
             (args.run / "eval.json").write_text(json.dumps(rows, indent=1, default=str))
-    except (ValueError, FileExistsError, FileNotFoundError, CheckpointError) as err:
-        print(f"cogrun: error: {err}", file=sys.stderr)
-        return 2
+    except BaseException as err:  # each kind: one line, or on up
+        if _interrupt(err):
+            print(f"cogrun: interrupted: {_where(args)}", file=sys.stderr)
+            return 130
+        if isinstance(err, USER_ERRORS):
+            print(f"cogrun: error: {' '.join(str(err).splitlines())}", file=sys.stderr)
+            return 2
+        raise
     return 0
+
+
+#: What a user's input can cause: one line and exit 2, never a traceback.
+USER_ERRORS = (ValueError, FileExistsError, FileNotFoundError, IsADirectoryError,
+               CheckpointError, RunDirBusyError, yaml.YAMLError)
+
+
+def _interrupt(err: BaseException) -> bool:
+    """Ctrl-C, also when a library caught it and raised its own error from it."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False
+
+
+def _where(args) -> str:
+    """Where an interrupted command leaves its work, and how to go on."""
+    if args.command == "train" and args.run_dir is not None:
+        return (f"{args.run_dir} holds the life up to its last checkpoint (the trip under way "
+                f"is dropped); go on with `cogrun train --run-dir {args.run_dir} --resume`")
+    if args.command in COMMANDS:
+        return (f"{args.out} holds every finished life and the others' last checkpoints; the "
+                f"same command goes on from there")
+    return "nothing was written"
 
 
 if __name__ == "__main__":

@@ -137,7 +137,10 @@ class SafetySet:
                 f"the safety state has {y.shape[-1]} entries, the safety set expects "
                 f"{self.state_dim}"
             )
-        return y.to(torch.float64) @ self.C.to(y.device).T
+        cy = y.to(torch.float64) @ self.C.to(y.device).T
+        # a non-finite entry leaves C·y undefined: NaN on every row (never inside), also where
+        # C's column has no zero to turn an inf into NaN
+        return torch.where(torch.isfinite(y).all(-1, keepdim=True), cy, torch.nan)
 
     def contains(self, y: torch.Tensor) -> torch.Tensor:
         """``True`` where ``lower ≤ C·y ≤ upper`` holds for every condition; shape ``[...]``.
@@ -170,6 +173,8 @@ class SafetySet:
         if len(values) != self.state_dim:
             raise ValueError(f"the safety state has {len(values)} entries, the safety set "
                              f"expects {self.state_dim}")
+        if not all(map(math.isfinite, values)):  # C·y undefined: never inside
+            return math.nan
         margin = math.inf
         for terms, lo, up, half in self._rows_single:
             cy = 0.0

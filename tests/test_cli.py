@@ -4,6 +4,7 @@ life killed with SIGKILL, presets, bad input (in a subprocess where the entry po
 from __future__ import annotations
 
 import csv
+import re
 import subprocess
 import sys
 
@@ -91,6 +92,68 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
     assert code == 2 and "config.yaml" in err
     with pytest.raises(SystemExit, match="only --episodes may change"):
         cli(capsys, "train", "--run-dir", str(tmp_path / "x"), "--resume", "--seed", "3")
+
+
+def test_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
+    """Malformed YAML (--config, --set), --config naming a folder, a run folder another
+    process drives, a device the machine lacks: one line each, exit 2, nothing left behind."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("agent: {actor_lr: [1e-3\n")
+    cases = [
+        (["--config", str(bad)], r"--config .*bad.yaml: not valid YAML \(.* at line \d+"),
+        (["--set", "agent.hidden=[32, 32"], r"--set agent.hidden=\[32, 32: not valid YAML"),
+        (["--config", str(tmp_path)], "is a folder; it takes a YAML file"),
+    ]
+    if not torch.cuda.is_available():
+        cases.append((["--set", "agent.device=cuda"], r"is_available\(\) is False"))
+    for i, (extra, message) in enumerate(cases):
+        run = tmp_path / f"run{i}"
+        code, _, err = cli(capsys, "train", *TINY, *extra, "--run-dir", str(run))
+        assert code == 2, err
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("cogrun: error: "), err
+        assert re.search(message, lines[0]), lines[0]
+        assert not run.exists()  # no empty folder holding a .lock
+    busy = tmp_path / "busy"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys; from cogrun.runtime.lock "
+                               "import RunDirLock; RunDirLock(sys.argv[1]); print('held', "
+                               "flush=True); sys.stdin.read()", str(busy)],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        code, _, err = cli(capsys, "train", *TINY, "--run-dir", str(busy))
+    finally:
+        holder.communicate("")
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "is in use by another process (pid" in lines[0]
+
+
+def test_ctrl_c_stops_a_life_with_one_line_and_exit_130_and_it_resumes(tmp_path, capsys):
+    import signal
+    import time
+
+    run = tmp_path / "life"
+    life = [*TINY, "--set", "env.max_steps=150", "--set", "loop.learner=sync",
+            "--set", "loop.record=false", "--episodes", "3", "--no-progress"]
+    proc = subprocess.Popen([sys.executable, "-m", "cogrun.cli", "train", *life, "--run-dir",
+                             str(run)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        latest = run / "LATEST"
+        if latest.exists() and latest.read_text().strip() == "ckpt-000001":
+            break  # trip 2 is under way
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "Error" not in err, err
+    lines = err.strip().splitlines()  # (a solver's warning at the start may come first)
+    assert lines[-1].startswith("cogrun: interrupted: "), err
+    assert f"cogrun train --run-dir {run} --resume" in lines[-1]
+    assert cli(capsys, "train", "--run-dir", str(run), "--resume")[0] == 0
+    with (run / "metrics.csv").open() as f:
+        assert [r["trip"] for r in csv.DictReader(f)] == ["1", "2", "3"]
 
 
 def test_a_life_killed_with_sigkill_resumes_to_the_uninterrupted_one(tmp_path, capsys):

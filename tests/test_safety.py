@@ -12,7 +12,7 @@ from cogrun.safety import EnvelopeError, SafetySet, safety_envelope
 
 INF = math.inf
 
-# Real-DRL cart-pole (DESIGN.md): state [x, ẋ, θ, θ̇], T = 1/30
+# Real-DRL cart-pole (docs/design.md): state [x, ẋ, θ, θ̇], T = 1/30
 A_CARTPOLE = [[1, 0.0333, 0, 0], [0, 1, -0.0565, 0], [0, 0, 1, 0.0333], [0, 0, 0.898, 1]]
 B_CARTPOLE = [0, 0.0334, 0, -0.0783]
 CARTPOLE_BOX = SafetySet(torch.eye(4), [-0.9, -100, -0.8, -100], [0.9, 100, 0.8, 100],
@@ -50,6 +50,44 @@ def test_non_finite_states_are_never_inside():
     y = torch.tensor([[INF, 0.0], [float("nan"), 0.0], [30.0, 0.0]], dtype=torch.float64)
     assert S.contains(y).tolist() == [False, False, True]
     assert not bool((S.margin(y[:2]) >= 0).any())
+
+
+def test_an_infinite_state_is_outside_even_where_no_zero_turns_it_into_nan():
+    """inf·0 makes C·y NaN for most C; a column without a zero would give ±inf instead, and
+    inf − (−inf) a margin of inf: the state is refused explicitly, on both paths."""
+    S = SafetySet([[1.0]], [0.0], [INF])
+    for y in ([INF], [-INF], [float("nan")]):
+        assert not bool(S.contains(torch.tensor(y)))
+        assert math.isnan(float(S.margin(torch.tensor(y))))
+        assert math.isnan(S.margin_single(np.array(y)))
+    assert S.margin_single([2.0]) == 2.0
+
+
+def test_the_one_robot_margin_equals_the_batched_margin():
+    """margin_single (plain floats, the fast loop's check) against margin (torch), on random
+    sets with zeros in C, one- and two-sided rows, and states with NaN or inf entries."""
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        p, n = rng.integers(1, 5), rng.integers(1, 6)
+        C = rng.normal(size=(p, n)) * (rng.random((p, n)) < 0.6)
+        C[np.arange(p), rng.integers(0, n, p)] = rng.choice([-1.0, 1.0, 2.5], p)  # no zero row
+        lower = rng.uniform(-2.0, 0.0, p)
+        upper = rng.uniform(0.0, 2.0, p)
+        lower[rng.random(p) < 0.3] = -INF
+        upper[rng.random(p) < 0.3] = INF
+        S = SafetySet(C, lower, upper)
+        for _ in range(10):
+            y = rng.normal(size=n) * 2
+            if rng.random() < 0.15:
+                y[rng.integers(n)] = rng.choice([np.nan, INF, -INF])
+            batched = float(S.margin(torch.as_tensor(y)))
+            one = S.margin_single(y)
+            if math.isnan(batched):
+                assert math.isnan(one)
+            else:
+                assert one == pytest.approx(batched, rel=1e-12, abs=1e-12)
+    with pytest.raises(ValueError, match="3 entries"):
+        SafetySet(torch.eye(2), [-1, -1], [1, 1]).margin_single(np.zeros(3))
 
 
 def test_inputs_may_be_lists_numpy_or_torch():

@@ -34,6 +34,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from cogrun.checks import check_integer
 from cogrun.envs.gym_adapter import TorchRLGymEnv
 from cogrun.envs.scalars import flag, scalar
 from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
@@ -194,8 +195,7 @@ class SafeCartPole(EnvBase):
                             ("action_weight", action_weight)):
             if not value >= 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
-        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        check_integer(substeps, "substeps", 1)
         if reset_mode not in ("random", "unsafe"):
             raise ValueError(f"reset_mode must be 'random' or 'unsafe', got {reset_mode!r}")
         if friction_shift is not None and not 0 <= friction_shift[0] <= friction_shift[1]:

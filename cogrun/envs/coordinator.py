@@ -357,8 +357,8 @@ class SafetyCoordinator(Transform):
             applied, rational, fault, emergency = self.decide_single(y, s, a)
             acc = self._now.acc
             if acc is None:
-                self._now.acc = acc = {"n": 0, "rational": 0, "applied": np.zeros(applied.shape),
-                                   "fault": False, "emergency": False, "stall": 0}
+                self._now.acc = acc = {"n": 0, "rational": 0, "stall": 0, "fault": False,
+                                       "emergency": False, "applied": np.zeros(applied.shape)}
             acc["n"] += 1
             if rational:
                 acc["rational"] += 1

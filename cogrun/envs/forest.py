@@ -64,6 +64,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from cogrun.checks import check_integer
 from cogrun.envs.forest_robots import ROBOTS, RobotConfig, robot_mjcf
 from cogrun.envs.forest_world import PRESETS, World, WorldConfig, draw_world, world_mjcf
 from cogrun.envs.gym_adapter import TorchRLGymEnv
@@ -146,13 +147,14 @@ def braking_room(points: np.ndarray, hazards: np.ndarray, s: np.ndarray, brake: 
         closing = np.maximum((dx * vx + dy * vy) / np.maximum(r, 1e-9), 0.0)
         if rims:
             r = r - rows[:, 2]
-        room = min(room, float((r - closing * closing / (2.0 * brake)).min()))
+        least = float((r - closing * closing / (2.0 * brake)).min())
+        room = least if least != least or least < room else room  # a NaN stays NaN
     return room
 
 
 def _braking_room_loop(points, hazards, px, py, vx, vy, brake, ray_range):  # pragma: no cover
-    """:func:`braking_room` as one loop over the rows (compiled by numba: no temporaries; a
-    NaN anywhere gives NaN, as ``min`` over the numpy rows does)."""
+    """:func:`braking_room` as one loop over the rows (compiled by numba: no temporaries). A
+    NaN anywhere gives NaN on both: a state that is not a number is never inside S."""
     room = ray_range - (vx * vx + vy * vy) / (2.0 * brake)
     for rows, rims in ((points, False), (hazards, True)):
         for i in range(rows.shape[0]):
@@ -275,8 +277,7 @@ class ForestNav(EnvBase):
         if perception not in ("rangefinder", "depth"):
             raise ValueError(f"perception must be 'rangefinder' or 'depth', got {perception!r}")
         for name, value in (("rays", rays), ("features", features), ("max_steps", max_steps)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            check_integer(value, name, 1)
         if rays % features:
             raise ValueError(f"rays ({rays}) must be a multiple of features ({features})")
         if not ray_range > 0 or not 0 <= density_jitter < 1:

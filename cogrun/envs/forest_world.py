@@ -18,6 +18,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from cogrun.checks import check_integer
+
 __all__ = ["PRESETS", "World", "WorldConfig", "draw_world", "generate_world", "world_mjcf"]
 
 
@@ -62,8 +64,7 @@ class WorldConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("swales", "holes", "dead_zones"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+            check_integer(value, name, 0)
 
 
 # The three non-stationary worlds of the paper's Fig. env2.

@@ -26,6 +26,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from cogrun.checks import check_integer
 from cogrun.safety import SafetyEnvelope, SafetySet
 
 __all__ = ["EnergyTrigger", "NeverTrigger", "SetTrigger", "ShieldTrigger", "StallTrigger",
@@ -140,8 +141,7 @@ class EnergyTrigger(Trigger):
         super().__init__()
         if not epsilon > 0:
             raise ValueError(f"epsilon must be > 0, got {epsilon}")
-        if isinstance(dwell, bool) or not isinstance(dwell, int) or dwell < 1:
-            raise ValueError(f"dwell must be an integer >= 1, got {dwell!r}")
+        check_integer(dwell, "dwell", 1)
         self.envelope, self.epsilon, self.dwell = envelope, float(epsilon), dwell
         self.left: torch.Tensor | None = None
 
@@ -198,8 +198,7 @@ class ShieldTrigger(Trigger):
         safety_fn: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> None:
         super().__init__()
-        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
-            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+        check_integer(horizon, "horizon", 1)
         self.model, self.backup = model, backup
         self.safety_set, self.envelope, self.horizon = safety_set, envelope, horizon
         self.safety_fn = safety_fn if safety_fn is not None else (lambda s: s)

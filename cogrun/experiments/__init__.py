@@ -24,6 +24,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+from cogrun.checks import check_integer
 from cogrun.experiments import ablation, cartpole, comparison, transfer
 from cogrun.experiments.common import machine, version_drift, write_record
 from cogrun.experiments.runner import Life, run_lives
@@ -44,9 +45,7 @@ def run_experiment(name: str, out: str | Path, *, quick: bool = False, jobs: int
     if name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {name!r}; experiments: {sorted(EXPERIMENTS)}")
     for label, value in (("seeds", seeds), ("trips", trips)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int)
-                                  or value < 1):
-            raise ValueError(f"{label} must be an integer >= 1, got {value!r}")
+        check_integer(value, label, 1, optional=True)
     module = EXPERIMENTS[name]
     out = Path(out)
     lives = module.lives(quick=quick, seeds=seeds, trips=trips)

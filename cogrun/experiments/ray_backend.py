@@ -1,7 +1,7 @@
 """Runs an experiment's lives on Ray: each life one task (one CPU, or ``gpus`` GPUs), on a local
 Ray instance or on a cluster (``address``), resumable as with ``--jobs``.
 
-A task drives its life through :func:`~cogrun.experiments.runner.life_events`, the loop
+A task drives its life through :func:`~cogrun.experiments.life.life_events`, the loop
 ``--jobs`` uses, so a life run on Ray with the ``sync`` learner is the life run with ``--jobs``
 to the last digit (one torch thread in both). It reports after every trip, and the driver
 prints one progress line per trip: lives done, running and left, and where the life runs.
@@ -51,6 +51,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from cogrun.checks import check_integer
 from cogrun.runtime.config import RunConfig
 from cogrun.runtime.lock import LOCK_FILE, RunDirBusyError, RunDirLock
 from cogrun.runtime.report import trip_line
@@ -124,7 +125,7 @@ def _life_task(folder: str, config: dict[str, Any], snapshot: bytes | None,
     scratch folder whose files go back with every event."""
     import logging
 
-    from cogrun.experiments.runner import life_events
+    from cogrun.experiments.life import life_events
 
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     where = {"host": socket.gethostname(), "pid": os.getpid()}
@@ -168,8 +169,7 @@ def run_on_ray(tasks: dict[str, tuple[str, dict[str, Any]]], root: str | Path, *
     as many as the cluster schedules); ``gpus`` is each life's GPU share."""
     if results not in RESULTS:
         raise ValueError(f"results must be one of {RESULTS}, got {results!r}")
-    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
-        raise ValueError(f"retries must be an integer >= 0, got {retries!r}")
+    check_integer(retries, "retries", 0)
     if isinstance(gpus, bool) or not isinstance(gpus, int | float) or gpus < 0:
         raise ValueError(f"gpus must be a number >= 0, got {gpus!r}")
     ray = _ray()

@@ -29,87 +29,21 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import shutil
+import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cogrun.runtime.checkpoint import latest_checkpoint
+from cogrun.checks import check_integer
+from cogrun.experiments.life import Life, life_events, life_state
 from cogrun.runtime.config import RunConfig
-from cogrun.runtime.lock import LOCK_FILE, RunDirBusyError, RunDirLock
 from cogrun.runtime.report import trip_line
 
 __all__ = ["BACKENDS", "Life", "life_events", "life_state", "run_lives"]
 
 BACKENDS = ("local", "ray")
-
-
-@dataclass
-class Life:
-    """One life of an experiment: its folder under the experiment's and its config."""
-
-    name: str
-    config: RunConfig
-
-
-def life_state(folder: Path, config: RunConfig) -> str:
-    """``"done"``, ``"resume"`` or ``"new"`` for the life ``config`` in ``folder``; a folder
-    holding another config's life is an error (never overwritten)."""
-    saved = folder / "config.yaml"
-    if saved.exists():
-        other = RunConfig.load(saved)
-        if other.identity() != config.identity():
-            raise ValueError(f"{folder} holds a life of another config: move it away or pick "
-                             f"another output folder")
-    summary = folder / "summary.json"
-    if summary.exists() and json.loads(summary.read_text()).get("trips", 0) >= \
-            config.loop.episodes:
-        return "done"
-    return "resume" if latest_checkpoint(folder) is not None else "new"
-
-
-def life_events(folder: str | Path, config: RunConfig) -> Iterator[dict[str, Any]]:
-    """Runs (or resumes) the life ``config`` in ``folder`` to its end, one torch thread: yields
-    ``{"trip": row}`` after each trip (the row ``metrics.csv`` gets), then ``{"summary": ...}``.
-    A folder another process holds yields only ``{"summary": {"busy": holder, "trips": 0}}``.
-    Every backend drives a life through this one loop."""
-    import torch
-
-    from cogrun.runtime.loop import RuntimeLearner
-
-    threads = torch.get_num_threads()  # (given back: run in this process with jobs=1)
-    torch.set_num_threads(1)
-    path = Path(folder)
-    try:
-        try:
-            lock = RunDirLock(path)  # before the folder is read or cleared
-        except RunDirBusyError as busy:
-            yield {"summary": {"busy": busy.holder, "trips": 0}}
-            return
-        try:
-            state = life_state(path, config)
-            if state == "done":
-                yield {"summary": json.loads((path / "summary.json").read_text())}
-                return
-            if state == "new":  # died before its first checkpoint: nothing kept (but the lock)
-                for child in path.iterdir():
-                    if child.name != LOCK_FILE:
-                        shutil.rmtree(child) if child.is_dir() else child.unlink()
-            learner = RuntimeLearner(config, path, resume=state == "resume")
-            try:
-                while learner.trips < config.loop.episodes:
-                    yield {"trip": learner.trip()}
-                learner.run()  # the final checkpoint, summary.json and the plot
-            finally:
-                learner.close()
-            yield {"summary": learner.summary()}
-        finally:
-            lock.release()
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _live(folder: str, config: dict[str, Any], label: str, echo: bool) -> dict[str, Any]:
@@ -142,8 +76,7 @@ def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int | None = None
         raise ValueError(f"life names must be unique, got {names}")
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
-        raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+    check_integer(jobs, "jobs", 1, optional=True)
     if backend == "local" and (address is not None or results != "shared" or gpus):
         raise ValueError("address, results and gpus are the Ray backend's: use backend='ray'")
     states = {life.name: life_state(out / life.name, life.config.validate()) for life in lives}
@@ -186,8 +119,24 @@ def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int | None = None
         for name in names:
             finished(name, _live(*args[name]))
     else:
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                                   initializer=_ignore_interrupts)
+        try:
             futures = {pool.submit(_live, *args[name]): name for name in names}
             for future in as_completed(futures):
                 finished(futures[future], future.result())
+        except BaseException:  # Ctrl-C (only this process hears it) or a life that failed
+            # the lives under way stop where they are and resume from their checkpoints (no
+            # public way to stop a pool's workers before Python 3.14's terminate_workers)
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
     return [summaries[name] for name in names]
+
+
+def _ignore_interrupts() -> None:
+    """A worker's start: Ctrl-C goes to the driver, which stops the workers (one message,
+    not one traceback per worker)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -8,6 +8,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torchrl.data import TensorDictReplayBuffer
 
+from cogrun.checks import check_integer
 from cogrun.replay.dual import DualReplayBuffer
 from cogrun.safety import SafetyEnvelope
 
@@ -93,8 +94,7 @@ class BlendedActor(TensorDictModuleBase):
         action_spec=None,
     ) -> None:
         super().__init__()
-        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-            raise ValueError(f"k must be an integer >= 1, got {k!r}")
+        check_integer(k, "k", 1)
         if not isinstance(memory, (DualReplayBuffer, TensorDictReplayBuffer)):
             raise TypeError(f"memory must be a DualReplayBuffer or a TensorDictReplayBuffer, "
                             f"got {type(memory).__name__}")

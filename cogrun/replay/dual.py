@@ -15,6 +15,7 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayB
 from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
+from cogrun.checks import check_integer
 from cogrun.replay.checkpointer import CompactStorageCheckpointer
 from cogrun.safety import SafetyEnvelope
 
@@ -196,8 +197,7 @@ class DualReplayBuffer:
         for name, value, low in (("capacity", capacity, 1), ("k_learning", k_learning, 0),
                                  ("k_rational", k_rational, 0),
                                  ("rational_capacity", rational_capacity, 1)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+            check_integer(value, name, low)
         if k_learning + k_rational < 1:
             raise ValueError("k_learning + k_rational must be >= 1")
         if sampler is not None and not callable(sampler):
@@ -290,18 +290,26 @@ class DualReplayBuffer:
         newest = data[-1] if n else None
         if self.keys is not None:  # (keys the data lacks are not stored; the samplers and
             data = data.select(*self.keys, strict=False)  # the loss name their own)
+        if n == 0:
+            empty = torch.empty(0, dtype=torch.long)
+            return empty, empty
+        # one buffer takes everything (a robot's step: one transition): no split to index
+        rational = int(flag.sum())
+        parts = ((data, None) if rational == 0 else (None, data) if rational == n
+                 else (data[~flag], data[flag]))
         with self._lock:
+            checked = []  # (two samplers checking the same keys check the batch once)
             for rb in (self.learning, self.rational):
                 check = getattr(rb.sampler, "check_instances", None)
-                if check is not None and n:
-                    check(data)
-            if n == 0:
-                empty = torch.empty(0, dtype=torch.long)
-                return empty, empty
+                keys = (type(rb.sampler), getattr(rb.sampler, "instance_keys", None),
+                        getattr(rb.sampler, "infusion_keys", None))
+                if check is not None and (keys[1] is None or keys not in checked):
+                    check(data)  # the whole batch before any write: nothing half-stored
+                    checked.append(keys)
             written = [torch.empty(0, dtype=torch.long)] * 2
-            for i, (rb, part) in enumerate(((self.learning, data[~flag]),
-                                            (self.rational, data[flag]))):
-                if part.shape[0]:
+            for i, (rb, part) in enumerate(zip((self.learning, self.rational), parts,
+                                               strict=True)):
+                if part is not None:
                     written[i] = rb.extend(part)
             self._latest = newest.clone()  # every key, stored or not (a split rule reads it)
         return written[0], written[1]

@@ -34,6 +34,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
+from cogrun.checks import check_integer
+
 __all__ = [
     "age",
     "family_activation",
@@ -245,8 +247,7 @@ def rank(similarity_value: torch.Tensor, frequency_recency_value: torch.Tensor) 
 
 
 def _check_family_args(num_families: int, criterion: float) -> None:
-    if isinstance(num_families, bool) or not isinstance(num_families, int) or num_families < 1:
-        raise ValueError(f"num_families (F) must be an integer >= 1, got {num_families!r}")
+    check_integer(num_families, "num_families (F)", 1)
     if not (isinstance(criterion, (int, float)) and criterion > 0 and criterion < float("inf")):
         raise ValueError(f"family_criterion (c) must be a finite number > 0, got {criterion!r}")
 

@@ -14,6 +14,7 @@ from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
+from cogrun.checks import check_integer
 from cogrun.replay.activation import ActivationTracker
 from cogrun.replay.memory import (
     _check_decay,
@@ -154,15 +155,8 @@ class CognitiveSampler(Sampler):
         _check_decay(decay)
         if temperature is not None and not (0 < temperature < math.inf):
             raise ValueError(f"temperature (τ) must be a finite number > 0, got {temperature!r}")
-        if candidate_pool is not None and (
-            isinstance(candidate_pool, bool) or not isinstance(candidate_pool, int)
-            or candidate_pool < 1
-        ):
-            raise ValueError(f"candidate_pool must be an integer >= 1, got {candidate_pool!r}")
-        if threads is not None and (
-            isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
-        ):
-            raise ValueError(f"threads must be None or an integer >= 1, got {threads!r}")
+        check_integer(candidate_pool, "candidate_pool", 1, optional=True)
+        check_integer(threads, "threads", 1, optional=True)
         self.instance_keys = tuple(_as_key(k) for k in instance_keys)
         if not self.instance_keys:
             raise ValueError("instance_keys must name at least one key")
@@ -204,6 +198,8 @@ class CognitiveSampler(Sampler):
         self.last_slack = 0.0  # 0: the last top-K was certified exact; see the class docstring
         self._n_excluded = 0
         self._table_cache: tuple[tuple[int, int], torch.Tensor] | None = None
+        self._widths: dict[NestedKey, int] | None = None  # per instance key, seen at a draw
+        self._query_checked = False  # the query's widths against self._widths
         self._tracker.reset()
 
     def _grow(self, size: int, exact: bool = False) -> None:
@@ -290,7 +286,18 @@ class CognitiveSampler(Sampler):
                 f"non-finite values in the query instance: "
                 f"{_non_finite_detail(rows, torch.zeros(1, dtype=torch.long))}"
             )
-        self._query = inst.clone()
+        if self._widths is not None:
+            self._check_query_widths({key: v.shape[1] for key, v in rows.items()})
+        self._query, self._query_checked = inst.clone(), self._widths is not None
+
+    def _check_query_widths(self, widths: dict[NestedKey, int]) -> None:
+        """Refuses a query whose instance keys do not have the stored instances' widths."""
+        bad = {key: (w, self._widths[key]) for key, w in widths.items()
+               if key in self._widths and w != self._widths[key]}
+        if bad:
+            detail = ", ".join(f"{key!r} has {w} values, the stored instances {stored}"
+                               for key, (w, stored) in bad.items())
+            raise ValueError(f"the query instance does not match the stored instances: {detail}")
 
     def check_instances(self, data: TensorDictBase) -> None:
         """Raises ``KeyError``/``ValueError`` naming what is wrong with ``data`` before writing it.
@@ -333,6 +340,13 @@ class CognitiveSampler(Sampler):
         if k <= 0:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         parts = [tensors[key] for key in self.instance_keys]
+        if self._widths is None:
+            self._widths = {key: part.shape[1] for key, part in zip(self.instance_keys, parts,
+                                                                     strict=True)}
+        if self._query is not None and not self._query_checked:  # set before a first draw
+            self._check_query_widths({key: _get_key(self._query, key).reshape(1, -1).shape[1]
+                                      for key in self.instance_keys})
+            self._query_checked = True
         q = self._query_features(parts, n)
         fam = self._family[:n]
         table64 = self._table(n)
@@ -640,6 +654,7 @@ class CognitiveSampler(Sampler):
         self._n_excluded = int(state_dict["n_excluded"])
         query = state_dict["query"]
         self._query = None if query is None else query.clone()
+        self._query_checked = False
         self._table_cache = None
         self._anchor = None
         self._tracker.load_state_dict(state_dict["tracker"], device)

@@ -148,7 +148,33 @@ def read_checkpoint(run_dir: str | Path, *, config: dict[str, Any] | None = None
             raise CheckpointError(f"checkpoint {path} holds a config that no longer "
                                   f"validates: {err}") from err
     if config is not None and saved != config:
-        diff = sorted(k for k in set(saved) | set(config) if saved.get(k) != config.get(k))
-        raise CheckpointError(f"checkpoint {path} belongs to another config (differs in "
-                              f"{diff}); resume with the run's own config.yaml")
+        diff = "; ".join(config_differences(saved, config))
+        raise CheckpointError(f"checkpoint {path} belongs to another config ({diff}); resume "
+                              f"with the run's own config.yaml")
     return {"state": state, "path": path}
+
+
+_ABSENT = object()
+
+
+def config_differences(saved: dict[str, Any], now: dict[str, Any], prefix: str = ""
+                       ) -> list[str]:
+    """Every dotted key whose value differs between two nested configs, with both values.
+
+    Examples:
+        >>> config_differences({"agent": {"lr": 1e-3, "tau": 0.005}, "seed": 0},
+        ...                    {"agent": {"lr": 3e-4, "tau": 0.005}, "seed": 0})
+        ['agent.lr: the checkpoint has 0.001, this config 0.0003']
+    """
+    out = []
+    for key in sorted(set(saved) | set(now), key=str):
+        a, b = saved.get(key, _ABSENT), now.get(key, _ABSENT)
+        if a == b:
+            continue
+        name = f"{prefix}{key}"
+        if isinstance(a, dict) and isinstance(b, dict):
+            out.extend(config_differences(a, b, f"{name}."))
+        else:
+            shown = ["(absent)" if v is _ABSENT else repr(v) for v in (a, b)]
+            out.append(f"{name}: the checkpoint has {shown[0]}, this config {shown[1]}")
+    return out

@@ -25,6 +25,8 @@ from typing import Any
 
 import yaml
 
+from cogrun.checks import check_integer
+
 __all__ = ["AgentConfig", "CoordinatorConfig", "EnvConfig", "LoopConfig", "ReplayConfig",
            "RunConfig"]
 
@@ -39,10 +41,7 @@ def _positive(obj, *names: str) -> None:
 
 
 def _integer(obj, name: str, low: int) -> None:
-    value = getattr(obj, name)
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ValueError(f"{type(obj).__name__}.{name} must be an integer >= {low}, got "
-                         f"{value!r}")
+    check_integer(getattr(obj, name), f"{type(obj).__name__}.{name}", low)
 
 
 def _choice(obj, name: str, choices) -> None:

@@ -44,6 +44,7 @@ import copy
 import csv
 import json
 import random
+import shutil
 import sys
 import threading
 import time
@@ -66,7 +67,7 @@ from cogrun.modules import BlendedActor, make_ddpg_actor_critic
 from cogrun.runtime.checkpoint import latest_checkpoint, read_checkpoint, write_checkpoint
 from cogrun.runtime.config import RunConfig
 from cogrun.runtime.learner import DDPGLearner, make_replay
-from cogrun.runtime.lock import RunDirLock
+from cogrun.runtime.lock import LOCK_FILE, RunDirLock
 from cogrun.runtime.recording import EpisodeRecorder, RerunLogger
 
 # called after every step of an evaluation or reference trip: (base env, the step's tensordict)
@@ -258,6 +259,8 @@ class RuntimeLearner:
                  progress: bool = False, record: bool | None = None) -> None:
         self.config = config.validate()
         self.run_dir = Path(run_dir)
+        resolve_device(config.agent.device)  # a device this machine lacks: before any folder
+        created = not self.run_dir.exists()
         self._dir_lock: RunDirLock | None = RunDirLock(self.run_dir)  # or RunDirBusyError
         self._threads_before = torch.get_num_threads()  # given back by close()
         try:
@@ -266,6 +269,8 @@ class RuntimeLearner:
             torch.set_num_threads(self._threads_before)
             self._dir_lock.release()
             self._dir_lock = None
+            if created and {p.name for p in self.run_dir.iterdir()} <= {LOCK_FILE}:
+                shutil.rmtree(self.run_dir)  # a life that never started leaves no folder
             raise
 
     def _setup(self, config: RunConfig, resume: bool, progress: bool,

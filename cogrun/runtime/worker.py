@@ -42,6 +42,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue
+import signal
 import traceback
 from pathlib import Path
 from typing import Any
@@ -169,6 +170,7 @@ class LearnerProcess:
 
 
 def _worker_main(init, weights, version, updates, lock, inbox, outbox) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the acting process's to handle
     try:
         _serve(init, weights, version, updates, lock, inbox, outbox)
     except BaseException:

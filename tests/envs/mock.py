@@ -1,8 +1,10 @@
 """A cart on a rail (double integrator) that sub-steps, the shape of CogRun's MuJoCo envs:
-`substeps` fast steps of `dt` per env step, `set_supervisor(fn)` called at each of them."""
+`substeps` fast steps of `dt` per env step, `set_supervisor(fn)` called at each of them, with
+tensors or (``numpy=True``, as CogRun's envs do) float64 numpy vectors."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
@@ -13,10 +15,11 @@ class SubstepCart(EnvBase):
     """State [x, v]; x'' = u with |u| <= u_max; reward −x²; fails (done) when |x| > fail_x."""
 
     def __init__(self, substeps: int = 10, dt: float = 0.005, u_max: float = 5.0,
-                 fail_x: float = 2.0, init_scale: float = 0.5, seed: int = 0) -> None:
+                 fail_x: float = 2.0, init_scale: float = 0.5, seed: int = 0,
+                 numpy: bool = False) -> None:
         super().__init__(batch_size=torch.Size([]))
         self.substeps, self.dt, self.u_max, self.fail_x = substeps, dt, u_max, fail_x
-        self.init_scale = init_scale
+        self.init_scale, self.numpy = init_scale, numpy
         self.emergency_action = torch.zeros(1)
         self.supervisor = None
         self.applied_log: list[torch.Tensor] = []  # every fast action of the last env step
@@ -51,7 +54,10 @@ class SubstepCart(EnvBase):
         self.applied_log = []
         for _ in range(self.substeps):
             a = a_learn
-            if self.supervisor is not None:
+            if self.supervisor is not None and self.numpy:
+                s = self._s.numpy()
+                a = torch.as_tensor(np.asarray(self.supervisor(s, s, a_learn.numpy())))
+            elif self.supervisor is not None:
                 a = self.supervisor(self._s, self._s, a_learn)
             a = a.clamp(-self.u_max, self.u_max)
             self.applied_log.append(a.clone())

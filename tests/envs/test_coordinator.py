@@ -33,7 +33,8 @@ def cart_rational(u_max=5.0):
 
 def cart_env(**kw):
     base = SubstepCart(**{k: kw.pop(k) for k in list(kw) if k in
-                          ("substeps", "dt", "u_max", "fail_x", "init_scale", "seed")})
+                          ("substeps", "dt", "u_max", "fail_x", "init_scale", "seed",
+                           "numpy")})
     coordinator = SafetyCoordinator(kw.pop("rational", cart_rational()), BOX, **kw)
     return TransformedEnv(base, coordinator), base, coordinator
 
@@ -355,3 +356,77 @@ def test_the_single_robot_step_writes_what_the_batched_path_writes(monkeypatch):
             a, b = fast.get(key), slow.get(key)
             assert a.dtype == b.dtype and a.shape == b.shape, key
             assert torch.allclose(a.double(), b.double(), atol=1e-6), key
+
+
+class _TensorOnlyLQR:
+    """A rational policy that has not declared ``numpy_control``: it is handed tensors."""
+
+    def __init__(self, policy):
+        self.policy, self.seen = policy, set()
+
+    def control(self, state):
+        self.seen.add(type(state).__name__)
+        assert isinstance(state, torch.Tensor)
+        return self.policy.control(state)
+
+
+@pytest.mark.parametrize("trigger", ["set", "energy"])
+def test_a_numpy_supervisor_call_decides_and_records_as_a_tensor_one(trigger):
+    """CogRun's envs call the supervisor with numpy vectors and get numpy back; a third-party
+    env may pass tensors and gets a tensor. Both give the same actions at every fast step and
+    the same keys; a trigger without a one-robot path (energy) takes the tensor path inside."""
+    kw = {"trigger": trigger}
+    if trigger == "energy":
+        kw["envelope"] = safety_envelope(BOX)
+    runs = []
+    for numpy_protocol in (True, False):
+        env, base, _ = cart_env(seed=2, numpy=numpy_protocol, **kw)
+        torch.manual_seed(1)
+        td = env.reset()
+        applied, steps = [], []
+        for _ in range(25):  # drifts out of S; some actions outside the spec (faults)
+            td.set("action", torch.rand(env.action_spec.shape, dtype=torch.float64) * 10 - 2)
+            td = env.step(td)
+            applied.append(torch.stack(base.applied_log))
+            steps.append(td["next"].clone())
+            td = td["next"]
+        runs.append((applied, steps))
+    (a_np, s_np), (a_t, s_t) = runs
+    assert any(bool(s["rational"]) for s in s_np), "the teacher must act at some step"
+    for x, y in zip(a_np, a_t, strict=True):
+        assert x.dtype == y.dtype == torch.float64
+        assert torch.allclose(x, y, atol=1e-12)
+    for x, y in zip(s_np, s_t, strict=True):
+        for key in ("rational", "rational_fraction", "fault", "action_applied", "reward"):
+            assert x[key].dtype == y[key].dtype and torch.allclose(
+                x[key].double(), y[key].double(), atol=1e-12), key
+
+
+def test_the_fast_path_hands_tensors_to_a_policy_that_did_not_ask_for_numpy():
+    policy = _TensorOnlyLQR(cart_rational())
+    env, _, coordinator = cart_env(numpy=True, rational=policy, init_scale=0.0)
+    td = env.reset()
+    td.set("action", torch.tensor([5.0], dtype=torch.float64))  # drives out of S
+    for _ in range(20):
+        td = env.step(td)["next"]
+        td.set("action", torch.tensor([5.0], dtype=torch.float64))
+    assert policy.seen == {"Tensor"}
+    assert coordinator._policy_calls().numpy is False
+    # CogRun's own policies take numpy and say so
+    assert LQRPolicy.numpy_control and cart_rational().control(np.zeros(2)).dtype == np.float64
+
+
+def test_a_fault_is_judged_per_step_even_when_the_env_reuses_the_action_array():
+    """The fault check is kept for the held action within a step; every new step judges its
+    action afresh (an env that writes each step's action into the same array is no exception)."""
+    env, _, coordinator = cart_env()
+    env.reset()
+    held = np.array([np.nan])
+    td = TensorDict({"action": torch.zeros(1, dtype=torch.float64)}, [])
+    flags = []
+    for value in (np.nan, 0.5, 9.0, -0.5):
+        coordinator._inv_call(td)  # a new env step
+        held[0] = value
+        flags.append([coordinator.decide_single(np.zeros(2), np.zeros(2), held)[2]
+                      for _ in range(3)])
+    assert flags == [[True] * 3, [False] * 3, [True] * 3, [False] * 3]

@@ -17,7 +17,7 @@ from torchrl.envs.utils import check_env_specs
 
 import cogrun.envs  # noqa: F401  (registers the gymnasium ids)
 from cogrun.envs import SafetyCoordinator
-from cogrun.envs.forest import EVENTS, REWARD_TERMS, ForestNav
+from cogrun.envs.forest import EVENTS, REWARD_TERMS, ForestNav, _room_kernel, braking_room
 from cogrun.envs.forest_robots import ROBOTS
 from cogrun.envs.forest_world import WorldConfig, generate_world
 
@@ -521,6 +521,29 @@ def _alone(env, nav, steps):
         if bool(td["done"]):
             break
     return out
+
+
+def test_the_compiled_braking_room_equals_its_numpy_reference_to_the_bit():
+    """The env's d_min (one compiled loop over the points and the hazards) against
+    braking_room (numpy), on random scenes: equal exactly; NaN in, NaN out; nothing perceived
+    leaves the sensor-range cap."""
+    kernel = _room_kernel()
+    assert kernel is not None, "numba is a dependency"
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        n, h = int(rng.integers(0, 40)), int(rng.integers(0, 4))
+        points = rng.uniform(-6.0, 6.0, (n, 2))
+        hazards = np.column_stack([rng.uniform(-6.0, 6.0, (h, 2)), rng.uniform(0.2, 1.0, h)])
+        s = rng.normal(size=12) * 1.5
+        if rng.random() < 0.05:
+            s[rng.choice([0, 6])] = np.nan
+        ref = braking_room(points, hazards, s, 2.5, 8.0)
+        fast = kernel(points, hazards, s[0], s[1], s[6], s[7], 2.5, 8.0)
+        assert (math.isnan(ref) and math.isnan(fast)) or ref == fast
+    s = np.zeros(12)
+    s[6] = 2.0
+    empty = np.zeros((0, 2))
+    assert braking_room(empty, np.zeros((0, 3)), s, 4.0, 10.0) == 10.0 - 4.0 / 8.0
 
 
 def test_soft_ground_is_felt_where_the_robot_drove_over_it_and_d_min_counts_its_rim():

@@ -234,3 +234,23 @@ def test_bad_stall_parameters_are_named():
         _stall(patience=0.0)
     with pytest.raises(ValueError, match="another StallTrigger"):
         StallTrigger(_stall(), lambda s: s[..., 0])
+
+
+def test_the_one_robot_state_follows_resets_and_batched_steps():
+    """step_single keeps its bool beside the ``active`` tensor; a reset (all or by mask) or a
+    batched step replaces the tensor, and active_single() then reads the tensor again, so the
+    hysteresis never carries a state that was reset."""
+    S = SafetySet(torch.eye(1), [-1.0], [1.0])
+    trig = SetTrigger(S, hysteresis=0.5)
+    assert trig.active_single() is False
+    assert trig.step_single(np.array([1.2])) is True and trig.active_single() is True
+    assert trig.step_single(np.array([0.8])) is True  # inside, not yet by the hysteresis
+    assert bool(trig.active) is True
+    trig.reset(torch.tensor(True))  # by mask
+    assert trig.active_single() is False
+    assert trig.step_single(np.array([0.8])) is False  # inside S, nothing to hand back
+    trig.step_single(np.array([1.2]))
+    trig.reset()
+    assert trig.active_single() is False and trig.active is None
+    trig.step(torch.tensor([1.5]))  # the batched path sets the tensor
+    assert trig.active_single() is True and trig.step_single(np.array([0.8])) is True

@@ -236,7 +236,7 @@ def test_killed_lives_resume_and_parallel_lives_equal_serial_ones(tmp_path):
         run_lives([Life("m/seed0", tiny_life(5))], tmp_path / "serial", log=None)
     with pytest.raises(ValueError, match="unique"):
         run_lives([lives[0], lives[0]], tmp_path / "x", log=None)
-    with pytest.raises(ValueError, match="seeds must be an integer >= 1"):
+    with pytest.raises(ValueError, match="seeds must be None or an integer >= 1"):
         run_experiment("ablation", tmp_path / "y", quick=True, seeds=0, log=None)
     with pytest.raises(ValueError, match="unknown experiment 'zoo'"):
         run_experiment("zoo", tmp_path / "y")

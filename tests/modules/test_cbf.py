@@ -149,6 +149,23 @@ def test_wrong_state_size_is_refused():
     nav = CBFNavigator(_Scene(np.zeros((0, 2)), [1.0, 0.0]), speed=0.5, clearance=0.5)
     with pytest.raises(ValueError, match="12-d state"):
         nav.control(torch.zeros(4))
+    with pytest.raises(ValueError, match="12-d state"):
+        nav.control(np.zeros(4))
+
+
+def test_a_numpy_state_gives_the_tensor_states_action_as_numpy():
+    """The coordinator's fast loop hands one numpy state to control(): the same action as for
+    the state as a tensor, as float64 numpy (CBFNavigator declares numpy_control)."""
+    pts = np.column_stack([np.full(9, 1.2), np.linspace(-1, 1, 9)])
+    for mode in ("twist", "acceleration"):
+        nav = CBFNavigator(_Scene(pts, [10.0, 0.5]), speed=0.5, clearance=0.5,
+                           action_mode=mode)
+        assert nav.numpy_control
+        s = _state(yaw=0.3)
+        s[6], s[7] = 0.4, -0.1
+        one = nav.control(s)
+        assert isinstance(one, np.ndarray) and one.dtype == np.float64
+        assert np.array_equal(one, nav.control(torch.as_tensor(s)).numpy())
 
 
 class _Mapped(_Scene):

@@ -106,3 +106,32 @@ def test_one_state_takes_the_numpy_path_and_agrees_with_the_batched_one():
                 assert torch.allclose(one, batched, rtol=1e-6, atol=1e-7)
     with pytest.raises(RationalPolicyError, match="non-finite"):
         LQRPolicy(K).control(torch.tensor([float("nan"), 0.0]))
+
+
+@pytest.mark.parametrize("shape", [(1, 2), (3, 4), (9, 8)])  # (9, 8): past the plain-float size
+def test_a_numpy_state_gives_a_numpy_action_equal_to_the_batched_one(shape):
+    """control() of one numpy state (what the coordinator's fast loop passes): a float64 numpy
+    action, the batched path's value, in both violation modes and with a setpoint; a gain of
+    more than 64 entries takes numpy's product instead of plain floats."""
+    rng = np.random.default_rng(sum(shape))
+    m, n = shape
+    K = rng.normal(size=(m, n))
+    for mode in ("clip", "raise"):
+        pi = LQRPolicy(K, setpoint=rng.normal(size=n), low=-2.0, high=2.0, on_violation=mode)
+        for _ in range(40):
+            x = rng.normal(size=n)
+            try:
+                batched = pi.control(torch.as_tensor(x)[None])[0].numpy()
+            except RationalPolicyError:
+                with pytest.raises(RationalPolicyError, match="outside"):
+                    pi.control(x)
+                continue
+            one = pi.control(x)
+            assert isinstance(one, np.ndarray) and one.dtype == np.float64
+            assert one.shape == (m,) and np.allclose(one, batched, rtol=1e-12, atol=1e-12)
+        bad = np.zeros(n)
+        bad[0] = np.nan
+        with pytest.raises(RationalPolicyError, match="non-finite"):
+            pi.control(bad)
+        with pytest.raises(ValueError, match=f"{n}-dim state"):
+            pi.control(np.zeros(n + 1))

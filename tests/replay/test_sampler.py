@@ -110,6 +110,25 @@ def test_set_query_ranks_against_another_instance():
     check_against_reference(rb, 200, 300, 10)
 
 
+def test_a_query_of_the_wrong_width_is_refused_by_name():
+    """A query whose instance keys do not have the stored widths is refused where it is set
+    (or, set before any draw, at the first draw), naming the key and both widths; the
+    sampler keeps its previous query."""
+    other = transitions(1, seed=99)[0]
+    wide = other.clone()
+    wide.set("observation", torch.zeros(other["observation"].numel() + 2))
+    rb, sampler = make_rb(300)
+    rb.extend(transitions(50, seed=5))
+    sampler.set_query(wide)  # no draw yet: the widths are not known
+    with pytest.raises(ValueError, match=r"'observation' has \d+ values, the stored instances"):
+        rb.sample(4)
+    sampler.set_query(other)
+    rb.sample(4)
+    with pytest.raises(ValueError, match="'observation' has"):
+        sampler.set_query(wide)
+    check_against_reference(rb, 50, 300, 10, query=flat_instance(other))
+
+
 def test_more_than_stored_returns_everything_sorted():
     rb, _ = make_rb(100)
     rb.extend(transitions(12, seed=6))

@@ -38,9 +38,16 @@ def test_a_crash_while_writing_leaves_the_previous_checkpoint(tmp_path):
 def test_corrupt_missing_foreign_checkpoints_are_named(tmp_path, monkeypatch):
     with pytest.raises(CheckpointError, match="no checkpoint"):
         read_checkpoint(tmp_path)
-    path = write_checkpoint(tmp_path, {"step": 1, "config": {"seed": 0, "lr": 1.0}})
-    with pytest.raises(CheckpointError, match=r"another config \(differs in \['lr'\]\)"):
-        read_checkpoint(tmp_path, config={"seed": 0, "lr": 2.0})
+    path = write_checkpoint(tmp_path, {"step": 1, "config": {"seed": 0, "lr": 1.0,
+                                                              "agent": {"tau": 0.1, "k": 4}}})
+    with pytest.raises(CheckpointError, match=r"another config \(lr: the checkpoint has 1.0, "
+                                              r"this config 2.0\)"):
+        read_checkpoint(tmp_path, config={"seed": 0, "lr": 2.0, "agent": {"tau": 0.1, "k": 4}})
+    # nested keys are named by their dotted path, a missing one as absent
+    with pytest.raises(CheckpointError, match=r"agent.k: the checkpoint has 4, this config "
+                                              r"\(absent\); agent.tau: the checkpoint has 0.1, "
+                                              r"this config 0.2\)"):
+        read_checkpoint(tmp_path, config={"seed": 0, "lr": 1.0, "agent": {"tau": 0.2}})
     monkeypatch.setattr(cogrun, "__version__", "9.9.9")
     with pytest.raises(CheckpointError, match="written by cogrun"):
         read_checkpoint(tmp_path)

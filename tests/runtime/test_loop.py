@@ -99,7 +99,9 @@ def test_a_checkpoint_from_before_a_config_field_existed_resumes_with_its_defaul
     assert resumed.trips == 1
     # a field given a value other than its default is still another config
     bounded = tiny("forest-nav").merged({"env": {"safety_bounds": {"roll_rate": [-1, 1]}}})
-    with pytest.raises(CheckpointError, match=r"another config \(differs in \['env'\]\)"):
+    with pytest.raises(CheckpointError, match=r"another config \(env.safety_bounds.roll_rate: "
+                                              r"the checkpoint has \(absent\), this config "
+                                              r"\[-1, 1\]\)"):
         RuntimeLearner(bounded, run, resume=True)
     # a saved key this cogrun does not know is named, not ignored
     _edit_saved_config(run, lambda config: config["env"].update(gravity=3.7))
