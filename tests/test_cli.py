@@ -156,6 +156,36 @@ def test_ctrl_c_stops_a_life_with_one_line_and_exit_130_and_it_resumes(tmp_path,
         assert [r["trip"] for r in csv.DictReader(f)] == ["1", "2", "3"]
 
 
+def test_ctrl_c_stops_parallel_lives_with_one_line_and_the_command_goes_on(tmp_path):
+    """Ctrl-C in a terminal reaches the whole process group: the `--jobs` workers ignore it,
+    the driver stops them and says in one line how to go on; the same command then finishes
+    the experiment from the lives' checkpoints."""
+    import os
+    import signal
+
+    out = tmp_path / "exp"
+    command = [sys.executable, "-m", "cogrun.cli", "cartpole", "--quick", "--jobs", "2",
+               "--trips", "4", "--out", str(out)]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    for line in proc.stdout:  # the first trip done: lives are under way
+        if " trip " in line:
+            break
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err, err
+    # (multiprocessing's resource tracker may add its note on the stopped workers' semaphores)
+    ours = [line for line in err.splitlines() if line.startswith("cogrun: ")]
+    assert ours == [f"cogrun: interrupted: {out} holds every finished life and the others' "
+                    f"last checkpoints; the same command goes on from there"], err
+    again = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    resumed = re.search(r"(\d+) to resume", again.stdout)
+    assert resumed and int(resumed.group(1)) >= 1, again.stdout  # the interrupted life's trips
+    assert len(list(out.glob("*/*/summary.json"))) == 3  # ddpg, real-drl, cogrun: all done
+
+
 def test_a_life_killed_with_sigkill_resumes_to_the_uninterrupted_one(tmp_path, capsys):
     import os
     import signal

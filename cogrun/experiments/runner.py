@@ -121,18 +121,25 @@ def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int | None = None
     else:
         pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
                                    initializer=_ignore_interrupts)
+        interrupted = False
         try:
             futures = {pool.submit(_live, *args[name]): name for name in names}
             for future in as_completed(futures):
                 finished(futures[future], future.result())
-        except BaseException:  # Ctrl-C (only this process hears it) or a life that failed
+        except KeyboardInterrupt:  # only this process hears Ctrl-C
             # the lives under way stop where they are and resume from their checkpoints (no
             # public way to stop a pool's workers before Python 3.14's terminate_workers)
-            for process in list(getattr(pool, "_processes", {}).values()):
+            interrupted = True
+            workers = list(getattr(pool, "_processes", {}).values())
+            for process in workers:
                 process.terminate()
-            pool.shutdown(wait=False, cancel_futures=True)
+            for process in workers:
+                process.join()
+            pool.shutdown(cancel_futures=True)  # (its queues closed: nothing leaked)
             raise
-        pool.shutdown()
+        finally:
+            if not interrupted:  # (a life that failed: the others still run to their end)
+                pool.shutdown()
     return [summaries[name] for name in names]
 
 
