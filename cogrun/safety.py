@@ -1,4 +1,4 @@
-"""The safety set (eq. aset2) and its ellipsoidal envelope ``P`` (eq. ssind2).
+"""The safety set (eq. 1) and its ellipsoidal envelope ``P`` (eq. 14).
 
 ``SafetySet`` is ``lower ≤ C·y ≤ upper`` on a safety state ``y`` (±inf allowed). The envelope is
 the largest ellipsoid ``{y : (y − y₀)ᵀP(y − y₀) ≤ 1}`` inside the set, from the convex program of
@@ -62,7 +62,7 @@ def _as_float64(value: ArrayLike, name: str) -> torch.Tensor:
 
 
 class SafetySet:
-    """``S = {y : lower ≤ C·y ≤ upper}`` (eq. aset2, with asymmetric bounds).
+    """``S = {y : lower ≤ C·y ≤ upper}`` (eq. 1, with asymmetric bounds).
 
     Args:
         C: ``[p, n]`` matrix of the ``p`` safety conditions on the ``n``-dim safety state.
@@ -237,7 +237,7 @@ class SafetyEnvelope:
         return ((d @ self.P.to(y.device)) * d).sum(-1)
 
     def eta(self, y: torch.Tensor) -> torch.Tensor:
-        """The safety-aware blending weight ``η = min(energy, 1)`` (eq. learningaab)."""
+        """The safety-aware blending weight ``η = min(energy, 1)`` (eq. 13)."""
         return self.energy(y).clamp(max=1.0)
 
     def contains(self, y: torch.Tensor) -> torch.Tensor:
@@ -295,7 +295,7 @@ def safety_envelope(
     closed_form: bool = True,
     inscribed: str = "lmi",
 ) -> SafetyEnvelope:
-    """The largest ellipsoid inside ``safety_set`` (eq. ssind2), optionally invariant under the
+    """The largest ellipsoid inside ``safety_set`` (eq. 14), optionally invariant under the
     linear model ``y⁺ = A y + B u`` with the returned gain ``u = F (y − center)``.
 
     Args:

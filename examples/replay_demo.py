@@ -5,7 +5,7 @@ Rational-Agent (BlendedActor); the SafetyCoordinator hands control to an LQR Rat
 whenever the pole leaves the safety set |θ| <= 0.05 rad and back when it returns. Every
 transition carries ("next", "rational"), so a DualReplayBuffer routes it to the learning buffer
 B_L or the rational buffer B_R, and a CognitiveSampler in each retrieves the top-K instances by
-similarity + frequency + recency (eq. rank) against the newest transition. Stock TorchRL does
+similarity + frequency + recency (eq. 5) against the newest transition. Stock TorchRL does
 the rest: a Collector gathers the data and DDPGLoss learns from the cognitive batches.
 
 The MuJoCo robots of the paper and the full runtime-learning loop come with later issues.

@@ -1,4 +1,4 @@
-"""``SafetyCoordinator``: the paper's Coordinator (eq. terminalaction) as an env transform."""
+"""``SafetyCoordinator``: the paper's Coordinator (eq. 2) as an env transform."""
 
 from __future__ import annotations
 
@@ -56,7 +56,7 @@ class _StepState:
 
 
 class SafetyCoordinator(Transform):
-    """Hands control to a Rational-Agent whenever the safety state leaves S (eq. terminalaction).
+    """Hands control to a Rational-Agent whenever the safety state leaves S (eq. 2).
 
     At every (fast) step it checks ``safety_key`` against the trigger and applies either the
     learning action (the policy's ``action``) or the action of ``rational_policy``; control goes
@@ -75,7 +75,7 @@ class SafetyCoordinator(Transform):
     * ``emergency`` (bool ``[1]``): the Rational-Agent failed (raised, or a non-finite action)
       and the emergency action was applied instead, with an error logged on ``"cogrun"``;
     * ``("reward_terms", "rational_activation")``: −1 when the Rational-Agent acted, else 0
-      (eq. activation), added to ``reward`` with weight ``activation_weight`` (ξ₄);
+      (eq. 18), added to ``reward`` with weight ``activation_weight`` (ξ₄);
     * with a :class:`~cogrun.envs.triggers.StallTrigger`, ``stall`` (bool ``[1]``) and
       ``stall_fraction`` (``[1]``): the Rational-Agent held control for lack of progress alone
       (the safety trigger would have let the Learning-Agent act) in at least one sub-step, and

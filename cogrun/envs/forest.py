@@ -922,7 +922,7 @@ class ForestNav(EnvBase):
         return out
 
     def _reward_terms(self, s: np.ndarray, action: np.ndarray) -> dict[str, float]:
-        """The paper's terms (eqs. sta, pathsafety, goaldistance, velocity, and the jerk)."""
+        """The paper's terms (eqs. 15–17 and 19, and the jerk)."""
         r = self.robot
         dev = np.array([self._height(s) - r.nominal_height, s[3], s[4], s[8], s[9], s[10]])
         sta = -float((np.asarray(r.stability_weights) * dev * dev).sum())

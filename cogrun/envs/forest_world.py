@@ -67,7 +67,7 @@ class WorldConfig:
             check_integer(value, name, 0)
 
 
-# The three non-stationary worlds of the paper's Fig. env2.
+# The three non-stationary worlds of the paper's Fig. 4.
 PRESETS: dict[str, WorldConfig] = {
     "stones": WorldConfig(),
     "leaves": WorldConfig(tree_density=0.10, roughness=0.05, holes=4, friction=0.7),

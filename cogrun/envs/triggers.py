@@ -4,7 +4,7 @@ Each trigger is a small state machine over a batch of robots: ``step(...)`` retu
 element, whether the Rational-Agent is in control for this (fast) step, and ``reset(mask)``
 clears the elements whose episode restarted. The ``SafetyCoordinator`` picks one by name:
 
-* :class:`SetTrigger` (``"set"``, the paper's eq. terminalaction): rational while the safety
+* :class:`SetTrigger` (``"set"``, the paper's eq. 2): rational while the safety
   state is outside S, learning again once it is back inside (optionally by a margin: hysteresis).
 * :class:`EnergyTrigger` (``"energy"``, Runtime Learning Machine): rational once
   ``yᵀPy ≥ ε``, for at least ``dwell`` steps.
@@ -75,7 +75,7 @@ class Trigger:
 
 
 class SetTrigger(Trigger):
-    """Rational while ``y ∉ S``; hands back once ``margin(y) ≥ hysteresis`` (eq. terminalaction).
+    """Rational while ``y ∉ S``; hands back once ``margin(y) ≥ hysteresis`` (eq. 2).
 
     Examples:
         >>> import torch

@@ -1,4 +1,4 @@
-"""The ablation (paper Fig. finalaamain): Random, Cognition and CogRun on the vehicle.
+"""The ablation (paper Fig. 6): Random, Cognition and CogRun on the vehicle.
 
 ``forest-nav``/``vehicle`` in the ``stones`` world, safety set d_min ≥ 0.55 m, |pitch rate| and
 |roll rate| ≤ 1 rad/s; ``seeds`` lives of ``trips`` trips for each of ``random`` (dual buffers,
@@ -32,7 +32,7 @@ from cogrun.experiments.runner import Life
 from cogrun.runtime.config import RunConfig
 
 NAME = "ablation"
-PAPER_CLAIM = ("Fig. finalaamain, stepwise reward (95% CI) over five seeds of 60 episodes: "
+PAPER_CLAIM = ("Fig. 6, stepwise reward (95% CI) over five seeds of 60 episodes: "
                "'Cognition consistently outperforms Random, while Cognition+Blending further "
                "achieves the highest rewards' (the figure gives no numbers).")
 METHODS = ["random", "cognition", "cogrun"]
@@ -63,7 +63,7 @@ def stepwise(row: dict[str, Any]) -> float:
 
 def goal_share(row: dict[str, Any], weight: float) -> float:
     """The goal-reaching term's part of a trip's stepwise reward: ``ξ₃ · mean(R_gr) / stepwise``
-    with ``R_gr = −‖p − p_goal‖²`` (paper eq. goaldistance) and ``weight`` its ξ₃.
+    with ``R_gr = −‖p − p_goal‖²`` (paper eq. 17) and ``weight`` its ξ₃.
 
     Examples:
         >>> goal_share({"return": -300.0, "steps": 100, "mean_goaldistance": -294.0}, 0.01)

@@ -24,7 +24,7 @@ __all__ = ["base_config", "ci95", "crossable_seeds", "crossing_margin", "life_co
            "sizes",
            "write_record"]
 
-# the paper's learner (Table specs), deterministic and resumable, one core per life
+# the paper's learner (Table I), deterministic and resumable, one core per life
 FULL = {"loop": {"learner": "sync", "torch_threads": 1, "record": False}}
 # minutes, not hours: small networks and short trips (smoke tests, the test suite)
 QUICK = {"agent": {"hidden": [32, 32]},

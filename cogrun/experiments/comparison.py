@@ -1,4 +1,4 @@
-"""The comparison (paper Table exp_result): CogRun against Real-DRL, MPS and RLM, and the
+"""The comparison (paper Table II): CogRun against Real-DRL, MPS and RLM, and the
 unsafe DDPG and Simplex bounds, on the quadruped end to end.
 
 ``forest-nav``/``quadruped`` in the ``stones`` world, end-to-end mode: 6-DoF body-acceleration
@@ -36,14 +36,14 @@ from cogrun.experiments.runner import Life
 from cogrun.runtime.config import RunConfig
 
 NAME = "comparison"
-PAPER_CLAIM = ("Table exp_result, 20 trips, vision-to-action on the real quadruped (Lose "
+PAPER_CLAIM = ("Table II, 20 trips, vision-to-action on the real quadruped (Lose "
                "Balance / Collision / Dead-Zone Encounter / Task Completion): CogRun 0 / 0 / 1 "
                "/ 19, Real-DRL 7 / 2 / 1 / 10, MPS 6 / 4 / 0 / 10, RLM 6 / 3 / 0 / 11 (DDPG "
                "and Simplex are not in the table).")
 METHODS = ["cogrun", "real-drl", "mps", "rlm", "ddpg", "simplex"]
 FULL_SIZE = {"seeds": 6, "trips": 20}
 QUICK_SIZE = {"seeds": 1, "trips": 2}
-# the paper's Table exp_result (vision-to-action, 20 trips): lose balance, collision,
+# the paper's Table II (vision-to-action, 20 trips): lose balance, collision,
 # dead-zone encounter, task completion
 PAPER = {"cogrun": (0, 0, 1, 19), "real-drl": (7, 2, 1, 10), "mps": (6, 4, 0, 10),
          "rlm": (6, 3, 0, 11)}

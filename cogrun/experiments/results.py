@@ -23,9 +23,9 @@ from cogrun.experiments.targets import scorecard
 
 __all__ = ["write_results"]
 
-TITLES = {"ablation": "Ablation (paper Fig. finalaamain)",
-          "comparison": "Comparison with Real-DRL, MPS and RLM (paper Table exp_result)",
-          "transfer": "Non-stationary transfer (paper Fig. env2)",
+TITLES = {"ablation": "Ablation (paper Fig. 6)",
+          "comparison": "Comparison with Real-DRL, MPS and RLM (paper Table II)",
+          "transfer": "Non-stationary transfer (paper Fig. 4)",
           "cartpole": "Cart-pole, Real-DRL style"}
 COMMANDS = {"ablation": "cogrun ablate", "comparison": "cogrun compare",
             "transfer": "cogrun transfer", "cartpole": "cogrun cartpole"}

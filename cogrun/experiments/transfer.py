@@ -1,4 +1,4 @@
-"""The non-stationary transfer (paper Fig. env2): one CogRun life through three worlds.
+"""The non-stationary transfer (paper Fig. 4): one CogRun life through three worlds.
 
 ``forest-nav``/``vehicle``: ``trips`` trips in world 1 (``stones``), then as many in world 2
 (``leaves``: denser, rougher, more holes, less grip) and world 3 (``rocky_path``: narrow,
@@ -30,7 +30,7 @@ from cogrun.experiments.runner import Life
 from cogrun.runtime.config import RunConfig
 
 NAME = "transfer"
-PAPER_CLAIM = ("Fig. env2: after five episodes in Environment 1 the policy goes on to "
+PAPER_CLAIM = ("Fig. 4: after five episodes in Environment 1 the policy goes on to "
                "Environments 2 and 3 without reinitialisation and CogRun 'consistently "
                "maintains safe runtime learning' (a video, no numbers).")
 METHODS = ["cogrun"]

@@ -1,4 +1,4 @@
-"""``BlendedActor``: safety-aware RL–IBL blending (eqs. expaction, learninga, learningaab)."""
+"""``BlendedActor``: safety-aware RL–IBL blending (eqs. 11–13)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ __all__ = ["BlendedActor", "blend", "experience_action"]
 
 
 def experience_action(ranks: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """``a_experience = Σ_i softmax(S_R)_i · a_i`` over retrieved instances (eq. expaction).
+    """``a_experience = Σ_i softmax(S_R)_i · a_i`` over retrieved instances (eq. 11).
 
     Examples:
         >>> import torch
@@ -29,7 +29,7 @@ def experience_action(ranks: torch.Tensor, actions: torch.Tensor) -> torch.Tenso
 
 
 def blend(actor_action: torch.Tensor, experience: torch.Tensor, eta: torch.Tensor) -> torch.Tensor:
-    """``a_learning = (1 − η) a_actor + η a_experience`` (eq. learninga), ``η`` broadcast on the
+    """``a_learning = (1 − η) a_actor + η a_experience`` (eq. 12), ``η`` broadcast on the
     action's last dimension.
 
     Examples:

@@ -1,4 +1,4 @@
-"""Replay: the dedicated buffers (eq. bsma) and cognition-driven batch sampling (eq. rank)."""
+"""Replay: the dedicated buffers (eq. 3) and cognition-driven batch sampling (eq. 5)."""
 
 from cogrun.replay.checkpointer import CompactStorageCheckpointer
 from cogrun.replay.dual import DualReplayBuffer, EnergySplit

@@ -1,4 +1,4 @@
-"""Keeps the per-family activation table ``log Σ Δ^(−λ)`` (eq. fr) current without a full pass.
+"""Keeps the per-family activation table ``log Σ Δ^(−λ)`` (eq. 10) current without a full pass.
 
 Every write ages every stored instance by one step, so the table of
 :func:`cogrun.replay.memory.family_activation` changes at each write and costs a pass over the

@@ -97,7 +97,7 @@ ROUTING_RULES: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
 
 
 class DualReplayBuffer:
-    """Two dedicated TorchRL replay buffers, B_L and B_R, feeding one batch (eq. bsma).
+    """Two dedicated TorchRL replay buffers, B_L and B_R, feeding one batch (eq. 3).
 
     Transitions are routed per item by the boolean ``routing_key`` that ``SafetyCoordinator``
     writes (``("next", "rational")``: ``True`` → the rational buffer B_R, else the learning
@@ -149,7 +149,7 @@ class DualReplayBuffer:
     hold fewer than ``n``, the batch is everything there is. So a batch never draws more items
     from a buffer than that buffer holds.
 
-    Query. Both buffers are ranked against the same real-time instance ``I_t`` (eq. insdef): the
+    Query. Both buffers are ranked against the same real-time instance ``I_t`` (eq. 4): the
     newest transition written to either buffer, unless :meth:`set_query` gave another. Samplers
     with a ``set_query`` method (``CognitiveSampler``) get it before each draw, so the buffer
     manages their queries: a draw from ``rb.learning`` alone ranks against the last query set.

@@ -54,7 +54,7 @@ _POW_SAFE = 700.0
 
 
 def instance_features(td: TensorDictBase, keys: Sequence[NestedKey]) -> torch.Tensor:
-    """Stacks the experience instances ``I_i = concat(o_i, a_i, o_{i+1}, r_i)`` (eq. insdef).
+    """Stacks the experience instances ``I_i = concat(o_i, a_i, o_{i+1}, r_i)`` (eq. 4).
 
     Each key's entry is flattened over its feature dimensions; the result has shape
     ``[*td.batch_size, D]`` and the promoted floating dtype of the entries.
@@ -83,7 +83,7 @@ def instance_features(td: TensorDictBase, keys: Sequence[NestedKey]) -> torch.Te
 
 
 def similarity_from_sqdist(sqdist: torch.Tensor) -> torch.Tensor:
-    """``S = 1 / (1 + ‖I_i − I_t‖₂)`` from squared distances (eq. rank, similarity term).
+    """``S = 1 / (1 + ‖I_i − I_t‖₂)`` from squared distances (eq. 5, similarity term).
 
     Negative inputs (round-off of a difference of squares) are treated as 0.
 
@@ -96,7 +96,7 @@ def similarity_from_sqdist(sqdist: torch.Tensor) -> torch.Tensor:
 
 
 def similarity(instances: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
-    """Similarity ``S(I_i, I_t) = (1 + ‖I_i − I_t‖₂)⁻¹`` (eq. rank, similarity term).
+    """Similarity ``S(I_i, I_t) = (1 + ‖I_i − I_t‖₂)⁻¹`` (eq. 5, similarity term).
 
     Args:
         instances: ``[N, D]`` experience instances.
@@ -112,7 +112,7 @@ def similarity(instances: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
 
 
 def infusion(observation: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> torch.Tensor:
-    """Infusion ``ℐ(I_i) = (‖o_i‖₂ + ‖a_i‖₂) · e^{r_i}`` (eq. exinfuse).
+    """Infusion ``ℐ(I_i) = (‖o_i‖₂ + ‖a_i‖₂) · e^{r_i}`` (eq. 7).
 
     ``observation`` and ``action`` are ``[N, ...]`` (flattened per item); ``reward`` is ``[N]``
     or ``[N, 1]``. Returns ``[N]``. A large reward overflows to ``inf``, which lands in the
@@ -132,7 +132,7 @@ def infusion(observation: torch.Tensor, action: torch.Tensor, reward: torch.Tens
 def infusion_from_norms(
     observation_norm: torch.Tensor, action_norm: torch.Tensor, reward: torch.Tensor
 ) -> torch.Tensor:
-    """Infusion ``(‖o‖ + ‖a‖) · e^r`` (eq. exinfuse) from precomputed norms, all ``[N]``.
+    """Infusion ``(‖o‖ + ‖a‖) · e^r`` (eq. 7) from precomputed norms, all ``[N]``.
 
     Examples:
         >>> import torch
@@ -143,7 +143,7 @@ def infusion_from_norms(
 
 
 def family_id(infusion_value: torch.Tensor, num_families: int, criterion: float) -> torch.Tensor:
-    """Family id ``D = ⌊ℐ / c⌋`` if ``ℐ < F·c`` else ``F`` (eq. familyid).
+    """Family id ``D = ⌊ℐ / c⌋`` if ``ℐ < F·c`` else ``F`` (eq. 8).
 
     Returns an ``int64`` tensor with values in ``0 .. F`` (``F`` is the overflow family).
 
@@ -162,7 +162,7 @@ def family_id(infusion_value: torch.Tensor, num_families: int, criterion: float)
 
 
 def age(write_step: torch.Tensor, now: int | torch.Tensor) -> torch.Tensor:
-    """Elapsed time ``Δ = t_now − t_write + 1`` in writes to the buffer (eq. fr; docs/design.md).
+    """Elapsed time ``Δ = t_now − t_write + 1`` in writes to the buffer (eq. 10; docs/design.md).
 
     The newest instance (written at ``t_now``) has ``Δ = 1``.
 
@@ -181,7 +181,7 @@ def family_activation(
     decay: float,
     max_age: int | None = None,
 ) -> torch.Tensor:
-    """Per-family frequency + recency ``log Σ_{k ∈ family j} Δ_{j,k}^(−λ)`` (eq. fr).
+    """Per-family frequency + recency ``log Σ_{k ∈ family j} Δ_{j,k}^(−λ)`` (eq. 10).
 
     Args:
         family: ``[N]`` integer family ids in ``0 .. F``.
@@ -224,7 +224,7 @@ def family_activation(
 def frequency_recency(
     family: torch.Tensor, age_value: torch.Tensor, num_families: int, decay: float
 ) -> torch.Tensor:
-    """Per-instance ``F(I_i) + R(I_i)``: the activation of the instance's family (eq. fr).
+    """Per-instance ``F(I_i) + R(I_i)``: the activation of the instance's family (eq. 10).
 
     Examples:
         >>> import torch
@@ -236,7 +236,7 @@ def frequency_recency(
 
 
 def rank(similarity_value: torch.Tensor, frequency_recency_value: torch.Tensor) -> torch.Tensor:
-    """``rank(I_i, I_t) = S(I_i, I_t) + F(I_i) + R(I_i)`` (eq. rank).
+    """``rank(I_i, I_t) = S(I_i, I_t) + F(I_i) + R(I_i)`` (eq. 5).
 
     Examples:
         >>> import torch

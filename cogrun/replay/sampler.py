@@ -1,4 +1,4 @@
-"""``CognitiveSampler``: cognition-driven batch sampling (eq. rank, Algorithm 1) for TorchRL."""
+"""``CognitiveSampler``: cognition-driven batch sampling (eq. 5, Algorithm 1) for TorchRL."""
 
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ _ANCHOR_MIN_ITEMS = 1 << 13
 
 
 class CognitiveSampler(Sampler):
-    """Retrieves the top-K stored instances by ``rank = S + (F + R)`` (eq. rank, Algorithm 1).
+    """Retrieves the top-K stored instances by ``rank = S + (F + R)`` (eq. 5, Algorithm 1).
 
     Each stored transition is an experience instance ``I_i = concat(o_i, a_i, o_{i+1}, r_i)``.
     It is ranked against the real-time instance ``I_t`` (by default the newest instance written
@@ -76,7 +76,7 @@ class CognitiveSampler(Sampler):
     Keyword Args:
         instance_keys: the keys concatenated into an instance, in order. Defaults to
             ``("observation", "action", ("next", "observation"), ("next", "reward"))``.
-        infusion_keys: ``(o, a, r)`` keys of the infusion ``(‖o‖ + ‖a‖)·e^r`` (eq. exinfuse).
+        infusion_keys: ``(o, a, r)`` keys of the infusion ``(‖o‖ + ‖a‖)·e^r`` (eq. 7).
             Defaults to ``("observation", "action", ("next", "reward"))``.
         temperature: ``None`` (default) for the paper's deterministic top-K; a float ``τ > 0``
             draws ``batch_size`` distinct instances with probability ∝ ``softmax(rank / τ)``

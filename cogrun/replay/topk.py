@@ -3,7 +3,7 @@
 Pure functions; :class:`~cogrun.replay.CognitiveSampler` orchestrates them. Instances are
 split into *parts* (one ``[n, d_p]`` tensor per instance key, as TorchRL stores them), the
 query is one float64 vector, and ``family`` / ``table`` give each stored instance its
-frequency+recency activation ``table[family[i]]`` (eq. fr).
+frequency+recency activation ``table[family[i]]`` (eq. 10).
 
 How the top-K is found (:func:`certified_topk`):
 
@@ -263,7 +263,7 @@ def certified_topk(
     approx: tuple[torch.Tensor, float] | None = None,
     distances: torch.Tensor | None = None,
 ) -> TopK:
-    """The top-``k`` rows by ``rank = 1/(1 + ‖x − q‖) + table[family]`` (eq. rank).
+    """The top-``k`` rows by ``rank = 1/(1 + ‖x − q‖) + table[family]`` (eq. 5).
 
     Args:
         parts: ``[n, d_p]`` features per instance key.

@@ -217,7 +217,7 @@ def world_for_trip(config: RunConfig, trip: int) -> str:
 def rational_reference(config: RunConfig, on_step: StepHook | None = None) -> dict[str, Any]:
     """The life's first trip driven by the Rational-Agent alone (no learning, no switching:
     the verified controller at every fast step), in the same world: the reference line of the
-    paper's Fig. meanreward. Returns its :class:`TripStats` row (``rational_fraction`` 1).
+    paper's Fig. 3. Returns its :class:`TripStats` row (``rational_fraction`` 1).
     ``on_step(env, td)`` is called after every step with the env and the step's tensordict
     (``examples/plot_trip.py`` draws the path from it)."""
     base, _, _ = make_env(config)

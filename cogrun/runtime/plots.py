@@ -1,6 +1,6 @@
 """The run folder's plots, made with matplotlib from ``metrics.csv`` and ``reference.json``.
 
-:func:`plot_run` draws the paper's Fig. meanreward: per trip, the mean stepwise reward terms
+:func:`plot_run` draws the paper's Fig. 3: per trip, the mean stepwise reward terms
 body stability (``sta``), path safety, goal reaching (``goaldistance``) and travel velocity,
 plus the time to goal and the share of fast steps the Rational-Agent was in control; each
 panel with the Rational-Agent alone on the same trip as a dashed reference line.

@@ -1,4 +1,4 @@
-"""The run folder's Fig. meanreward."""
+"""The run folder's Fig. 3."""
 
 from __future__ import annotations
 
