@@ -82,10 +82,10 @@ def forest(robot: str, coordinator: bool = True, **kwargs):
     return env, base
 
 
-def cartpole(coordinated: bool):
-    """``(env, base)``: SafeCartPole from the unsafe initial conditions, with the coordinator
-    on its switching set, or bare."""
-    base = SafeCartPole(seed=0, reset_mode="unsafe")
+def cartpole(coordinated: bool, **kwargs):
+    """``(env, base)``: SafeCartPole from the unsafe initial conditions (``kwargs``: its
+    unknown unknowns), with the coordinator on its switching set, or bare."""
+    base = SafeCartPole(seed=0, reset_mode="unsafe", **kwargs)
     if not coordinated:
         return base, base
     return TransformedEnv(base, SafetyCoordinator(base.rational_agent(),
@@ -142,7 +142,7 @@ def main(argv=None) -> dict[str, float]:
     notes["depth camera extra ms per step"] = "(render + encoder, vs the rangefinder row)"
     rows["CBF navigator call us"] = navigator_call_us(max(args.steps // 2, 10))
     notes["CBF navigator call us"] = "(median, one call: prune + closed-form QP + twist)"
-    bare = SafeCartPole(seed=0, reset_mode="unsafe")
+    bare, _ = cartpole(False)
     zero = lambda: torch.zeros(1)  # noqa: E731 - the teacher or the passive cart does the work
     rows["cartpole bare"], _, _ = real_time_factor(bare, bare.frequency, args.steps, zero)
     notes["cartpole bare"] = "(30 Hz learning, 300 Hz fast loop)"
@@ -150,8 +150,7 @@ def main(argv=None) -> dict[str, float]:
                          ("cartpole + coordinator, unknown unknowns",
                           {"friction_shift": (10.0, 40.0), "actuator_noise": 1.0,
                            "disturbance": 5.0})):
-        base = SafeCartPole(seed=0, reset_mode="unsafe", **kwargs)
-        env = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.switching_set()))
+        env, base = cartpole(True, **kwargs)
         rows[name], share, _ = real_time_factor(env, base.frequency, args.steps, zero)
         notes[name] = f"(30 Hz learning, 300 Hz fast loop; rational {100 * share:.0f}% of steps)"
     # issue 17: the coordinated env against the bare one, in interleaved pairs (the machine's

@@ -259,7 +259,7 @@ class RuntimeLearner:
                  progress: bool = False, record: bool | None = None) -> None:
         self.config = config.validate()
         self.run_dir = Path(run_dir)
-        resolve_device(config.agent.device)  # a device this machine lacks: before any folder
+        self.device = resolve_device(config.agent.device)  # (one it lacks: before any folder)
         created = not self.run_dir.exists()
         self._dir_lock: RunDirLock | None = RunDirLock(self.run_dir)  # or RunDirBusyError
         self._threads_before = torch.get_num_threads()  # given back by close()
@@ -278,7 +278,6 @@ class RuntimeLearner:
         torch.manual_seed(config.seed)
         np.random.seed(config.seed)
         random.seed(config.seed)
-        self.device = resolve_device(config.agent.device)
         if config.loop.torch_threads:  # (one thread: the same numbers on any machine)
             torch.set_num_threads(config.loop.torch_threads)
         elif config.loop.learner == "process":
