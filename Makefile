@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml constraints.txt
 install: $(STAMP)
 
 # runtime learning on forest-nav/vehicle (configs/demo.yaml): about 10 minutes on 2 cores; the
-# run folder (metrics, plots, episodes.rrd) is runs/demo-<date>-<time>
+# run folder (metrics, plots, recordings/) is runs/demo-<date>-<time>
 demo: $(STAMP)
 	$(BIN)/cogrun train --config configs/demo.yaml --run-dir runs/demo-$$(date +%Y%m%d-%H%M%S)
 

@@ -26,7 +26,7 @@ import time
 import torch
 
 from cogrun.runtime import RunConfig
-from cogrun.runtime.loop import RuntimeLearner
+from cogrun.runtime.loop import RuntimeLife
 
 parser = argparse.ArgumentParser(description="runtime learning benchmark")
 parser.add_argument("--steps", type=int, default=1200, help="learning steps per trip")
@@ -81,6 +81,7 @@ def breakdown(args, folder: str) -> dict[str, float]:
 
     from cogrun.envs.coordinator import SafetyCoordinator
     from cogrun.envs.forest import ForestNav
+    from cogrun.envs.forest_sensing import Rangefinder
     from cogrun.modules.blended import BlendedActor
     from cogrun.modules.rational import CBFNavigator
     from cogrun.replay.dual import DualReplayBuffer
@@ -92,7 +93,7 @@ def breakdown(args, folder: str) -> dict[str, float]:
     originals = [(o, n, getattr(o, n)) for o, n in saved]
     classes = [(SafetyCoordinator, "supervise", "coordinator + navigator"),
                (CBFNavigator, "control", "coordinator + navigator"),
-               (ForestNav, "_scan", "scans"),
+               (Rangefinder, "scan", "scans"),
                (BlendedActor, "forward", "BlendedActor (actor, blend)"),
                (BlendedActor, "experience", "sampler draws (rational, acting)"),
                (DualReplayBuffer, "sample", "sampler draws (dual batch, update)"),
@@ -177,15 +178,15 @@ def matmul_gflops(repeats: int = 20) -> float:
     return 2 * 256 * 512 * 512 / seconds / 1e9
 
 
-def learner(args, mode: str, updates_per_step: int, folder: str) -> RuntimeLearner:
+def learner(args, mode: str, updates_per_step: int, folder: str) -> RuntimeLife:
     cfg = RunConfig.from_dict({
         "env": {"name": "forest-nav", "robot": "vehicle", "max_steps": args.steps},
         "agent": {"hidden": args.hidden},
         "replay": {"capacity": 100_000, "batch_size": args.batch},
-        "loop": {"episodes": 1, "warmup_steps": args.warmup, "learner": mode,
+        "loop": {"trips": 1, "warmup_steps": args.warmup, "learner": mode,
                  "updates_per_step": updates_per_step, "record": False,
                  "torch_threads": args.threads}})
-    return RuntimeLearner(cfg, tempfile.mkdtemp(prefix="run-", dir=folder))
+    return RuntimeLife(cfg, tempfile.mkdtemp(prefix="run-", dir=folder))
 
 
 MODES = (("acting alone", "sync", 0), ("learner thread", "thread", 1),
@@ -204,7 +205,7 @@ def main(argv=None) -> dict[str, dict]:
         torch.set_num_threads(threads)  # (the process learner's acting side takes one)
         life = learner(args, mode, ups, scratch.name)
         if mode == "process":
-            life._learner_process()  # its start-up (a spawned interpreter) is not the trip's
+            life.updater.process()  # its start-up (a spawned interpreter) is not the trip's
         row = life.trip()
         row["torch_threads"] = torch.get_num_threads()
         life.close()
@@ -217,10 +218,10 @@ def main(argv=None) -> dict[str, dict]:
                 t1 = time.perf_counter()
                 out = life.loss(batch)
                 (out["loss_actor"] + out["loss_value"]).backward()
-                life.optim_actor.step()
-                life.optim_critic.step()
-                life.optim_actor.zero_grad()
-                life.optim_critic.zero_grad()
+                life.learning.optim_actor.step()
+                life.learning.optim_critic.step()
+                life.learning.optim_actor.zero_grad()
+                life.learning.optim_critic.zero_grad()
                 sample_ms.append(1e3 * (t1 - t0))
                 step_ms.append(1e3 * (time.perf_counter() - t1))
             rows["update split"] = {"sample_ms": statistics.median(sample_ms),

@@ -1,12 +1,12 @@
 """The ``cogrun`` command: ``cogrun train`` (a runtime-learning life), ``cogrun eval``, and the
 paper's experiments (``cogrun ablate``, ``compare``, ``transfer``, ``cartpole``, ``results``).
 
-    cogrun train --env forest-nav --robot vehicle --episodes 60 --seed 0 --run-dir runs/NAME
+    cogrun train --env forest-nav --robot vehicle --trips 60 --seed 0 --run-dir runs/NAME
     cogrun train --preset real-drl --robot quadruped  # a baseline (see cogrun.runtime.presets)
     cogrun train --run-dir runs/NAME --resume        # continue the same life after a crash
-    cogrun train --run-dir runs/NAME --resume --episodes 80   # ... and make it longer
+    cogrun train --run-dir runs/NAME --resume --trips 80  # ... and make it longer
     cogrun train --config my.yaml --set agent.actor_lr=3e-4 --set replay.sampler=random
-    cogrun eval --run runs/NAME --episodes 5          # the learned policy, no noise, no learning
+    cogrun eval --run runs/NAME --trips 5             # the learned policy, no noise, no learning
     cogrun ablate --jobs 2                            # results/ablation (resumable)
     cogrun compare --quick --out /tmp/compare         # a smoke-test size
     cogrun compare --backend ray --address auto       # each life a task on a Ray cluster
@@ -61,7 +61,8 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--env", choices=ENVS, help="environment (env.name)")
     train.add_argument("--robot", help="forest-nav robot: vehicle or quadruped (env.robot)")
     train.add_argument("--world", help="forest-nav world preset (env.world)")
-    train.add_argument("--episodes", type=int, help="trips in the life (loop.episodes)")
+    train.add_argument("--trips", "--episodes", dest="trips", type=int,
+                       help="trips in the life (loop.trips; --episodes is its older name)")
     train.add_argument("--seed", type=int, help="seed of the life (seed)")
     train.add_argument("--run-dir", type=Path,
                        help="run folder (default: runs/<env>-<robot>-<seed>-<time>)")
@@ -73,7 +74,8 @@ def _parser() -> argparse.ArgumentParser:
                        help="no progress bar (one line per trip only)")
     evaluate = sub.add_parser("eval", help="drive a trained run's policy without learning")
     evaluate.add_argument("--run", type=Path, required=True, help="the run folder")
-    evaluate.add_argument("--episodes", type=int, default=3, help="trips to drive")
+    evaluate.add_argument("--trips", "--episodes", dest="trips", type=int, default=3,
+                          help="trips to drive")
     for command, name in COMMANDS.items():
         module = EXPERIMENTS[name]
         full, quick = module.FULL_SIZE, module.QUICK_SIZE
@@ -114,10 +116,10 @@ def _config(args) -> RunConfig:
         if args.config or args.set or any(getattr(args, f) is not None for f in (
                 "env", "robot", "world", "seed", "preset")):
             raise SystemExit("cogrun train --resume continues a life with its own config: "
-                             "only --episodes may change")
+                             "only --trips may change")
         config = RunConfig.load(args.run_dir / "config.yaml")
-        if args.episodes is not None:
-            config.loop.episodes = args.episodes
+        if args.trips is not None:
+            config.loop.trips = args.trips
         return config.validate()
     data = {} if args.config is None else (_yaml(_config_text(args.config),
                                                  f"--config {args.config}") or {})
@@ -126,7 +128,7 @@ def _config(args) -> RunConfig:
         config = apply_preset(config, args.preset)
     flags: dict = {}
     for flag, section, key in (("env", "env", "name"), ("robot", "env", "robot"),
-                               ("world", "env", "world"), ("episodes", "loop", "episodes")):
+                               ("world", "env", "world"), ("trips", "loop", "trips")):
         value = getattr(args, flag)
         if value is not None:
             flags.setdefault(section, {})[key] = value
@@ -161,7 +163,7 @@ def _yaml(text: str, where: str):
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    from cogrun.runtime.loop import RuntimeLearner
+    from cogrun.runtime.loop import RuntimeLife
 
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # (after torchrl set its own)
 
@@ -171,20 +173,18 @@ def main(argv: list[str] | None = None) -> int:
             run_dir = args.run_dir = args.run_dir or Path("runs") / (
                 f"{config.env.name}-{config.env.robot}-{config.seed}-"
                 f"{time.strftime('%Y%m%d-%H%M%S')}")
-            learner = RuntimeLearner(config, run_dir, resume=args.resume,
-                                     progress=not args.no_progress)
-            ref = learner.reference
-            print(f"run folder: {run_dir} (trip {learner.trips} of {config.loop.episodes}); "
+            life = RuntimeLife(config, run_dir, resume=args.resume,
+                               progress=not args.no_progress)
+            ref = life.reference
+            print(f"run folder: {run_dir} (trip {life.trips} of {config.loop.trips}); "
                   f"the Rational-Agent alone: return {ref['return']:.1f}, goal "
                   f"{int(ref['goal_reached'])}, time to goal {seconds(ref['time_to_goal'])}",
                   flush=True)
             try:
-                while learner.trips < config.loop.episodes:
-                    print(trip_line(learner.trip()), flush=True)
-                learner.run()  # the final checkpoint, summary.json and the plots
+                life.run(on_trip=lambda row: print(trip_line(row), flush=True))
             finally:
-                learner.close()  # the learner process, the recording
-            print(report(learner.summary(), run_dir))
+                life.close()  # the learner process, the recording
+            print(report(life.summary(), run_dir))
         elif args.command in COMMANDS:
             from cogrun.experiments import run_experiment
 
@@ -203,8 +203,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote {write_results(args.results, args.out)}")
         else:
             config = RunConfig.load(args.run / "config.yaml")
-            learner = RuntimeLearner(config, args.run, resume=True, record=False)
-            rows = [learner.trip(learn=False) for _ in range(args.episodes)]
+            life = RuntimeLife(config, args.run, resume=True, record=False)
+            rows = [life.trip(learn=False) for _ in range(args.trips)]
             for i, row in enumerate(rows, 1):
                 print(f"eval trip {i}: return {row['return']:.2f}, rational "
                       f"{100 * row['rational_fraction']:.1f}%, collisions {row['collisions']}, "

@@ -11,7 +11,7 @@ env:
   perception: rangefinder
   max_steps: 2400
 loop:
-  episodes: 6
+  trips: 6
   learner: sync
   updates_per_step: 1
   warmup_steps: 256

@@ -5,7 +5,7 @@ trips. The SafetyCoordinator hands control to the CBF navigator whenever the saf
 (d_min >= 0.55 m, |pitch rate|, |roll rate| <= 1 rad/s) is left, at every 200 Hz fast step; the
 Learning-Agent is the paper's DDPG actor, blended with the navigator's experience by η(s); the
 dual buffers rank their experience cognitively; stock DDPGLoss learns. `cogrun train` runs the
-same composition (cogrun.runtime.RuntimeLearner) with checkpoints and recordings.
+same composition (cogrun.runtime.RuntimeLife) with checkpoints and recordings.
 
     python examples/forest_nav_runtime_learning.py --trips 3 --steps 600
 """

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from cogrun.runtime import RunConfig
-from cogrun.runtime.loop import RuntimeLearner, rational_reference
+from cogrun.runtime.loop import RuntimeLife, rational_reference
 from cogrun.runtime.plots import draw_forest
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -67,7 +67,7 @@ def main(argv=None) -> dict[str, dict]:
     config = RunConfig.load(args.run / "config.yaml")
     if config.env.name != "forest-nav":
         raise SystemExit(f"{args.run} is a {config.env.name} life; this draws ForestNav forests")
-    learner = RuntimeLearner(config, args.run, resume=True, record=False)
+    learner = RuntimeLife(config, args.run, resume=True, record=False)
     learned, summary = [], {}
     alone, reference = [], {}
     try:  # the evaluation trip `cogrun eval` drives, and the life's reference trip

@@ -26,7 +26,7 @@ import torch
 from tensordict.nn import TensorDictSequential
 
 from cogrun.runtime import RunConfig
-from cogrun.runtime.loop import RuntimeLearner
+from cogrun.runtime.loop import RuntimeLife
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--run", type=Path, required=True, help="a trained life's folder (blending)")
@@ -60,7 +60,7 @@ def main(argv=None) -> dict[str, dict]:
         raise SystemExit(f"{args.run} is a {config.env.name} life; the bands are ForestNav's")
     if any(not b > 0 for b in args.bands):
         raise SystemExit(f"bands must be > 0 m, got {args.bands}")
-    learner = RuntimeLearner(config, args.run, resume=True, record=False)
+    learner = RuntimeLife(config, args.run, resume=True, record=False)
     blended = learner.policy[0]
     trained_band = blended.envelope
     table: dict[str, dict] = {}

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from cogrun.runtime import RunConfig
-from cogrun.runtime.loop import RuntimeLearner
+from cogrun.runtime.loop import RuntimeLife
 from cogrun.runtime.plots import draw_forest, read_metrics
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -40,7 +40,7 @@ parser.add_argument("--work", type=Path, default=None,
                          "temporary one)")
 
 
-def tracer(learner: RuntimeLearner, policy, log: list, wanted: set[int]):
+def tracer(learner: RuntimeLife, policy, log: list, wanted: set[int]):
     """The robot's policy, logging ``[trip, x, y, η, ‖action‖, ‖actor‖, ‖experience‖]`` at each
     learning step of the ``wanted`` trips (η and the two parts are NaN without blending)."""
     def traced(td):
@@ -102,7 +102,7 @@ def main(argv=None) -> dict[int, dict]:
     if min(wanted) < 1 or max(wanted) > len(stored):
         raise SystemExit(f"{args.run} stored trips 1-{len(stored)}; asked for {sorted(wanted)}")
     work = args.work or Path(tempfile.mkdtemp(prefix="replay-"))
-    learner = RuntimeLearner(config, work, record=False)
+    learner = RuntimeLife(config, work, record=False)
     log: list[list[float]] = []
     learner.policy = tracer(learner, learner.policy, log, wanted)
     try:

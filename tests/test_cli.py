@@ -48,7 +48,7 @@ def test_help_names_every_command_and_option():
                                        "--backend", "--address", "--results",
                                        "--gpus-per-life"))
     train = sub["train"].format_help()
-    for option in ("--config", "--env", "--robot", "--world", "--episodes", "--seed",
+    for option in ("--config", "--env", "--robot", "--world", "--trips", "--seed",
                    "--run-dir", "--resume", "--set", "--no-progress", "--preset"):
         assert option in train
 
@@ -56,7 +56,7 @@ def test_help_names_every_command_and_option():
 def test_train_with_the_learner_process_resume_and_eval(tmp_path, capsys):
     run = tmp_path / "life"
     # its own interpreter: the spawned learner process needs the entry point's main guard
-    first = cogrun("train", *TINY, "--set", "loop.learner=process", "--episodes", "1",
+    first = cogrun("train", *TINY, "--set", "loop.learner=process", "--trips", "1",
                    "--run-dir", str(run))
     assert "trip   1" in first.stdout
     assert "Rational-Agent alone: time to goal" in first.stdout and "totals: 0 collisions" \
@@ -66,7 +66,7 @@ def test_train_with_the_learner_process_resume_and_eval(tmp_path, capsys):
     latest = run / (run / "LATEST").read_text().strip()
     assert (latest / "replay-learner").is_dir() and (latest / "replay").is_dir()
     # the same life, one trip longer: resume reads the run's own config (learner included)
-    code, out, err = cli(capsys, "train", "--run-dir", str(run), "--resume", "--episodes", "2",
+    code, out, err = cli(capsys, "train", "--run-dir", str(run), "--resume", "--trips", "2",
                          "--no-progress")
     assert code == 0 and "trip 1 of 2" in out and "trip   2" in out
     assert "trip 2/2" not in err  # --no-progress
@@ -75,11 +75,11 @@ def test_train_with_the_learner_process_resume_and_eval(tmp_path, capsys):
     assert [r["trip"] for r in rows] == ["1", "2"]
     # never ahead of the data (how many the worker made in a trip depends on the machine)
     assert all(0 <= int(r["updates"]) <= int(r["steps"]) for r in rows)
-    recordings = sorted(run.glob("*.rrd"))
-    assert [p.name for p in recordings] == ["episodes-from-trip2.rrd", "episodes.rrd"]
-    code, out, _ = cli(capsys, "eval", "--run", str(run), "--episodes", "1")
+    recordings = sorted(run.glob("**/*.rrd"))
+    assert [p.name for p in recordings] == ["trip001.rrd", "trip002.rrd"]
+    code, out, _ = cli(capsys, "eval", "--run", str(run), "--trips", "1")
     assert code == 0 and "eval trip 1" in out and (run / "eval.json").exists()
-    assert sorted(run.glob("*.rrd")) == recordings  # an evaluation records nothing
+    assert sorted(run.glob("**/*.rrd")) == recordings  # an evaluation records nothing
 
 
 def test_bad_input_is_a_clear_error(tmp_path, capsys):
@@ -90,7 +90,7 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
         cli(capsys, "train", "--set", "nodot=1")
     code, _, err = cli(capsys, "eval", "--run", str(tmp_path / "missing"))
     assert code == 2 and "config.yaml" in err
-    with pytest.raises(SystemExit, match="only --episodes may change"):
+    with pytest.raises(SystemExit, match="only --trips may change"):
         cli(capsys, "train", "--run-dir", str(tmp_path / "x"), "--resume", "--seed", "3")
 
 
@@ -134,7 +134,7 @@ def test_ctrl_c_stops_a_life_with_one_line_and_exit_130_and_it_resumes(tmp_path,
 
     run = tmp_path / "life"
     life = [*TINY, "--set", "env.max_steps=150", "--set", "loop.learner=sync",
-            "--set", "loop.record=false", "--episodes", "3", "--no-progress"]
+            "--set", "loop.record=false", "--trips", "3", "--no-progress"]
     proc = subprocess.Popen([sys.executable, "-m", "cogrun.cli", "train", *life, "--run-dir",
                              str(run)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
@@ -193,7 +193,7 @@ def test_a_life_killed_with_sigkill_resumes_to_the_uninterrupted_one(tmp_path, c
 
     # both lives at one torch thread: the bit-identity holds at equal thread counts
     life = [*TINY, "--set", "env.max_steps=150", "--set", "loop.learner=sync",
-            "--set", "loop.record=false", "--set", "loop.torch_threads=1", "--episodes", "3",
+            "--set", "loop.record=false", "--set", "loop.torch_threads=1", "--trips", "3",
             "--no-progress"]
     threads = torch.get_num_threads()
     assert cli(capsys, "train", *life, "--run-dir", str(tmp_path / "whole"))[0] == 0
@@ -230,7 +230,7 @@ def test_a_preset_is_the_method_and_the_flags_go_over_it(tmp_path, capsys):
     code, out, _ = cli(capsys, "train", "--env", "forest-nav", "--set", "env.max_steps=10",
                        "--set", "agent.hidden=[16]", "--set", "replay.batch_size=8",
                        "--set", "loop.warmup_steps=4", "--preset", "real-drl",
-                       "--set", "replay.rho1=5", "--episodes", "1", "--run-dir", str(run),
+                       "--set", "replay.rho1=5", "--trips", "1", "--run-dir", str(run),
                        "--no-progress")
     assert code == 0 and "trip   1" in out
     saved = yaml.safe_load((run / "config.yaml").read_text())

@@ -62,7 +62,7 @@ def test_make_demo_config_is_forest_nav_vehicle_with_rangefinder():
     assert (cfg.env.name, cfg.env.robot, cfg.env.perception) == ("forest-nav", "vehicle",
                                                                   "rangefinder")
     assert cfg.agent.hidden == [512, 256, 128] and cfg.replay.batch_size == 256
-    assert cfg.loop.episodes * cfg.env.max_steps <= 6 * 2400  # fits the 10-minute budget
+    assert cfg.loop.trips * cfg.env.max_steps <= 6 * 2400  # fits the 10-minute budget
 
 
 def _tree_digest(folder: Path) -> dict[str, bytes]:
@@ -70,23 +70,23 @@ def _tree_digest(folder: Path) -> dict[str, bytes]:
             if p.is_file()}
 
 
-def _tiny_forest_life(run: Path, episodes: int, **agent):
-    """A vehicle life of ``episodes`` 30-step trips in ``run`` (tiny networks, sync learner)."""
+def _tiny_forest_life(run: Path, trips: int, **agent):
+    """A vehicle life of ``trips`` 30-step trips in ``run`` (tiny networks, sync learner)."""
     from cogrun.runtime import RunConfig
-    from cogrun.runtime.loop import RuntimeLearner
+    from cogrun.runtime.loop import RuntimeLife
 
     cfg = RunConfig.from_dict({
         "env": {"name": "forest-nav", "robot": "vehicle", "max_steps": 30},
         "agent": {"hidden": [16], **agent}, "replay": {"batch_size": 8, "capacity": 400},
-        "loop": {"episodes": episodes, "warmup_steps": 8, "learner": "sync", "record": False}})
-    learner = RuntimeLearner(cfg, run)
+        "loop": {"trips": trips, "warmup_steps": 8, "learner": "sync", "record": False}})
+    learner = RuntimeLife(cfg, run)
     learner.run()
     learner.close()
     return run
 
 
 def test_the_blending_probe_drives_each_band_and_leaves_the_life_as_it_was(tmp_path, capsys):
-    run = _tiny_forest_life(tmp_path / "life", episodes=2)
+    run = _tiny_forest_life(tmp_path / "life", trips=2)
     before = _tree_digest(run)
     table = load_example("probe_blending").main(["--run", str(run), "--bands", "1", "0.25"])
     assert list(table) == ["band 1 m", "band 0.25 m", "actor alone"]
@@ -99,13 +99,13 @@ def test_the_blending_probe_drives_each_band_and_leaves_the_life_as_it_was(tmp_p
     after = _tree_digest(run)
     assert json.loads(after.pop("probe_blending.json")) == table
     assert after == before  # the life's files (checkpoint, metrics) are untouched
-    real_drl = _tiny_forest_life(tmp_path / "real-drl", episodes=1, blend=False)
+    real_drl = _tiny_forest_life(tmp_path / "real-drl", trips=1, blend=False)
     with pytest.raises(SystemExit, match="without blending"):
         load_example("probe_blending").main(["--run", str(real_drl)])
 
 
 def test_plot_trip_draws_both_paths_and_redrives_the_reference_trip(tmp_path, capsys):
-    run = _tiny_forest_life(tmp_path / "life", episodes=1)
+    run = _tiny_forest_life(tmp_path / "life", trips=1)
     before = _tree_digest(run)
     png = tmp_path / "trip.png"
     out = load_example("plot_trip").main(["--run", str(run), "--out", str(png)])
@@ -126,7 +126,7 @@ def test_replay_trips_replays_a_life_exactly_and_stops_where_it_does_not(tmp_pat
 
     from cogrun.runtime.plots import read_metrics
 
-    run = _tiny_forest_life(tmp_path / "life", episodes=2)
+    run = _tiny_forest_life(tmp_path / "life", trips=2)
     before = _tree_digest(run)
     found = load_example("replay_trips").main(["--run", str(run), "--trips", "2", "--out",
                                                str(tmp_path / "trips.png"),

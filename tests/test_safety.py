@@ -12,7 +12,7 @@ from cogrun.safety import EnvelopeError, SafetySet, safety_envelope
 
 INF = math.inf
 
-# Real-DRL cart-pole (docs/design.md): state [x, ẋ, θ, θ̇], T = 1/30
+# Real-DRL cart-pole (docs/DESIGN.md): state [x, ẋ, θ, θ̇], T = 1/30
 A_CARTPOLE = [[1, 0.0333, 0, 0], [0, 1, -0.0565, 0], [0, 0, 1, 0.0333], [0, 0, 0.898, 1]]
 B_CARTPOLE = [0, 0.0334, 0, -0.0783]
 CARTPOLE_BOX = SafetySet(torch.eye(4), [-0.9, -100, -0.8, -100], [0.9, 100, 0.8, 100],
@@ -180,7 +180,7 @@ def test_real_drl_cartpole_envelope_is_invariant_under_its_gain():
 
 
 def test_the_same_program_is_solved_once_per_process(monkeypatch):
-    import cogrun.safety as safety
+    import cogrun.safety.envelope as safety
 
     calls = []
     solve = safety._envelope_dynamic
@@ -235,7 +235,6 @@ def test_infeasible_program_carries_the_solver_status():
     assert info.value.status is not None
 
 
-
 def test_a_one_sided_coordinate_counts_as_the_centre_beyond_it():
     envelope = safety_envelope(SafetySet(torch.eye(2), [0.5, -1.0], [2.5, 1.0]))
     plain = envelope.energy(torch.tensor([[3.0, 0.5], [1.0, 0.5]]))
@@ -263,4 +262,27 @@ def test_forest_eta_rises_within_the_band_of_the_distance_bound():
                               atol=1e-6)
     with pytest.raises(ValueError, match="band"):
         env.blending_envelope(0.0)
+    env.close()
+
+
+def test_an_inaccurate_optimum_is_kept_quietly_only_with_its_checks(caplog):
+    """The cart-pole's robust program comes back ``optimal_inaccurate`` from Clarabel: the
+    envelope is built without a warning, the status is recorded and logged at INFO, and the
+    checks that make it an envelope hold on the solution itself."""
+    import logging
+    import warnings
+
+    from cogrun.envs.cartpole import ENVELOPE_BOX, SafeCartPole
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning fails the construction
+        with caplog.at_level(logging.INFO, logger="cogrun.safety"):
+            env = SafeCartPole(max_steps=5)
+    envelope = env.envelope
+    if envelope.status != "optimal":
+        assert envelope.status == "optimal_inaccurate"
+        assert any("inaccurately" in r.getMessage() for r in caplog.records) or \
+            envelope.info.get("cached")
+    pts = sphere_points(envelope.P, envelope.center)
+    assert bool(ENVELOPE_BOX.contains(pts).all())
     env.close()

@@ -1,6 +1,6 @@
 """``SafeCartPole``: Real-DRL's cart-pole in MuJoCo, with its unknown unknowns.
 
-The model keeps Real-DRL's parameters (docs/design.md): cart 0.94 kg, pole 0.23 kg and 0.64 m (a
+The model keeps Real-DRL's parameters (docs/DESIGN.md): cart 0.94 kg, pole 0.23 kg and 0.64 m (a
 uniform rod on a hinge), viscous cart friction 18 N·s/m (shifted per episode when asked), force
 clipped to ±50 N, learning rate 30 Hz (the rate of Real-DRL's linear model ``A, B``). Each
 learning-rate step runs ``substeps`` fast steps (300 Hz by default) of two physics steps each, and
@@ -10,7 +10,7 @@ Keys: ``state`` and ``safety_state`` are ``[x, ẋ, θ, θ̇]`` (θ = 0 upright,
 +x); ``observation`` is ``[x, ẋ, sin θ, cos θ, θ̇]``. Leaving the safety set ``SAFETY_SET`` is a
 failure (the episode terminates). ``env.envelope`` is the teacher's invariant envelope and gain
 (LMIs on this model's own linearisation, robust over the friction range); the Coordinator should
-hand over inside it: ``trigger="energy"`` on the envelope, or ``"set"`` on
+hand over inside it: ``trigger=EnergyTrigger(env.envelope)``, or ``"set"`` on
 ``env.switching_set()``. Real-DRL's learning space ``LEARNING_SPACE`` reaches well outside the
 envelope, so handing over only when leaving it does not certify recovery.
 
@@ -29,13 +29,13 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 import torch
-from gymnasium import spaces
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from cogrun.checks import check_integer
 from cogrun.envs.gym_adapter import TorchRLGymEnv
+from cogrun.envs.random_state import RandomStateMixin
 from cogrun.envs.scalars import flag, scalar
 from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
 
@@ -53,13 +53,13 @@ __all__ = [
 
 NAMES = ["x", "x_dot", "theta", "theta_dot"]
 # A failure is the cart leaving the rail or the pole falling (Real-DRL's failure checks x and θ
-# only: the teacher's envelope bounds velocities no tighter than ~2 m/s, so docs/design.md's
+# only: the teacher's envelope bounds velocities no tighter than ~2 m/s, so docs/DESIGN.md's
 # velocity bounds of ±2 would call its own recoveries failures).
 SAFETY_SET = SafetySet([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]], [-1.5, -1.0], [1.5, 1.0],
                        names=["x", "theta"])
 LEARNING_SPACE = SafetySet(torch.eye(4), [-0.6, -0.7, -0.6, -0.7], [0.6, 0.7, 0.6, 0.7],
                            names=NAMES)
-# Real-DRL's linearisation at T = 1/30 s and its envelope box (docs/design.md).
+# Real-DRL's linearisation at T = 1/30 s and its envelope box (docs/DESIGN.md).
 A_MATRIX = [[1, 0.0333, 0, 0], [0, 1, -0.0565, 0], [0, 0, 1, 0.0333], [0, 0, 0.898, 1]]
 B_MATRIX = [0, 0.0334, 0, -0.0783]
 ENVELOPE_BOX = SafetySet(torch.eye(4), [-0.9, -100.0, -0.8, -100.0], [0.9, 100.0, 0.8, 100.0],
@@ -136,8 +136,11 @@ def linearise(env: SafeCartPole, friction: float, eps: float = 1e-4
     return A, B
 
 
-class SafeCartPole(EnvBase):
+class SafeCartPole(RandomStateMixin, EnvBase):
     """Real-DRL's cart-pole in MuJoCo, sub-stepping for the coordinator's fast loop.
+
+    Its random state (the generator of the resets and the unknown unknowns, and the episode
+    counter) is :meth:`random_state` / :meth:`set_random_state`, for a checkpoint.
 
     Args:
         frequency: learning-rate steps per second (30, the rate of ``A_MATRIX``).
@@ -401,18 +404,9 @@ class SafeCartPoleGym(TorchRLGymEnv):
     """
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 30}
-
-    def __init__(self, render_mode: str | None = None, **kwargs) -> None:
-        super().__init__(render_mode)
-        self.sim = SafeCartPole(**kwargs)
-        limit = self.sim.force_limit
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(5,), dtype=np.float32)
-        self.action_space = spaces.Box(-limit, limit, shape=(1,), dtype=np.float32)
+    sim_class = SafeCartPole
 
     def info(self, td: TensorDictBase, done: bool) -> dict:
-        return {
-            "state": td["state"].numpy(),
-            "safety_state": td["safety_state"].numpy(),
-            "reward_terms": {k: float(v) for k, v in td["reward_terms"].items()},
-            "failure": bool(td["failure"]),
-        }
+        info = super().info(td, done)
+        info["failure"] = bool(td["failure"])
+        return info

@@ -3,35 +3,65 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from cogrun.envs.scalars import flag, scalar
-from cogrun.envs.triggers import (
-    EnergyTrigger,
-    NeverTrigger,
-    SetTrigger,
-    ShieldTrigger,
-    StallTrigger,
-    Trigger,
-)
-from cogrun.safety import SafetyEnvelope, SafetySet
+from cogrun.envs.coordinator_fast import _OneRobotPath
+from cogrun.envs.triggers import StallTrigger, Trigger, as_trigger
+from cogrun.safety import SafetySet
 
 __all__ = ["REWARD_TERM", "SafetyCoordinator"]
 
 log = logging.getLogger("cogrun")
 
 REWARD_TERM = ("reward_terms", "rational_activation")
-_NP_FLOATS = {torch.float32: np.float32, torch.float64: np.float64, torch.float16: np.float16}
-FLAG_KEYS = ("rational", "fault", "emergency")
+# the trigger settings the coordinator took before triggers held their own
+_MOVED = {"hysteresis": "SetTrigger(hysteresis=...)",
+          "envelope": "EnergyTrigger(envelope, ...) or ShieldTrigger(model, envelope, ...)",
+          "epsilon": "EnergyTrigger(envelope, epsilon=...)",
+          "dwell": "EnergyTrigger(envelope, dwell=...)", "model": "ShieldTrigger(model, ...)",
+          "horizon": "ShieldTrigger(..., horizon=...)",
+          "safety_fn": "ShieldTrigger(..., safety_fn=...)"}
+
+
+class _OutKeys(NamedTuple):
+    """Where the coordinator writes (``out_keys``, in this order)."""
+
+    rational: NestedKey = "rational"
+    rational_fraction: NestedKey = "rational_fraction"
+    fault: NestedKey = "fault"
+    emergency: NestedKey = "emergency"
+    action_learning: NestedKey = "action_learning"
+    action_applied: NestedKey = "action_applied"
+    reward_term: NestedKey = REWARD_TERM
+    stall: NestedKey = "stall"  # these two with a StallTrigger only
+    stall_fraction: NestedKey = "stall_fraction"
+
+
+def _out_keys(out_keys: Sequence[NestedKey] | None, stall: bool) -> list[NestedKey]:
+    """The keys to write: ``out_keys`` checked against the order of :class:`_OutKeys`."""
+    default = list(_OutKeys())[:9 if stall else 7]
+    if out_keys is None:
+        return default
+    if isinstance(out_keys, str | Mapping):
+        raise TypeError(f"out_keys is a sequence of {len(default)} keys, in the order "
+                        f"{default}; got {out_keys!r}")
+    keys = [unravel_key(k) for k in out_keys]
+    if len(keys) != len(default):
+        more = " (a StallTrigger's two included)" if stall else ""
+        raise ValueError(f"out_keys needs {len(default)} keys{more}, in the order {default}; "
+                         f"got {len(keys)}: {keys}")
+    if len(set(keys)) != len(keys) or "reward" in keys:
+        raise ValueError(f"out_keys must differ from each other and from 'reward', got {keys}")
+    return keys
 
 
 class _PolicyCalls(NamedTuple):
@@ -55,25 +85,25 @@ class _StepState:
     held: tuple[np.ndarray, bool] | None = None
 
 
-class SafetyCoordinator(Transform):
+class SafetyCoordinator(_OneRobotPath, Transform):
     """Hands control to a Rational-Agent whenever the safety state leaves S (eq. 2).
 
     At every (fast) step it checks ``safety_key`` against the trigger and applies either the
     learning action (the policy's ``action``) or the action of ``rational_policy``; control goes
     back to the learning agent when the trigger lets go (the state re-entered S). Every
     transition carries, under ``next`` like the reward (so ``("next", "rational")`` describes
-    the step just taken):
+    the step just taken), these keys (the defaults: ``out_keys`` renames them, in this order):
 
     * ``rational`` (bool ``[1]``): the Rational-Agent acted in at least one fast sub-step;
     * ``rational_fraction`` (``[1]``): the share of fast sub-steps it acted in;
-    * ``action_learning``: the Learning-Agent's proposal ``a_learning``; ``action_applied``: the
-      action applied, averaged over the fast sub-steps (their zero-order-hold equivalent).
-      (``action_actor`` is kept for the pure actor network's output, which ``BlendedActor``
-      writes and which differs from the proposal once blending is on);
     * ``fault`` (bool ``[1]``): the learning action was non-finite or outside the action spec
       (counted as unsafe: the Rational-Agent acted);
     * ``emergency`` (bool ``[1]``): the Rational-Agent failed (raised, or a non-finite action)
       and the emergency action was applied instead, with an error logged on ``"cogrun"``;
+    * ``action_learning``: the Learning-Agent's proposal ``a_learning``; ``action_applied``: the
+      action applied, averaged over the fast sub-steps (their zero-order-hold equivalent).
+      (``action_actor`` is kept for the pure actor network's output, which ``BlendedActor``
+      writes and which differs from the proposal once blending is on);
     * ``("reward_terms", "rational_activation")``: −1 when the Rational-Agent acted, else 0
       (eq. 18), added to ``reward`` with weight ``activation_weight`` (ξ₄);
     * with a :class:`~cogrun.envs.triggers.StallTrigger`, ``stall`` (bool ``[1]``) and
@@ -88,17 +118,18 @@ class SafetyCoordinator(Transform):
         safety_set: S, on ``safety_key``.
 
     Keyword Args:
-        trigger: ``"set"`` (the paper), ``"energy"`` (Runtime Learning Machine: needs
-            ``envelope``, with ``epsilon`` and ``dwell``), ``"shield"`` (Model Predictive
-            Shielding: needs ``model`` and ``envelope``, with ``horizon``), ``"none"`` (the
-            unsafe baseline: the Learning-Agent always acts), or a
-            :class:`~cogrun.envs.triggers.Trigger`; a
-            :class:`~cogrun.envs.triggers.StallTrigger` may name its inner trigger, which is
-            built here with these arguments. The shield's ``model(state, action)``
-            predicts one decision step: a fast sub-step when the env sub-steps.
+        trigger: when the Rational-Agent acts: a :class:`~cogrun.envs.triggers.Trigger` with
+            its settings (``SetTrigger(hysteresis=0.1)``, ``EnergyTrigger(envelope, epsilon=,
+            dwell=)``, ``ShieldTrigger(model, envelope, horizon=)``, a ``StallTrigger`` over
+            one), or the name of one without settings: ``"set"`` (the paper, ``SetTrigger()``)
+            or ``"none"`` (the unsafe baseline: the Learning-Agent always acts). The
+            coordinator binds it (:meth:`~cogrun.envs.triggers.Trigger.bind`): S and the
+            shield's backup, where the trigger was built without them, are ``safety_set`` and
+            ``rational_policy``.
         safety_key, state_key, action_key: the keys read (and written, for the action).
+        out_keys: the keys written, in the order above (``OUT_KEYS``, then ``STALL_OUT_KEYS``
+            with a ``StallTrigger``); the defaults when ``None``. ``reward`` is summed into.
         activation_weight: ξ₄ of the activation reward term (0 disables it).
-        hysteresis: margin S must be re-entered by before control is handed back (``"set"``).
         emergency_action: the action applied when the Rational-Agent fails; defaults to the
             base env's ``emergency_action`` attribute, else zeros clipped into the action spec.
 
@@ -107,10 +138,18 @@ class SafetyCoordinator(Transform):
     fast sub-step with plain tensors and the learning action held; otherwise it decides once
     per env step from the tensordict.
 
+    Two decision paths, one rule: :meth:`decide` on tensors (any batch: batched envs, Gym envs)
+    and :meth:`decide_single` on one robot's numpy vectors (the fast loop of CogRun's envs,
+    with the trigger's ``step_single``). The second exists because it runs at every fast
+    sub-step: one robot's decision on tensors cost about 20 µs, in numpy 4.5 µs (one core,
+    ``docs/benchmarks.md``). Tests hold the two equal (flags and applied actions, NaN and
+    out-of-spec actions included).
+
     Examples:
         >>> import torch
         >>> from torchrl.envs import GymEnv, TransformedEnv
         >>> from torchrl.envs.transforms import RenameTransform
+        >>> from cogrun.envs.triggers import SetTrigger
         >>> from cogrun.modules import LQRPolicy
         >>> from cogrun.safety import SafetySet
         >>> base = GymEnv("InvertedPendulum-v5")
@@ -120,11 +159,16 @@ class SafetyCoordinator(Transform):
         ...                                            create_copy=True))
         >>> _ = env.append_transform(RenameTransform(["observation"], ["safety_state"],
         ...                                          create_copy=True))
-        >>> _ = env.append_transform(SafetyCoordinator(rational, S))
+        >>> keys = [*SafetyCoordinator.OUT_KEYS[:-1], ("coordinator", "activation")]
+        >>> _ = env.append_transform(SafetyCoordinator(
+        ...     rational, S, trigger=SetTrigger(hysteresis=0.01), out_keys=keys))
         >>> td = env.rollout(5, break_when_any_done=False)
-        >>> td["next", "rational"].shape
-        torch.Size([5, 1])
+        >>> td["next", "rational"].shape, td["next", "coordinator", "activation"].shape
+        (torch.Size([5, 1]), torch.Size([5, 1]))
     """
+
+    OUT_KEYS: tuple[NestedKey, ...] = tuple(_OutKeys())[:7]
+    STALL_OUT_KEYS: tuple[NestedKey, ...] = tuple(_OutKeys())[7:]
 
     def __init__(
         self,
@@ -135,24 +179,26 @@ class SafetyCoordinator(Transform):
         safety_key: NestedKey = "safety_state",
         state_key: NestedKey = "state",
         action_key: NestedKey = "action",
+        out_keys: Sequence[NestedKey] | None = None,
         activation_weight: float = 1.0,
-        hysteresis: float = 0.0,
-        envelope: SafetyEnvelope | None = None,
-        epsilon: float = 1.0,
-        dwell: int = 10,
-        model: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
-        horizon: int = 20,
-        safety_fn: Callable[[torch.Tensor], torch.Tensor] | None = None,
         emergency_action: torch.Tensor | None = None,
+        **moved: Any,
     ) -> None:
-        super().__init__(in_keys=[], out_keys=[])
+        for name in moved:
+            if name not in _MOVED:
+                raise TypeError(f"SafetyCoordinator got an unexpected keyword argument {name!r}")
+            raise TypeError(f"SafetyCoordinator({name}=) is a setting of the trigger now: pass "
+                            f"trigger={_MOVED[name]}")
+        trigger = as_trigger(trigger)
+        stall = isinstance(trigger, StallTrigger)
+        super().__init__(in_keys=[], out_keys=_out_keys(out_keys, stall))
+        self._keys = _OutKeys(*self.out_keys)
         self.rational_policy = rational_policy
         self.safety_set = safety_set
         self.safety_key, self.state_key, self.action_key = safety_key, state_key, action_key
         self.activation_weight = float(activation_weight)
-        self.trigger = self._make_trigger(trigger, hysteresis, envelope, epsilon, dwell, model,
-                                          horizon, safety_fn)
-        self._records_stall = isinstance(self.trigger, StallTrigger)
+        self.trigger = trigger.bind(safety_set, self._rational_control)
+        self._records_stall = stall
         self._emergency = None if emergency_action is None else torch.as_tensor(emergency_action)
         self._supervised: bool | None = None  # decided on first use: does the env sub-step?
         self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None
@@ -161,28 +207,11 @@ class SafetyCoordinator(Transform):
         self._np_bounds: tuple[np.ndarray, ...] | None = None  # () once known to be unbounded
 
     # ------------------------------------------------------------------ set-up
-    def _make_trigger(self, trigger, hysteresis, envelope, epsilon, dwell, model, horizon,
-                      safety_fn) -> Trigger:
-        if isinstance(trigger, StallTrigger) and isinstance(trigger.inner, str):
-            trigger.inner = self._make_trigger(trigger.inner, hysteresis, envelope, epsilon,
-                                               dwell, model, horizon, safety_fn)
-        if isinstance(trigger, Trigger):
-            return trigger
-        if trigger == "set":
-            return SetTrigger(self.safety_set, hysteresis=hysteresis)
-        if trigger == "energy":
-            if envelope is None:
-                raise ValueError("trigger='energy' needs envelope= (the P of yᵀPy >= epsilon)")
-            return EnergyTrigger(envelope, epsilon=epsilon, dwell=dwell)
-        if trigger == "shield":
-            if model is None or envelope is None:
-                raise ValueError("trigger='shield' needs model= and envelope=")
-            return ShieldTrigger(model, self._rational_control, self.safety_set, envelope,
-                                 horizon=horizon, safety_fn=safety_fn)
-        if trigger == "none":
-            return NeverTrigger()
-        raise ValueError(f"trigger must be 'set', 'energy', 'shield', 'none' or a Trigger, got "
-                         f"{trigger!r}")
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The coordinator acts inside env steps only; called on data, it leaves it as is."""
+        return tensordict
+
+    _call = forward
 
     def _base_env(self):
         parent = self.parent
@@ -285,53 +314,6 @@ class SafetyCoordinator(Transform):
         if bool(rising.any()):
             activate(state, mask=rising if rising.ndim else None)
 
-    def decide_single(self, safety_state: np.ndarray, state: np.ndarray | torch.Tensor,
-                      learning_action: np.ndarray) -> tuple[np.ndarray, bool, bool, bool]:
-        """:meth:`decide` for one robot (a trigger with ``step_single``; float64 numpy vectors,
-        ``state`` a vector or a tensor): the same decision without tensor dispatch, for the
-        fast loop. Returns ``(applied, rational, fault, emergency)``."""
-        fault = self._fault_single(learning_action)
-        trigger = self.trigger
-        was_active = trigger.active_single()
-        rational = trigger.step_single(safety_state, state=state) or fault
-        if not rational:
-            return learning_action, False, fault, False
-        calls = self._policy_calls()
-        if isinstance(state, np.ndarray) and not calls.numpy:
-            state = torch.from_numpy(state)  # a policy that has not said it takes numpy
-        if calls.activate is not None and not was_active:
-            calls.activate(state)
-        try:
-            a_r = calls.control(state) if calls.control is not None else \
-                self._rational_control(state)
-            a_r = np.asarray(a_r, dtype=np.float64).reshape(learning_action.shape)
-            if not np.isfinite(a_r).all():
-                raise ValueError(f"non-finite rational action {a_r.tolist()}")
-        except Exception as err:  # the rational agent failed: never apply garbage
-            log.error("Rational-Agent failed (%s); applying the emergency action", err)
-            like = torch.from_numpy(np.asarray(learning_action, dtype=np.float64))
-            return self._emergency_action(like).numpy(), True, fault, True
-        return a_r, True, fault, False
-
-    def _fault_single(self, action: np.ndarray) -> bool:
-        """Whether one robot's learning action is non-finite or outside the action spec. The
-        action is held for the env step, so the answer is kept for that array until the next
-        step."""
-        held = self._now.held
-        if held is not None and held[0] is action:
-            return held[1]
-        if self._np_bounds is None:
-            bounds = self._action_bounds()
-            self._np_bounds = () if bounds is None else tuple(
-                b.detach().cpu().numpy().astype(np.float64).reshape(-1) for b in bounds)
-        bounds = self._np_bounds
-        if bounds:  # NaN fails both comparisons, inf the bound: one test for all
-            fault = not bool(((action >= bounds[0]) & (action <= bounds[1])).all())
-        else:
-            fault = not bool(np.isfinite(action).all())
-        self._now.held = (action, fault)
-        return fault
-
     def _single_path(self, safety_state: torch.Tensor | np.ndarray) -> bool:
         """One robot with a set trigger (or a stall rule over one): the numpy fast path
         applies."""
@@ -427,45 +409,25 @@ class SafetyCoordinator(Transform):
         n = acc["n"].clamp_min(1)
         rational = acc["rational"] > 0
         shape = (*rational.shape, 1)
-        next_tensordict.set("rational", rational.reshape(shape))
-        next_tensordict.set("rational_fraction",
+        k = self._keys
+        next_tensordict.set(k.rational, rational.reshape(shape))
+        next_tensordict.set(k.rational_fraction,
                             (acc["rational"].to(torch.float32) / n).reshape(shape))
-        next_tensordict.set("fault", acc["fault"].reshape(shape))
-        next_tensordict.set("emergency", acc["emergency"].reshape(shape))
+        next_tensordict.set(k.fault, acc["fault"].reshape(shape))
+        next_tensordict.set(k.emergency, acc["emergency"].reshape(shape))
         if self._records_stall:
-            next_tensordict.set("stall", (acc["stall"] > 0).reshape(shape))
-            next_tensordict.set("stall_fraction",
+            next_tensordict.set(k.stall, (acc["stall"] > 0).reshape(shape))
+            next_tensordict.set(k.stall_fraction,
                                 (acc["stall"].to(torch.float32) / n).reshape(shape))
-        next_tensordict.set("action_learning", proposed.clone())
+        next_tensordict.set(k.action_learning, proposed.clone())
         applied = acc["applied"] / n.unsqueeze(-1).to(acc["applied"].dtype)
-        next_tensordict.set("action_applied", applied.to(proposed.dtype).reshape(proposed.shape))
+        next_tensordict.set(k.action_applied,
+                            applied.to(proposed.dtype).reshape(proposed.shape))
         term = -rational.to(torch.float32).reshape(shape)
-        next_tensordict.set(REWARD_TERM, term)
+        next_tensordict.set(k.reward_term, term)
         if self.activation_weight:
             reward = next_tensordict.get("reward")
             next_tensordict.set("reward", reward + self.activation_weight * term.to(reward.dtype))
-        self._now.acc = self._now.learning_action = None
-        return next_tensordict
-
-    def _step_single(self, acc: dict, proposed: torch.Tensor, next_tensordict: TensorDictBase
-                     ) -> TensorDictBase:
-        """:meth:`_step` for one robot: the same keys, from plain numbers, in few tensor ops
-        (each costs microseconds)."""
-        n, rational = max(acc["n"], 1), acc["rational"] > 0
-        applied = acc["applied"] / n
-        np_dtype = _NP_FLOATS.get(proposed.dtype)
-        out = {"rational": flag(rational), "rational_fraction": scalar(acc["rational"] / n),
-               "fault": flag(acc["fault"]), "emergency": flag(acc["emergency"]),
-               REWARD_TERM: scalar(-float(rational)), "action_learning": proposed.clone(),
-               "action_applied": (torch.from_numpy(applied.astype(np_dtype)) if np_dtype
-                                  else torch.from_numpy(applied).to(proposed.dtype)
-                                  ).reshape(proposed.shape)}
-        if self._records_stall:
-            out["stall"], out["stall_fraction"] = flag(acc["stall"] > 0), scalar(acc["stall"] / n)
-        if self.activation_weight and rational:  # the term is −1, else 0
-            out["reward"] = next_tensordict.get("reward") - self.activation_weight
-        for key, value in out.items():  # (one set each: cheaper than update's checks)
-            next_tensordict.set(key, value)
         self._now.acc = self._now.learning_action = None
         return next_tensordict
 
@@ -480,18 +442,19 @@ class SafetyCoordinator(Transform):
         if deactivate is not None:
             deactivate(None if reset is None else reset.reshape(-1).bool())
         batch, device = tensordict_reset.batch_size, tensordict_reset.device
-        for key in FLAG_KEYS:
+        k = self._keys
+        for key in (k.rational, k.fault, k.emergency):
             tensordict_reset.set(key, torch.zeros((*batch, 1), dtype=torch.bool, device=device))
-        tensordict_reset.set("rational_fraction", torch.zeros((*batch, 1), device=device))
+        tensordict_reset.set(k.rational_fraction, torch.zeros((*batch, 1), device=device))
         if self._records_stall:
-            tensordict_reset.set("stall", torch.zeros((*batch, 1), dtype=torch.bool,
+            tensordict_reset.set(k.stall, torch.zeros((*batch, 1), dtype=torch.bool,
                                                       device=device))
-            tensordict_reset.set("stall_fraction", torch.zeros((*batch, 1), device=device))
-        tensordict_reset.set(REWARD_TERM, torch.zeros((*batch, 1), device=device))
+            tensordict_reset.set(k.stall_fraction, torch.zeros((*batch, 1), device=device))
+        tensordict_reset.set(k.reward_term, torch.zeros((*batch, 1), device=device))
         if self.parent is not None:
             zero = self.parent.full_action_spec[self.action_key].zero()
-            tensordict_reset.set("action_learning", zero)
-            tensordict_reset.set("action_applied", zero.clone())
+            tensordict_reset.set(k.action_learning, zero)
+            tensordict_reset.set(k.action_applied, zero.clone())
         return tensordict_reset
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -500,19 +463,18 @@ class SafetyCoordinator(Transform):
         device = observation_spec.device
         action_spec = parent.full_action_spec[self.action_key] if parent is not None else None
         flag = Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=device)
-        for key in FLAG_KEYS:
-            observation_spec[key] = flag.clone()
-        observation_spec["rational_fraction"] = Bounded(0.0, 1.0, shape=(*batch, 1),
-                                                        device=device)
+        share = Bounded(0.0, 1.0, shape=(*batch, 1), device=device)
+        k = self._keys
+        specs = {k.rational: flag, k.fault: flag, k.emergency: flag, k.rational_fraction: share}
         if self._records_stall:
-            observation_spec["stall"] = flag.clone()
-            observation_spec["stall_fraction"] = Bounded(0.0, 1.0, shape=(*batch, 1),
-                                                         device=device)
+            specs[k.stall], specs[k.stall_fraction] = flag, share
         if action_spec is not None:
             free = Unbounded(shape=action_spec.shape, dtype=action_spec.dtype, device=device)
-            observation_spec["action_learning"] = free.clone()
-            observation_spec["action_applied"] = free.clone()
-        if "reward_terms" not in observation_spec:
-            observation_spec["reward_terms"] = Composite(shape=batch, device=device)
-        observation_spec[REWARD_TERM] = Unbounded(shape=(*batch, 1), device=device)
+            specs[k.action_learning] = specs[k.action_applied] = free
+        specs[k.reward_term] = Unbounded(shape=(*batch, 1), device=device)
+        for key, spec in specs.items():
+            for i in range(1, len(key) if isinstance(key, tuple) else 0):  # its composites
+                if key[:i] not in observation_spec.keys(True):
+                    observation_spec[key[:i]] = Composite(shape=batch, device=device)
+            observation_spec[key] = spec.clone()
         return observation_spec

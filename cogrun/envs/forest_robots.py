@@ -27,7 +27,7 @@ import torch
 
 from cogrun.safety import SafetySet
 
-__all__ = ["ROBOTS", "SAFETY_STATE_NAMES", "RobotConfig", "robot_mjcf"]
+__all__ = ["ROBOTS", "SAFETY_STATE_NAMES", "RobotConfig", "robot_for", "robot_mjcf"]
 
 # safety_state = [d_min, h, pitch rate, roll rate]; each robot's safety set uses some of them
 SAFETY_STATE_NAMES = ["d_min", "h", "pitch_rate", "roll_rate"]
@@ -140,6 +140,22 @@ ROBOTS: dict[str, RobotConfig] = {
         navigator_speed=0.6, navigator_clearance=0.5,
     ),
 }
+
+
+def robot_for(robot: str | RobotConfig, safety_bounds: dict | None = None) -> RobotConfig:
+    """The robot a ``ForestNav(robot=..., safety_bounds=...)`` drives: a preset by name (or
+    the config given), with ``safety_bounds`` rows over its safety set
+    (:meth:`RobotConfig.with_safety_bounds`).
+
+    Examples:
+        >>> robot_for("quadruped", {"roll_rate": (-1, 1)}).safety_set().names
+        ['d_min', 'h', 'roll_rate']
+    """
+    if isinstance(robot, str):
+        if robot not in ROBOTS:
+            raise ValueError(f"unknown robot {robot!r}; robots: {sorted(ROBOTS)}")
+        robot = ROBOTS[robot]
+    return robot.with_safety_bounds(safety_bounds) if safety_bounds else robot
 
 
 def robot_mjcf(robot: RobotConfig, pos: tuple[float, float, float], yaw: float = 0.0) -> str:

@@ -2,15 +2,18 @@
 
 Each trigger is a small state machine over a batch of robots: ``step(...)`` returns, per batch
 element, whether the Rational-Agent is in control for this (fast) step, and ``reset(mask)``
-clears the elements whose episode restarted. The ``SafetyCoordinator`` picks one by name:
+clears the elements whose episode restarted. A trigger holds its own settings and is handed to
+the ``SafetyCoordinator`` (``trigger=EnergyTrigger(envelope, epsilon=0.5)``), which completes
+what it was not given (:meth:`Trigger.bind`: the safety set S, the Rational-Agent as the
+shield's backup). A name stands for a trigger without settings of its own (:func:`as_trigger`):
 
 * :class:`SetTrigger` (``"set"``, the paper's eq. 2): rational while the safety
   state is outside S, learning again once it is back inside (optionally by a margin: hysteresis).
-* :class:`EnergyTrigger` (``"energy"``, Runtime Learning Machine): rational once
-  ``yᵀPy ≥ ε``, for at least ``dwell`` steps.
-* :class:`ShieldTrigger` (``"shield"``, Model Predictive Shielding): keep the learning action
-  only if, after one model step with it, the backup policy rolled out with the model stays in S
-  and reaches the envelope within ``horizon`` steps.
+* :class:`EnergyTrigger` (Runtime Learning Machine): rational once ``yᵀPy ≥ ε``, for at least
+  ``dwell`` steps.
+* :class:`ShieldTrigger` (Model Predictive Shielding): keep the learning action only if, after
+  one model step with it, the backup policy rolled out with the model stays in S and reaches
+  the envelope within ``horizon`` steps.
 * :class:`NeverTrigger` (``"none"``, the unsafe DRL baseline): the Learning-Agent always acts
   (a non-finite or out-of-spec action is still a fault the coordinator does not apply).
 
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -30,7 +34,23 @@ from cogrun.checks import check_integer
 from cogrun.safety import SafetyEnvelope, SafetySet
 
 __all__ = ["EnergyTrigger", "NeverTrigger", "SetTrigger", "ShieldTrigger", "StallTrigger",
-           "Trigger"]
+           "Trigger", "as_trigger"]
+
+
+class _Unbound:
+    """A setting the coordinator fills (:meth:`Trigger.bind`): any use before that raises an
+    error naming it (the step itself pays no check for it)."""
+
+    def __init__(self, owner: str, name: str) -> None:
+        self.what = f"{owner} has no {name}: pass {name}=, or hand it to a SafetyCoordinator"
+
+    def __getattr__(self, attr: str) -> Any:
+        if attr.startswith("__") or attr == "what":
+            raise AttributeError(attr)
+        raise ValueError(self.what)
+
+    def __call__(self, *_: Any, **__: Any) -> Any:
+        raise ValueError(self.what)
 
 
 class Trigger:
@@ -42,6 +62,13 @@ class Trigger:
     def __init__(self) -> None:
         self.active: torch.Tensor | None = None
         self._one: tuple[torch.Tensor, bool] | None = None  # one robot: (active, as a bool)
+
+    def bind(self, safety_set: SafetySet, backup: Callable[[torch.Tensor], torch.Tensor]
+             ) -> Trigger:
+        """Completes the trigger from its coordinator: ``safety_set`` (S) and ``backup`` (the
+        Rational-Agent's ``state -> action``) fill the settings it was built without; what it
+        was given is kept. Returns the trigger."""
+        return self
 
     def active_single(self) -> bool:
         """One robot's ``active`` as a bool (False before the first step)."""
@@ -77,6 +104,10 @@ class Trigger:
 class SetTrigger(Trigger):
     """Rational while ``y ∉ S``; hands back once ``margin(y) ≥ hysteresis`` (eq. 2).
 
+    Args:
+        safety_set: S; by default the coordinator's (``"set"`` is ``SetTrigger()``).
+        hysteresis: the margin S must be re-entered by before control is handed back.
+
     Examples:
         >>> import torch
         >>> from cogrun.safety import SafetySet
@@ -85,12 +116,18 @@ class SetTrigger(Trigger):
         [False, True, True, False]
     """
 
-    def __init__(self, safety_set: SafetySet, hysteresis: float = 0.0) -> None:
+    def __init__(self, safety_set: SafetySet | None = None, hysteresis: float = 0.0) -> None:
         super().__init__()
-        if hysteresis < 0:
+        if not hysteresis >= 0:
             raise ValueError(f"hysteresis must be >= 0, got {hysteresis}")
-        self.safety_set = safety_set
+        self.safety_set = _Unbound("SetTrigger", "safety_set") if safety_set is None \
+            else safety_set
         self.hysteresis = float(hysteresis)
+
+    def bind(self, safety_set: SafetySet, backup: Callable) -> SetTrigger:
+        if isinstance(self.safety_set, _Unbound):
+            self.safety_set = safety_set
+        return self
 
     def step(self, y: torch.Tensor, **_: object) -> torch.Tensor:
         active = self._state(y.shape[:-1], y.device)
@@ -127,6 +164,11 @@ class NeverTrigger(Trigger):
 
 class EnergyTrigger(Trigger):
     """Rational once ``energy(y) ≥ epsilon``, for ``dwell`` steps at least (RLM).
+
+    Args:
+        envelope: the ``P`` of the energy ``yᵀPy`` (a :class:`~cogrun.safety.SafetyEnvelope`).
+        epsilon: the energy that hands over (``> 0``).
+        dwell: the fewest (fast) steps the Rational-Agent then keeps control for.
 
     Examples:
         >>> import torch
@@ -167,21 +209,27 @@ class ShieldTrigger(Trigger):
     """Model Predictive Shielding: the learning action is kept only if it is recoverable.
 
     Args:
-        model: ``(state, action) -> next state`` (batched tensors), the shield's model.
-        backup: ``state -> action``, the backup (rational) policy.
-        safety_set: S, on ``safety_fn(state)``.
+        model: ``(state, action) -> next state`` (batched tensors), consulted at every fast
+            sub-step; a step is its own ``dt`` (``ForestNav.shield_model``'s: a learning period).
         envelope: the invariant set the backup must reach (``energy ≤ 1``).
+
+    Keyword Args:
         horizon: ``N``, the number of backup steps allowed to reach the envelope.
         safety_fn: maps a state to the safety state (identity by default).
+        backup: ``state -> action``, the backup policy; by default the coordinator's
+            Rational-Agent.
+        safety_set: S, on ``safety_fn(state)``; by default the coordinator's.
+
+    ``ShieldTrigger(horizon=20, **env.shield_model())`` is the shield of a
+    :class:`~cogrun.envs.ForestNav` (its ``model``, ``envelope`` and ``safety_fn``).
 
     Examples:
         >>> import torch
         >>> from cogrun.safety import SafetySet, safety_envelope
         >>> S = SafetySet(torch.eye(1), [-1.0], [1.0])
-        >>> env = safety_envelope(S)
         >>> inner = SafetySet(torch.eye(1), [-0.5], [0.5])
-        >>> shield = ShieldTrigger(lambda s, a: s + a, lambda s: -0.5 * s, S,
-        ...                        safety_envelope(inner), horizon=3)
+        >>> shield = ShieldTrigger(lambda s, a: s + a, safety_envelope(inner), horizon=3,
+        ...                        backup=lambda s: -0.5 * s, safety_set=S)
         >>> shield.step(torch.tensor([[0.0], [0.0]]), action=torch.tensor([[0.3], [1.5]])).tolist()
         [False, True]
     """
@@ -191,17 +239,30 @@ class ShieldTrigger(Trigger):
     def __init__(
         self,
         model: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
-        backup: Callable[[torch.Tensor], torch.Tensor],
-        safety_set: SafetySet,
         envelope: SafetyEnvelope,
+        *,
         horizon: int = 20,
         safety_fn: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        backup: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        safety_set: SafetySet | None = None,
     ) -> None:
         super().__init__()
         check_integer(horizon, "horizon", 1)
-        self.model, self.backup = model, backup
-        self.safety_set, self.envelope, self.horizon = safety_set, envelope, horizon
+        if not callable(model):
+            raise ValueError(f"model must be callable (state, action) -> state, got {model!r}")
+        self.model = model
+        self.backup = _Unbound("ShieldTrigger", "backup") if backup is None else backup
+        self.safety_set = _Unbound("ShieldTrigger", "safety_set") if safety_set is None \
+            else safety_set
+        self.envelope, self.horizon = envelope, horizon
         self.safety_fn = safety_fn if safety_fn is not None else (lambda s: s)
+
+    def bind(self, safety_set: SafetySet, backup: Callable) -> ShieldTrigger:
+        if isinstance(self.safety_set, _Unbound):
+            self.safety_set = safety_set
+        if isinstance(self.backup, _Unbound):
+            self.backup = backup
+        return self
 
     def recoverable(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Per element: one model step with ``action``, then the backup reaches the envelope
@@ -239,9 +300,9 @@ class StallTrigger(Trigger):
     of it, so a trip costs at most a few patiences more than the Rational-Agent alone), and
     never when the hand-over began within ``finish`` of the goal (the Rational-Agent finishes
     the trip: a Learning-Agent that has not learnt the last metres circles the goal, handed
-    back after each metre the Rational-Agent gains); the wrapped trigger (``inner``: ``"set"``,
-    ``"energy"``, ``"shield"`` or a :class:`Trigger`, built by the coordinator when named)
-    hands over for safety as before. ``active`` is either; ``stalled`` is the stall rule alone
+    back after each metre the Rational-Agent gains); the wrapped trigger (``inner``: a
+    :class:`Trigger`, or the name of one without settings, ``"set"`` or ``"none"``) hands over
+    for safety as before. ``active`` is either; ``stalled`` is the stall rule alone
     (the inner trigger not active), which the coordinator records as ``stall``.
 
     The clock runs whoever is in control: a Learning-Agent that drives into the safety set's
@@ -252,7 +313,8 @@ class StallTrigger(Trigger):
     closes, past a remembered hazard).
 
     Args:
-        inner: the safety trigger.
+        inner: the safety trigger (a name as :func:`as_trigger` reads it); the coordinator
+            binds it as it binds any trigger (:meth:`Trigger.bind`).
         distance: ``state -> distance to go`` (batched tensors, or a numpy vector), e.g.
             :meth:`~cogrun.envs.ForestNav.goal_distance`.
         patience: seconds without progress before the hand-over (``T``).
@@ -304,7 +366,7 @@ class StallTrigger(Trigger):
                              f"{escalate}")
         if isinstance(inner, StallTrigger):
             raise ValueError("a StallTrigger wraps a safety trigger, not another StallTrigger")
-        self.inner = inner
+        self.inner = as_trigger(inner)
         self.distance = distance
         self.patience_steps = max(1, math.ceil(patience / dt - 1e-9))
         self.progress, self.resume = float(progress), float(resume)
@@ -321,11 +383,14 @@ class StallTrigger(Trigger):
 
     @property
     def reads_state(self) -> bool:  # what the wrapped rule reads first
-        return bool(getattr(self.inner, "reads_state", False))
+        return self.inner.reads_state
+
+    def bind(self, safety_set: SafetySet, backup: Callable) -> StallTrigger:
+        self.inner.bind(safety_set, backup)
+        return self
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
-        if not isinstance(self.inner, str):
-            self.inner.reset(mask)
+        self.inner.reset(mask)
         super().reset(mask)
         if mask is None or bool(mask.all()):
             self._single = None
@@ -403,3 +468,32 @@ class StallTrigger(Trigger):
         holding = one["holding"]
         self.stalled = holding and not inner
         return self._set_single(inner or holding)
+
+
+_NAMED: dict[str, Callable[[], Trigger]] = {"set": SetTrigger, "none": NeverTrigger}
+_CONFIGURED = {"energy": "EnergyTrigger(envelope, epsilon=..., dwell=...)",
+               "shield": "ShieldTrigger(model, envelope, horizon=...)"}
+
+
+def as_trigger(trigger: str | Trigger) -> Trigger:
+    """``trigger`` itself, or the trigger a name stands for. A name stands only for a trigger
+    without settings of its own: ``"set"`` is ``SetTrigger()`` (S and no hysteresis),
+    ``"none"`` is ``NeverTrigger()``; the others are built with their settings.
+
+    Examples:
+        >>> type(as_trigger("set")).__name__, as_trigger("set").hysteresis
+        ('SetTrigger', 0.0)
+        >>> as_trigger("energy")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: trigger='energy' has settings of its own: pass trigger=EnergyTrigger(...
+    """
+    if isinstance(trigger, Trigger):
+        return trigger
+    if isinstance(trigger, str) and trigger in _NAMED:
+        return _NAMED[trigger]()
+    if isinstance(trigger, str) and trigger in _CONFIGURED:
+        raise ValueError(f"trigger={trigger!r} has settings of its own: pass "
+                         f"trigger={_CONFIGURED[trigger]}")
+    raise ValueError(f"trigger must be a Trigger or one of {sorted(_NAMED)} (a trigger without "
+                     f"settings), got {trigger!r}")

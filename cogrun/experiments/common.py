@@ -43,7 +43,7 @@ def life_config(base: RunConfig, method: str, seed: int, trips: int,
     """``base`` with the method's preset (and ``overrides`` over it: what an experiment's
     task changes in every method), the seed and the life's length."""
     method_fields = merge(preset(method), overrides or {})
-    return base.merged(merge(method_fields, {"seed": seed, "loop": {"episodes": trips}}))
+    return base.merged(merge(method_fields, {"seed": seed, "loop": {"trips": trips}}))
 
 
 def sizes(size: dict[str, int], seeds: int | None, trips: int | None) -> tuple[int, int]:
@@ -98,12 +98,12 @@ def crossable_seeds(count: int, robot: str, worlds: list[str], margin: float | N
 
 
 def lives_of(methods: list[str], base: RunConfig, seeds: int | list[int],
-             episodes: int, overrides: dict[str, Any] | None = None) -> list[Life]:
+             trips: int, overrides: dict[str, Any] | None = None) -> list[Life]:
     """One life per method and seed, ``method/seed<k>``, seed by seed (a stopped experiment
     has whole seeds first); ``seeds`` is a count (seeds 0 … seeds − 1) or the seeds;
     ``overrides`` go over every method's preset (:func:`life_config`)."""
     chosen = range(seeds) if isinstance(seeds, int) else seeds
-    return [Life(f"{method}/seed{seed}", life_config(base, method, seed, episodes, overrides))
+    return [Life(f"{method}/seed{seed}", life_config(base, method, seed, trips, overrides))
             for seed in chosen for method in methods]
 
 
@@ -224,10 +224,10 @@ def read_life(folder: Path) -> dict[str, Any]:
     rows = read_metrics(metrics) if metrics.exists() else []
     reference = folder / "reference.json"
     config = folder / "config.yaml"
-    episodes = RunConfig.load(config).loop.episodes if config.exists() else None
+    trips = RunConfig.load(config).loop.trips if config.exists() else None
     return {"rows": rows, "reference": json.loads(reference.read_text())
             if reference.exists() else None,
-            "episodes": episodes, "done": (folder / "summary.json").exists()}
+            "trips": trips, "done": (folder / "summary.json").exists()}
 
 
 def read_lives(method_dir: Path) -> list[dict[str, Any]]:

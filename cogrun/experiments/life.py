@@ -38,7 +38,7 @@ def life_state(folder: Path, config: RunConfig) -> str:
                              f"another output folder")
     summary = folder / "summary.json"
     if summary.exists() and json.loads(summary.read_text()).get("trips", 0) >= \
-            config.loop.episodes:
+            config.loop.trips:
         return "done"
     return "resume" if latest_checkpoint(folder) is not None else "new"
 
@@ -50,7 +50,7 @@ def life_events(folder: str | Path, config: RunConfig) -> Iterator[dict[str, Any
     Every backend drives a life through this one loop."""
     import torch
 
-    from cogrun.runtime.loop import RuntimeLearner
+    from cogrun.runtime.loop import RuntimeLife
 
     threads = torch.get_num_threads()  # (given back: run in this process with jobs=1)
     torch.set_num_threads(1)
@@ -70,14 +70,13 @@ def life_events(folder: str | Path, config: RunConfig) -> Iterator[dict[str, Any
                 for child in path.iterdir():
                     if child.name != LOCK_FILE:
                         shutil.rmtree(child) if child.is_dir() else child.unlink()
-            learner = RuntimeLearner(config, path, resume=state == "resume")
+            life = RuntimeLife(config, path, resume=state == "resume")
             try:
-                while learner.trips < config.loop.episodes:
-                    yield {"trip": learner.trip()}
-                learner.run()  # the final checkpoint, summary.json and the plot
+                for row in life.iter_trips():  # (then the final checkpoint and summary.json)
+                    yield {"trip": row}
             finally:
-                learner.close()
-            yield {"summary": learner.summary()}
+                life.close()
+            yield {"summary": life.summary()}
         finally:
             lock.release()
     finally:

@@ -30,7 +30,7 @@ Examples:
     >>> from cogrun.runtime import RunConfig
     >>> cfg = RunConfig.from_dict({"env": {"name": "cartpole", "max_steps": 10},
     ...     "agent": {"hidden": [8]}, "replay": {"batch_size": 8, "capacity": 100},
-    ...     "loop": {"episodes": 2, "warmup_steps": 4, "learner": "sync", "record": False}})
+    ...     "loop": {"trips": 2, "warmup_steps": 4, "learner": "sync", "record": False}})
     >>> _ = ray.init(num_cpus=1, include_dashboard=False, logging_level="ERROR")
     >>> out = tempfile.mkdtemp()
     >>> [s["trips"] for s in run_lives([Life("a/seed0", cfg)], out, backend="ray", log=None)]
@@ -187,7 +187,7 @@ def run_on_ray(tasks: dict[str, tuple[str, dict[str, Any]]], root: str | Path, *
     running: dict[Any, str] = {}  # generator -> life
     attempts = dict.fromkeys(tasks, 0)
     locks: dict[str, RunDirLock] = {}
-    trips = {name: RunConfig.from_dict(config).loop.episodes
+    trips = {name: RunConfig.from_dict(config).loop.trips
              for name, (_, config) in tasks.items()}
     token = None
     if results == "shared" and tasks:

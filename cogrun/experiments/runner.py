@@ -17,7 +17,7 @@ Examples:
     >>> from cogrun.runtime import RunConfig
     >>> cfg = RunConfig.from_dict({"env": {"name": "cartpole", "max_steps": 10},
     ...     "agent": {"hidden": [8]}, "replay": {"batch_size": 8, "capacity": 100},
-    ...     "loop": {"episodes": 1, "warmup_steps": 4, "learner": "sync", "record": False}})
+    ...     "loop": {"trips": 1, "warmup_steps": 4, "learner": "sync", "record": False}})
     >>> out = tempfile.mkdtemp()
     >>> [s["trips"] for s in run_lives([Life("a/seed0", cfg)], out, log=None)]
     [1]

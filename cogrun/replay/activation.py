@@ -14,6 +14,11 @@ whole buffer. :class:`ActivationTracker` splits a family's members at a referenc
 Overwritten old members are subtracted from the moments when they are overwritten. When ``d``
 exceeds ``d_max`` (or anything unusual happens) the next draw recomputes everything; the
 amortised cost per draw is ``O(R + N / d_max)`` instead of ``O(N)``.
+
+The ages, the exact sums and the full tables are :func:`~cogrun.replay.memory.age`,
+:func:`~cogrun.replay.memory.family_decay_sums` and
+:func:`~cogrun.replay.memory.family_activation`; the moments and their series are this
+module's own.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from typing import Any
 
 import torch
 
-from cogrun.replay.memory import _POW_SAFE, family_activation
+from cogrun.replay.memory import _POW_SAFE, age, family_activation, family_decay_sums
 
 __all__ = ["ActivationTracker", "binomial_coefficients"]
 
@@ -139,17 +144,17 @@ class ActivationTracker:
             if not bool(valid.all()):
                 fam, ws = fam[valid], ws[valid]
         # ages are at most now + 1: no reduction needed to pick the summation route
-        return family_activation(fam, (now - ws) + 1, self.num_families, self.decay,
+        return family_activation(fam, age(ws, now), self.num_families, self.decay,
                                  max_age=now + 1)
 
     def _rebase(self, family, write_step, now):
         self.full_passes += 1
         size = self.num_families + 1
-        age = (now - write_step) + 1
+        ages = age(write_step, now)
         valid = self._valid(family)
-        old = valid & (age > self.window)
+        old = valid & (ages > self.window)
         fam_old = family[old]
-        x = age[old].to(torch.float64)
+        x = ages[old].to(torch.float64)
         inv = x.reciprocal()
         term = x.pow_(-self.decay)
         moments = torch.zeros(self.terms, size, dtype=torch.float64, device=family.device)
@@ -164,7 +169,6 @@ class ActivationTracker:
         self._touched, self._removed = [], []
 
     def _incremental(self, family, write_step, now):
-        size = self.num_families + 1
         self._apply_removals()
         d = float(now - self._now0)
         weights = torch.tensor([c * d**j for j, c in enumerate(self._coef[: self.terms])],
@@ -177,8 +181,7 @@ class ActivationTracker:
         ws = write_step[idx]
         valid = self._valid(fam)
         fam, ws = fam[valid], ws[valid]
-        recent = torch.zeros(size, dtype=torch.float64, device=family.device)
-        recent.index_add_(0, fam, ((now - ws) + 1).to(torch.float64).pow_(-self.decay))
+        recent = family_decay_sums(fam, age(ws, now), self.num_families, self.decay)
         return (old + recent).log_()
 
     def _apply_removals(self):
@@ -187,12 +190,12 @@ class ActivationTracker:
         ws = torch.cat([w for w, _ in self._removed])
         fam = torch.cat([f for _, f in self._removed])
         self._removed = []
-        age = (self._now0 - ws) + 1
-        gone = self._valid(fam) & (ws >= 0) & (age > self.window)
+        ages = age(ws, self._now0)
+        gone = self._valid(fam) & (ws >= 0) & (ages > self.window)
         if not bool(gone.any()):
             return
         fam = fam[gone]
-        x = age[gone].to(torch.float64)
+        x = ages[gone].to(torch.float64)
         inv = x.reciprocal()
         term = x.pow_(-self.decay)
         for j in range(self.terms):

@@ -10,6 +10,12 @@ loads both its own checkpoints and TorchRL's full-size ones.
 It assumes what TorchRL's round-robin writer (every ``ReplayBuffer``'s default) does: until the
 storage is full, the items written are rows ``0 … len − 1``. A one-dimensional tensordict
 storage only; anything else is saved by TorchRL's checkpointer unchanged.
+
+Storage access: the rows are read with ``storage.get(slice(0, len))`` (views, no copy) and
+written with ``storage.set(slice(0, rows), saved, set_cursor=False)``. Only the length has no
+public setter in TorchRL 0.15: loading sets the private ``storage._len`` (as TorchRL's own
+``TensorStorageCheckpointer`` does) and then checks ``len(storage)``, so a TorchRL that renames
+it gets a clear error instead of a storage of the wrong length.
 """
 
 from __future__ import annotations
@@ -50,7 +56,8 @@ class CompactStorageCheckpointer(TensorStorageCheckpointer):
     """
 
     def dumps(self, storage: Any, path: str | Path) -> None:
-        if not self._applies(storage) or not storage.initialized or storage._is_full:
+        if not self._applies(storage) or not storage.initialized or \
+                len(storage) >= storage.max_size:
             return super().dumps(storage, path)
         path = Path(path)
         path.mkdir(exist_ok=True)
@@ -58,7 +65,7 @@ class CompactStorageCheckpointer(TensorStorageCheckpointer):
         if rows == 0:
             self._write_metadata(path, {}, is_pytree=False, length=0)
             return
-        storage._storage[:rows].memmap(path, copy_existing=True)
+        storage.get(slice(0, rows)).memmap(path, copy_existing=True)
         self._write_metadata(path, {}, is_pytree=False, length=rows)
 
     def loads(self, storage: Any, path: str | Path) -> None:
@@ -73,14 +80,18 @@ class CompactStorageCheckpointer(TensorStorageCheckpointer):
                 f"the storage saved at {path} has shape {list(saved.shape)} and length "
                 f"{length}; it does not fit a storage of capacity {storage.max_size}"
             )
-        if not storage.initialized:
-            storage._init(saved[0])
-        storage._storage[:rows] = saved
-        storage._len = length
+        storage.set(slice(0, rows), saved, set_cursor=False)  # initialises a lazy storage
+        storage._len = length  # no public setter (module docstring)
+        if len(storage) != length:
+            raise RuntimeError(
+                f"{type(storage).__name__} did not take the loaded length {length} (it reports "
+                f"{len(storage)}): this TorchRL no longer keeps a storage's length in `_len`; "
+                f"CompactStorageCheckpointer.loads needs updating"
+            )
 
     @staticmethod
     def _applies(storage: Any) -> bool:
         """A one-dimensional storage of tensordicts (not a pytree, not multi-dimensional)."""
         if getattr(storage, "ndim", 1) != 1:
             return False
-        return not storage.initialized or is_tensor_collection(storage._storage)
+        return not storage.initialized or is_tensor_collection(storage.get(slice(0, 0)))

@@ -1,8 +1,7 @@
-"""``DualReplayBuffer``: the dedicated learning and rational buffers of eq. (bsma)."""
+"""``DualReplayBuffer``: the dedicated learning and rational buffers of eq. 3."""
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -17,83 +16,12 @@ from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
 from cogrun.checks import check_integer
 from cogrun.replay.checkpointer import CompactStorageCheckpointer
-from cogrun.safety import SafetyEnvelope
+from cogrun.replay.split import ROUTING_RULES, EnergySplit, SplitRule
 
 __all__ = ["DualReplayBuffer", "EnergySplit"]
 
 LEARNING, RATIONAL = 0, 1
 _META_FILE = "dual_replay_buffer.pt"
-
-SplitRule = Callable[[int, TensorDictBase | None], int]
-
-
-class EnergySplit:
-    """Real-DRL's energy-proportional teacher share of a batch of ``L`` items.
-
-    ``n_R = clip(⌊L · (ρ₁ · sᵀPs + ρ₂)⌋, 1, L − 1)``, with ``s`` read from the newest transition
-    written (``state_key``, the robot's current operating point) and ``P`` a positive
-    semi-definite matrix (the learning-space or safety envelope), or a
-    :class:`~cogrun.safety.SafetyEnvelope` whose ``energy`` is used (its centre and one-sided
-    rows included). Use it as ``DualReplayBuffer(split=EnergySplit(P))``.
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> rule = EnergySplit(torch.eye(2), rho1=10.0, rho2=0.1)
-        >>> rule(256, TensorDict({"state": torch.tensor([0.1, 0.0])}, []))
-        51
-    """
-
-    def __init__(
-        self,
-        P: torch.Tensor | SafetyEnvelope,
-        rho1: float = 10.0,
-        rho2: float = 0.1,
-        state_key: NestedKey = "state",
-    ) -> None:
-        self.envelope = P if isinstance(P, SafetyEnvelope) else None
-        if self.envelope is not None:
-            P = self.envelope.P
-        P = torch.as_tensor(P, dtype=torch.float64)
-        if P.ndim != 2 or P.shape[0] != P.shape[1]:
-            raise ValueError(f"P must be a square matrix, got shape {list(P.shape)}")
-        if not bool(torch.isfinite(P).all()):
-            raise ValueError("P has non-finite entries")
-        self.P = P
-        self.rho1 = float(rho1)
-        self.rho2 = float(rho2)
-        self.state_key = state_key
-
-    def energy(self, state: torch.Tensor) -> float:
-        """``sᵀPs`` of one state."""
-        s = torch.as_tensor(state, dtype=torch.float64).reshape(-1)
-        if s.numel() != self.P.shape[0]:
-            raise ValueError(
-                f"state {self.state_key!r} has {s.numel()} entries, P is {self.P.shape[0]}x"
-                f"{self.P.shape[0]}"
-            )
-        if self.envelope is not None:
-            return float(self.envelope.energy(s))
-        return float(s @ self.P @ s)
-
-    def __call__(self, batch_size: int, latest: TensorDictBase | None) -> int:
-        if batch_size < 2:
-            return 0 if batch_size < 1 else int(latest is not None)
-        if latest is None:
-            return 1
-        state = latest.get(self.state_key, None)
-        if state is None:
-            raise KeyError(f"EnergySplit needs {self.state_key!r} in the newest transition")
-        share = math.floor(batch_size * (self.rho1 * self.energy(state) + self.rho2))
-        return max(1, min(batch_size - 1, share))
-
-
-#: which learning steps go to B_R, by the share of their fast sub-steps that were rational
-ROUTING_RULES: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
-    "any": lambda share: share > 0,
-    "majority": lambda share: share > 0.5,
-    "all": lambda share: share >= 1.0 - 1e-6,
-}
 
 
 class DualReplayBuffer:
@@ -131,8 +59,8 @@ class DualReplayBuffer:
             (Simplex: the learner learns from its own actions only); ``K_R`` is then 0.
         applied_action_key: where the applied action is (``SafetyCoordinator`` writes
             ``("next", "action_applied")``). When the data has it, the stored ``action`` is the
-            applied action and the policy's proposal is kept as ``action_learning`` (docs/design.md,
-            "what is stored"); ``None`` stores ``action`` as it comes.
+            applied action and the policy's proposal is kept as ``action_learning`` (docs/DESIGN.md,
+            "What is stored"); ``None`` stores ``action`` as it comes.
         split: a rule ``(batch_size, newest_transition) -> K_R`` replacing the fixed split,
             e.g. :class:`EnergySplit` (Real-DRL). The newest transition is ``None`` before the
             first write.
@@ -281,12 +209,7 @@ class DualReplayBuffer:
                 f"{list(flag.shape)} for {n} transitions"
             )
         flag = flag.reshape(n)
-        applied = None if self.applied_action_key is None else data.get(
-            self.applied_action_key, None)
-        if applied is not None:
-            data = data.clone(recurse=False)
-            data.set("action_learning", data.get("action"))
-            data.set("action", applied)
+        data = self.as_stored(data)
         newest = data[-1] if n else None
         if self.keys is not None:  # (keys the data lacks are not stored; the samplers and
             data = data.select(*self.keys, strict=False)  # the loss name their own)
@@ -314,11 +237,34 @@ class DualReplayBuffer:
             self._latest = newest.clone()  # every key, stored or not (a split rule reads it)
         return written[0], written[1]
 
+    def as_stored(self, data: TensorDictBase) -> TensorDictBase:
+        """``data`` as the buffers store it: with ``applied_action_key`` present, the applied
+        action as ``action`` and the proposal as ``action_learning`` (a shallow copy), else
+        ``data`` itself (every key kept: the buffers select theirs)."""
+        applied = None if self.applied_action_key is None else data.get(
+            self.applied_action_key, None)
+        if applied is None:
+            return data
+        data = data.clone(recurse=False)
+        data.set("action_learning", data.get("action"))
+        data.set("action", applied)
+        return data
+
     # ------------------------------------------------------------------ sampling
     def set_query(self, instance: TensorDictBase | None) -> None:
-        """Ranks both buffers against ``instance``; ``None`` returns to the newest transition."""
+        """Ranks both buffers against ``instance``, taken as stored (:meth:`as_stored`: an
+        env step's output ranks with the action it applied); ``None`` returns to the newest
+        transition."""
         with self._lock:
-            self._query = None if instance is None else instance.clone()
+            self._query = None if instance is None else self.as_stored(instance).clone()
+
+    @property
+    def lock(self) -> threading.RLock:
+        """The buffer's re-entrant lock: every write and draw holds it. Hold it across a
+        ``set_query`` on one buffer's sampler and the draw that uses it (``BlendedActor``
+        does), so a draw in another thread (a learner thread) never ranks against that query
+        and never moves it in between."""
+        return self._lock
 
     @property
     def latest(self) -> TensorDictBase | None:

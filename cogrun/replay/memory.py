@@ -2,9 +2,16 @@
 
 Every function works on batched torch tensors, on whatever device they live, and names the
 equation of the paper (the CogRun paper, section "Cognition-Driven Batch Sampling",
-Algorithm 1) it implements. :class:`~cogrun.replay.CognitiveSampler` wires them into TorchRL.
+Algorithm 1) it implements. None writes to its inputs. They are what runs:
+:class:`~cogrun.replay.CognitiveSampler` featurises new instances with :func:`infusion_from_norms`
+and :func:`family_id`, :class:`~cogrun.replay.activation.ActivationTracker` sums eq. 10 with
+:func:`age`, :func:`family_decay_sums` and :func:`family_activation`, and the float64 ranks of
+:mod:`cogrun.replay.topk` are :func:`similarity` plus the activation by :func:`rank`. The one
+other form of eq. 5 is the float32 pass compiled by numba (:mod:`cogrun.replay.topk_kernels`),
+which cannot call torch; it is bounded by :func:`cogrun.replay.topk.rank_error` and tested
+against these functions.
 
-Conventions (docs/design.md):
+Conventions (docs/DESIGN.md):
 
 * an experience instance is ``I_i = concat(o_i, a_i, o_{i+1}, r_i)``, flattened;
 * the age of an instance is counted in writes to its buffer, ``Δ = t_now - t_write + 1``: the
@@ -39,6 +46,7 @@ from cogrun.checks import check_integer
 __all__ = [
     "age",
     "family_activation",
+    "family_decay_sums",
     "family_id",
     "frequency_recency",
     "infusion",
@@ -46,6 +54,7 @@ __all__ = [
     "instance_features",
     "rank",
     "similarity",
+    "similarity_from_distance",
     "similarity_from_sqdist",
 ]
 
@@ -82,6 +91,17 @@ def instance_features(td: TensorDictBase, keys: Sequence[NestedKey]) -> torch.Te
     return torch.cat([p.to(dtype) for p in parts], dim=nb)
 
 
+def similarity_from_distance(distance: torch.Tensor) -> torch.Tensor:
+    """``S = 1 / (1 + d)`` from distances ``d = ‖I_i − I_t‖₂ ≥ 0`` (eq. 5, similarity term).
+
+    Examples:
+        >>> import torch
+        >>> similarity_from_distance(torch.tensor([0.0, 1.0, 3.0])).tolist()
+        [1.0, 0.5, 0.25]
+    """
+    return distance.add(1).reciprocal_()
+
+
 def similarity_from_sqdist(sqdist: torch.Tensor) -> torch.Tensor:
     """``S = 1 / (1 + ‖I_i − I_t‖₂)`` from squared distances (eq. 5, similarity term).
 
@@ -92,7 +112,7 @@ def similarity_from_sqdist(sqdist: torch.Tensor) -> torch.Tensor:
         >>> similarity_from_sqdist(torch.tensor([0.0, 1.0, 9.0])).tolist()
         [1.0, 0.5, 0.25]
     """
-    return sqdist.clamp_min(0).sqrt().add(1).reciprocal()
+    return similarity_from_distance(sqdist.clamp_min(0).sqrt())
 
 
 def similarity(instances: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
@@ -108,7 +128,7 @@ def similarity(instances: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
         >>> [round(v, 4) for v in s.tolist()]
         [1.0, 0.1667]
     """
-    return torch.linalg.vector_norm(instances - query, dim=-1).add(1).reciprocal()
+    return similarity_from_distance(torch.linalg.vector_norm(instances - query, dim=-1))
 
 
 def infusion(observation: torch.Tensor, action: torch.Tensor, reward: torch.Tensor) -> torch.Tensor:
@@ -162,7 +182,7 @@ def family_id(infusion_value: torch.Tensor, num_families: int, criterion: float)
 
 
 def age(write_step: torch.Tensor, now: int | torch.Tensor) -> torch.Tensor:
-    """Elapsed time ``Δ = t_now − t_write + 1`` in writes to the buffer (eq. 10; docs/design.md).
+    """Elapsed time ``Δ = t_now − t_write + 1`` in writes to the buffer (eq. 10; docs/DESIGN.md).
 
     The newest instance (written at ``t_now``) has ``Δ = 1``.
 
@@ -172,6 +192,25 @@ def age(write_step: torch.Tensor, now: int | torch.Tensor) -> torch.Tensor:
         [10, 5, 1]
     """
     return (now - write_step) + 1
+
+
+def family_decay_sums(
+    family: torch.Tensor, age_value: torch.Tensor, num_families: int, decay: float
+) -> torch.Tensor:
+    """Per-family ``Σ_{k ∈ family j} Δ_{j,k}^(−λ)``, the sum inside the log of eq. 10.
+
+    A float64 ``[F + 1]`` tensor (0 for an empty family), summed directly: exact while
+    ``Δ^(−λ)`` stays a normal float64 (``λ · log Δ < 700``; :func:`family_activation` goes to
+    log space beyond). ``decay`` is not checked here (the callers check it once).
+
+    Examples:
+        >>> import torch
+        >>> family_decay_sums(torch.tensor([0, 0, 1]), torch.tensor([1, 4, 1]), 2, 0.5).tolist()
+        [1.5, 1.0, 0.0]
+    """
+    out = torch.zeros(num_families + 1, dtype=torch.float64, device=age_value.device)
+    return out.index_add_(0, family.reshape(-1),
+                          age_value.reshape(-1).to(torch.float64).pow(-decay))
 
 
 def family_activation(
@@ -205,15 +244,14 @@ def family_activation(
     size = num_families + 1
     family = family.reshape(-1)
     a = age_value.reshape(-1).to(torch.float64)
-    out = torch.zeros(size, dtype=torch.float64, device=a.device)
     if a.numel() == 0:
-        return out.fill_(-torch.inf)
+        return torch.full((size,), -torch.inf, dtype=torch.float64, device=a.device)
     top = float(a.max()) if max_age is None else float(max_age)
     if decay * math.log(max(top, 1.0)) < _POW_SAFE:
-        out.index_add_(0, family, a.pow_(-decay))
-        return out.log_()
+        return family_decay_sums(family, a, num_families, decay).log_()
     # Log space: x = -λ log Δ, shift by the per-family maximum before exponentiating.
-    x = a.log_().mul_(-decay)
+    out = torch.zeros(size, dtype=torch.float64, device=a.device)
+    x = a.log().mul_(-decay)
     peak = torch.full((size,), -torch.inf, dtype=torch.float64, device=a.device)
     family = family.long()
     peak.scatter_reduce_(0, family, x, reduce="amax")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -16,20 +15,23 @@ from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
 from cogrun.checks import check_integer
 from cogrun.replay.activation import ActivationTracker
-from cogrun.replay.memory import (
-    _check_decay,
-    _check_family_args,
-    family_id,
-    infusion_from_norms,
-    instance_features,
+from cogrun.replay.anchor import AnchorCache
+from cogrun.replay.instances import (
+    as_key,
+    check_finite,
+    check_widths,
+    contiguous_runs,
+    instance_families,
+    instance_widths,
+    key_tensors,
+    non_finite_detail,
+    query_instance,
+    storage_device,
 )
-from cogrun.replay.topk import (
-    anchored_topk,
-    approx_ranks,
-    certified_topk,
-    exact_ranks,
-    single_intra_op_thread,
-)
+from cogrun.replay.memory import _check_decay, _check_family_args, instance_features
+from cogrun.replay.retrieval import generator_on, pool_topk, softmax_topk
+from cogrun.replay.sampler_state import PENDING, UNWRITTEN, SamplerState, load_state, save_state
+from cogrun.replay.topk import single_intra_op_thread
 
 __all__ = ["DEFAULT_INFUSION_KEYS", "DEFAULT_INSTANCE_KEYS", "CognitiveSampler"]
 
@@ -45,17 +47,7 @@ DEFAULT_INFUSION_KEYS: tuple[NestedKey, NestedKey, NestedKey] = (
     ("next", "reward"),
 )
 
-_PENDING = -1  # family id of a slot written but not yet featurised (queued in _pending)
-_UNWRITTEN = -2  # family id of a slot never written
-_STATE_FILE = "cognitive_sampler.pt"
-_STATE_VERSION = 2  # 1 (unversioned): also held centred norms, a centre and two maxima
 _FEATURE_CHUNK = 1 << 14  # rows per chunk when new items are featurised
-_SMALL_BATCH = 64  # up to this many new rows, featurise them concatenated
-# Below this many stored items a full pass (about 35 ns an item) costs about what the anchored
-# draw's fixed work does (the bound pass, two selections, the float64 ranks). On a vehicle
-# life's buffers (29k learning, 12k rational items, the query moving along its last steps) the
-# anchored dual draw took 5.3 ms against 6.1 ms for full passes, interleaved.
-_ANCHOR_MIN_ITEMS = 1 << 13
 
 
 class CognitiveSampler(Sampler):
@@ -157,10 +149,10 @@ class CognitiveSampler(Sampler):
             raise ValueError(f"temperature (τ) must be a finite number > 0, got {temperature!r}")
         check_integer(candidate_pool, "candidate_pool", 1, optional=True)
         check_integer(threads, "threads", 1, optional=True)
-        self.instance_keys = tuple(_as_key(k) for k in instance_keys)
+        self.instance_keys = tuple(as_key(k) for k in instance_keys)
         if not self.instance_keys:
             raise ValueError("instance_keys must name at least one key")
-        self.infusion_keys = tuple(_as_key(k) for k in infusion_keys)
+        self.infusion_keys = tuple(as_key(k) for k in infusion_keys)
         if len(self.infusion_keys) != 3:
             raise ValueError(
                 f"infusion_keys must be (observation, action, reward), got {infusion_keys!r}"
@@ -188,13 +180,7 @@ class CognitiveSampler(Sampler):
         self._pending_count = 0
         self.last_candidates = 0  # instances ranked in float64 in the last draw (diagnostics)
         self.last_pass = ""  # "full": the features were read; "anchored": from the anchor
-        # the float32 distance of every slot to the query of the last full pass (the anchor):
-        # a cache, rebuilt by the next full pass, not saved
-        self._anchor: torch.Tensor | None = None
-        self._anchor_q: torch.Tensor | None = None
-        self._anchor_dq = 0.0
-        self._anchor_skip = 0  # draws left that go straight to the full pass
-        self._anchor_backoff = 0  # doubles after each failed anchored draw, 0 after a success
+        self._anchor = AnchorCache()  # a cache of each slot's distance to a recent query
         self.last_slack = 0.0  # 0: the last top-K was certified exact; see the class docstring
         self._n_excluded = 0
         self._table_cache: tuple[tuple[int, int], torch.Tensor] | None = None
@@ -218,8 +204,8 @@ class CognitiveSampler(Sampler):
             return out
 
         self._write_step = resized(self._write_step, -1)
-        self._family = resized(self._family, _UNWRITTEN)
-        self._anchor = None
+        self._family = resized(self._family, UNWRITTEN)
+        self._anchor.drop()
 
     def extend(self, index: torch.Tensor) -> None:
         index = torch.as_tensor(index).reshape(-1).to(torch.int64)
@@ -229,7 +215,7 @@ class CognitiveSampler(Sampler):
         index = index.to(self._write_step.device)
         top = int(index.max()) + 1
         self._grow(top)
-        if not bool((self._family[index] == _PENDING).all()):  # else mark_update queued them
+        if not bool((self._family[index] == PENDING).all()):  # else mark_update queued them
             self._queue(index)
         steps = torch.arange(self._count, self._count + n, device=index.device)
         # "amax" keeps the newest step when one extend wraps around the ring onto a slot twice.
@@ -247,7 +233,7 @@ class CognitiveSampler(Sampler):
         index = torch.as_tensor(index).reshape(-1).to(torch.int64).to(self._family.device)
         if index.numel():
             self._grow(int(index.max()) + 1)
-            if not bool((self._family[index] == _PENDING).all()):  # else already queued
+            if not bool((self._family[index] == PENDING).all()):  # else already queued
                 self._queue(index)
             self._table_cache = None
 
@@ -257,7 +243,7 @@ class CognitiveSampler(Sampler):
         self._tracker.touch(index, self._write_step[index], family)
         if self._n_excluded:
             self._n_excluded -= int((family == self._excluded).sum())
-        self._family[index] = _PENDING
+        self._family[index] = PENDING
         self._pending.append(index)
         self._pending_count += index.numel()
 
@@ -271,33 +257,10 @@ class CognitiveSampler(Sampler):
         if instance is None:
             self._query = None
             return
-        if not isinstance(instance, TensorDictBase):
-            raise TypeError(f"set_query expects a TensorDict, got {type(instance).__name__}")
-        if instance.batch_size.numel() != 1:
-            raise ValueError(
-                f"set_query expects a single instance (batch size [] or [1]), "
-                f"got batch size {list(instance.batch_size)}"
-            )
-        # select first: a life's transition holds some 60 leaves, an instance four
-        inst = instance.select(*self.instance_keys, strict=False).reshape(1)
-        rows = {key: _get_key(inst, key).reshape(1, -1) for key in self.instance_keys}
-        if not all(bool(torch.isfinite(v).all()) for v in rows.values()):
-            raise ValueError(
-                f"non-finite values in the query instance: "
-                f"{_non_finite_detail(rows, torch.zeros(1, dtype=torch.long))}"
-            )
+        inst = query_instance(instance, self.instance_keys)
         if self._widths is not None:
-            self._check_query_widths({key: v.shape[1] for key, v in rows.items()})
+            check_widths(instance_widths(inst, self.instance_keys), self._widths)
         self._query, self._query_checked = inst.clone(), self._widths is not None
-
-    def _check_query_widths(self, widths: dict[NestedKey, int]) -> None:
-        """Refuses a query whose instance keys do not have the stored instances' widths."""
-        bad = {key: (w, self._widths[key]) for key, w in widths.items()
-               if key in self._widths and w != self._widths[key]}
-        if bad:
-            detail = ", ".join(f"{key!r} has {w} values, the stored instances {stored}"
-                               for key, (w, stored) in bad.items())
-            raise ValueError(f"the query instance does not match the stored instances: {detail}")
 
     def check_instances(self, data: TensorDictBase) -> None:
         """Raises ``KeyError``/``ValueError`` naming what is wrong with ``data`` before writing it.
@@ -305,12 +268,7 @@ class CognitiveSampler(Sampler):
         Checks that every instance and infusion key is present and every value finite, and
         names the batch indices (and key) of non-finite values.
         """
-        flat = data.reshape(-1)
-        rows = {key: _get_key(flat, key).reshape(flat.shape[0], -1) for key in self._keys}
-        bad = ~torch.stack([torch.isfinite(v).all(1) for v in rows.values()]).all(0)
-        if bool(bad.any()):
-            index = torch.arange(flat.shape[0])
-            raise ValueError(f"non-finite values in the data: {_non_finite_detail(rows, index)}")
+        check_finite(data, self._keys)
 
     def _sampleable_count(self, storage: Storage, batch_size: int) -> int:
         """What a draw can return: the stored instances not excluded for non-finite values
@@ -344,26 +302,29 @@ class CognitiveSampler(Sampler):
             self._widths = {key: part.shape[1] for key, part in zip(self.instance_keys, parts,
                                                                      strict=True)}
         if self._query is not None and not self._query_checked:  # set before a first draw
-            self._check_query_widths({key: _get_key(self._query, key).reshape(1, -1).shape[1]
-                                      for key in self.instance_keys})
+            check_widths(instance_widths(self._query, self.instance_keys), self._widths)
             self._query_checked = True
         q = self._query_features(parts, n)
         fam = self._family[:n]
         table64 = self._table(n)
         if self.candidate_pool is not None and self.candidate_pool < n_valid:
-            idx, rank, sim = self._sample_pool(parts, n, k, q, table64)
+            idx, rank, sim = pool_topk(parts, q, fam, table64, k, self.candidate_pool,
+                                       excluded=self._excluded, temperature=self.temperature,
+                                       generator=generator_on(self._rng, fam.device))
         elif self.temperature is not None:
-            approx, _ = approx_ranks(parts, q, fam, table64.to(torch.float32), self._excluded,
-                                     threads)
-            keys = approx / self.temperature + self._gumbel(n, approx.device)
-            idx = keys.topk(k).indices
-            rank, sim = exact_ranks(parts, idx, q, fam, table64)
-            order = rank.argsort(descending=True)
-            idx, rank, sim = idx[order], rank[order], sim[order]
+            idx, rank, sim = softmax_topk(parts, q, fam, table64, k, self.temperature,
+                                          excluded=self._excluded, threads=threads,
+                                          generator=generator_on(self._rng, fam.device))
         else:
-            found = self._anchored(parts, q, fam, table64, k, n, n_valid)
-            if found is None:
-                found = self._full(parts, q, fam, table64, k, n, n_valid, threads)
+            found = self._anchor.topk(parts, q, fam, table64, k, n_valid=n_valid,
+                                      excluded=self._excluded)
+            if found is not None:
+                self.last_pass = "anchored"
+            else:
+                found = self._anchor.full_topk(parts, q, fam, table64, k,
+                                               slots=self._family.numel(), n_valid=n_valid,
+                                               excluded=self._excluded, threads=threads)
+                self.last_pass = "full"
             idx, rank, sim = found.index, found.rank, found.similarity
             self.last_candidates, self.last_slack = found.candidates, found.slack
         activation = table64[fam[idx].long()]
@@ -373,44 +334,6 @@ class CognitiveSampler(Sampler):
             "activation": activation.to(torch.float32),
         }
         return idx, info
-
-    def _anchored(self, parts, q, fam, table64, k, n, n_valid):
-        """The top-K from the anchor's distances (:func:`~cogrun.replay.topk.anchored_topk`),
-        or ``None``. After a failed attempt (queries that jump, as in isotropic data) the next
-        1, 2, 4, … 64 draws go straight to the full pass, so failures cost a bounded share."""
-        if self._anchor is None or n < _ANCHOR_MIN_ITEMS:
-            return None
-        if self._anchor_skip:
-            self._anchor_skip -= 1
-            return None
-        found = anchored_topk(parts, q, fam, table64, k, self._anchor, self._anchor_q,
-                              anchor_dq=self._anchor_dq, n_valid=n_valid,
-                              excluded=self._excluded,
-                              max_candidates=max(8 * (k + 16), n // 64))
-        if found is None:
-            self._anchor_backoff = min(64, 2 * self._anchor_backoff + 1)
-            self._anchor_skip = self._anchor_backoff
-        else:
-            self._anchor_backoff = 0
-            self.last_pass = "anchored"
-        return found
-
-    def _full(self, parts, q, fam, table64, k, n, n_valid, threads):
-        """One read of the features; their distances to ``q`` become the new anchor (kept only
-        where it pays, from ``_ANCHOR_MIN_ITEMS`` items: new rows then get theirs too)."""
-        if n < _ANCHOR_MIN_ITEMS:
-            self._anchor = None
-        elif self._anchor is None or self._anchor.device != fam.device:
-            self._anchor = torch.zeros(self._family.numel(), dtype=torch.float32,
-                                       device=fam.device)
-        table32 = table64.to(torch.float32)
-        approx = approx_ranks(parts, q, fam, table32, self._excluded, threads,
-                              distances=None if self._anchor is None else self._anchor[:n])
-        found = certified_topk(parts, q, fam, table64, k, n_valid=n_valid,
-                               excluded=self._excluded, approx=approx)
-        self._anchor_q, self._anchor_dq = q.clone(), approx[1]
-        self.last_pass = "full"
-        return found
 
     def _prepare(self, storage: Storage) -> tuple[int, dict[NestedKey, torch.Tensor]]:
         if not isinstance(storage, TensorStorage):
@@ -429,26 +352,26 @@ class CognitiveSampler(Sampler):
                 f"but the sampler saw writes to {self._high} slots. Attach the sampler before "
                 f"writing, or load its state together with the storage (rb.loads)."
             )
-        device = _storage_device(storage)
+        device = storage_device(storage)
         if self._write_step.device != device:
             self._write_step = self._write_step.to(device)
             self._family = self._family.to(device)
             self._pending = [p.to(device) for p in self._pending]
             self._table_cache = None
-            self._anchor = None
+            self._anchor.drop()
             self._tracker.reset()
         if self._write_step.numel() != storage.max_size:
             self._grow(storage.max_size, exact=True)
-        tensors = self._key_tensors(storage, n)
+        tensors = key_tensors(storage, self._keys, n, self.infusion_keys[2])
         self._featurise_pending(tensors, n)
         return n, tensors
 
     def _featurise_pending(self, tensors: dict[NestedKey, torch.Tensor], n: int) -> None:
-        """Computes family id and squared norm of every slot written since the last draw."""
+        """Computes the family id of every slot written since the last draw."""
         if not self._pending:
             return
         if self._pending_count > n // 8:  # many: one scan beats sorting the queue
-            idx = (self._family[:n] == _PENDING).nonzero().reshape(-1)
+            idx = (self._family[:n] == PENDING).nonzero().reshape(-1)
         else:
             idx = torch.cat(self._pending) if len(self._pending) > 1 else self._pending[0]
             if idx.numel() > 1 and not bool((idx[1:] > idx[:-1]).all()):
@@ -460,12 +383,13 @@ class CognitiveSampler(Sampler):
         base = self._tracker.base_step
         if base is not None and bool((self._write_step[idx] <= base).any()):
             self._tracker.reset()  # content changed without a new write (rb.mark_update)
-        bad = torch.cat([self._featurise_rows(rows, sel) for sel, rows in _runs(tensors, idx)])
+        bad = torch.cat([self._featurise_rows(rows, sel)
+                         for sel, rows in contiguous_runs(tensors, idx)])
         if bad.numel():
             self._family[bad] = self._excluded
             self._n_excluded += bad.numel()
-            detail = _non_finite_detail({k: t.index_select(0, bad) for k, t in tensors.items()},
-                                        bad)
+            detail = non_finite_detail({k: t.index_select(0, bad) for k, t in tensors.items()},
+                                       bad)
             raise ValueError(
                 f"CognitiveSampler: non-finite values in stored instances ({detail}). These "
                 f"storage slots are excluded from sampling until overwritten; validate data "
@@ -475,12 +399,7 @@ class CognitiveSampler(Sampler):
     def _featurise_rows(self, rows: dict[NestedKey, torch.Tensor], sel: torch.Tensor):
         """Featurises ``rows`` (``[P, d]`` per key, stored at slots ``sel``); returns the
         slots that hold non-finite values."""
-        if self._anchor is not None:  # their distance to the anchor query, as the pass has it
-            dist = torch.empty(sel.numel(), dtype=torch.float32, device=sel.device)
-            approx_ranks([rows[key] for key in self.instance_keys], self._anchor_q,
-                         torch.zeros(sel.numel(), dtype=torch.int32, device=sel.device),
-                         torch.zeros(1), distances=dist)
-            self._anchor[sel] = dist
+        self._anchor.add_rows([rows[key] for key in self.instance_keys], sel)
         bad = []
         for start in range(0, sel.numel(), _FEATURE_CHUNK):
             part = {k: v[start:start + _FEATURE_CHUNK] for k, v in rows.items()}
@@ -488,24 +407,8 @@ class CognitiveSampler(Sampler):
         return bad[0] if len(bad) == 1 else torch.cat(bad)
 
     def _featurise_chunk(self, rows: dict[NestedKey, torch.Tensor], sel: torch.Tensor):
-        o_key, a_key, r_key = self.infusion_keys
-        if sel.numel() <= _SMALL_BATCH and len(self.instance_keys) > 1:
-            # few rows (the usual write of one transition): fewer, larger ops
-            x = torch.cat([rows[k] for k in self.instance_keys], 1)
-            raw = x.square().sum(1)
-            norms = {k: torch.linalg.vector_norm(rows[k], dim=1) for k in (o_key, a_key)}
-        else:
-            norms = {k: torch.linalg.vector_norm(v, dim=1) for k, v in rows.items()}
-            raw = torch.stack([norms[k] for k in self.instance_keys]).square_().sum(0)
-        o_norm, a_norm = norms[o_key], norms[a_key]
-        reward = rows[r_key].reshape(-1)
-        # A non-finite value anywhere makes the squared norm non-finite (a finite row whose
-        # squared norm overflows float32 is refused the same way: its distances would too).
-        ok = torch.isfinite(raw.to(torch.float32))
-        if not set(self.infusion_keys) <= set(self.instance_keys):
-            ok &= torch.isfinite(o_norm + a_norm + reward)
-        inf = infusion_from_norms(o_norm.double(), a_norm.double(), reward.double())
-        fam = family_id(inf, self.num_families, self.family_criterion).to(torch.int32)
+        fam, ok = instance_families(rows, self.instance_keys, self.infusion_keys,
+                                    self.num_families, self.family_criterion)
         if bool(ok.all()):
             self._family[sel] = fam
             return sel[:0]
@@ -526,31 +429,10 @@ class CognitiveSampler(Sampler):
         self._table_cache = (key, table64)
         return table64
 
-    def _key_tensors(self, storage: Storage, n: int) -> dict[NestedKey, torch.Tensor]:
-        """``[n, d]`` views of the stored tensors of every instance and infusion key."""
-        td = getattr(storage, "_storage", None)  # TensorStorage's TensorDict of all slots
-        if not isinstance(td, TensorDictBase):
-            td = storage.get(slice(0, n))
-        out = {}
-        for key in self._keys:
-            value = _get_key(td, key)[:n].reshape(n, -1)  # memmap -> plain tensor view
-            if not value.is_floating_point():
-                value = value.to(torch.get_default_dtype())
-            out[key] = value
-        r_key = self.infusion_keys[2]
-        if out[r_key].shape[1] != 1:
-            raise ValueError(
-                f"the reward {r_key!r} must hold one value per transition, got "
-                f"{out[r_key].shape[1]} per transition"
-            )
-        return out
-
-    def _features(self, td: TensorDictBase, keys: Sequence[NestedKey] | None = None):
-        return instance_features(td, self.instance_keys if keys is None else keys)
-
     def _query_features(self, parts: list[torch.Tensor], n: int) -> torch.Tensor:
         if self._query is not None:
-            return self._features(self._query.to(parts[0].device)).reshape(-1).double()
+            query = self._query.to(parts[0].device)
+            return instance_features(query, self.instance_keys).reshape(-1).double()
         last = self._last_index
         if last < 0 or last >= n or int(self._family[last]) == self._excluded:
             # The newest write is unusable (excluded): fall back on the newest valid instance.
@@ -559,116 +441,36 @@ class CognitiveSampler(Sampler):
             last = int(ws.argmax())
         return torch.cat([p[last] for p in parts]).double()
 
-    def _sample_pool(self, parts, n, k, q, table64):
-        device = self._family.device
-        draw = torch.randint(0, n, (self.candidate_pool,), generator=self._rng_for(device),
-                             device=device)
-        pool = draw.unique()
-        pool = pool[self._family[pool] != self._excluded]
-        # float32 direct distances: accurate to round-off, and fast on a large pool
-        rank, sim = exact_ranks(parts, pool, q, self._family, table64, dtype=torch.float32)
-        if self.temperature is not None:
-            keys = rank / self.temperature + self._gumbel(pool.numel(), device).double()
-        else:
-            keys = rank
-        k = min(k, pool.numel())
-        sel = keys.topk(k).indices
-        sel = sel[rank[sel].argsort(descending=True)]
-        return pool[sel], rank[sel], sim[sel]
-
-    def _rng_for(self, device: torch.device) -> torch.Generator | None:
-        rng = self._rng
-        if rng is not None and rng.device != device:
-            return None
-        return rng
-
-    def _gumbel(self, n: int, device: torch.device) -> torch.Tensor:
-        u = torch.rand(n, generator=self._rng_for(device), device=device)
-        return -torch.log(-torch.log(u.clamp_(1e-12, 1 - 1e-7)))
-
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, Any]:
-        """The sampler's state. The per-slot arrays are saved up to the last slot ever touched
-        (written, or queued by ``mark_update``), with ``size`` their length: the slots above
-        hold the unwritten fills, and the arrays are sized to the storage's capacity, so a
-        buffer a few % full saves a few % of them. ``version`` is the layout's schema version
-        (:meth:`load_state_dict` reads this one and the unversioned first one)."""
+        """The sampler's state (:class:`~cogrun.replay.sampler_state.SamplerState`): the
+        per-slot arrays up to the last slot ever touched, with ``size`` their length, and
+        ``version``, the layout's schema version (:meth:`load_state_dict` reads this one and
+        the unversioned first one)."""
         pending = torch.cat(self._pending) if self._pending else torch.empty(0, dtype=torch.int64)
-        touched = (self._family != _UNWRITTEN).nonzero()
-        high = max(self._high, int(touched.max()) + 1 if touched.numel() else 0)
-        return {
-            "version": _STATE_VERSION,
-            "config": self._config(),
-            "size": self._write_step.numel(),
-            "write_step": self._write_step[:high].cpu().clone(),
-            "family": self._family[:high].cpu().clone(),
-            "pending": pending.cpu(),
-            "count": self._count,
-            "high": self._high,
-            "last_index": self._last_index,
-            "n_excluded": self._n_excluded,
-            "query": None if self._query is None else self._query.cpu().clone(),
-            "tracker": {k: _to_cpu(v) for k, v in self._tracker.state_dict().items()},
-        }
+        return SamplerState(
+            self._config(), self._write_step, self._family, pending, self._count, self._high,
+            self._last_index, self._n_excluded, self._query, self._tracker.state_dict(),
+        ).to_dict()
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        version = state_dict.get("version", 1)
-        if version not in (1, _STATE_VERSION):
-            raise ValueError(
-                f"CognitiveSampler state has schema version {version!r}; this version of "
-                f"cogrun reads versions 1 and {_STATE_VERSION}"
-            )
-        config = state_dict.get("config")
-        if config != self._config():
-            raise ValueError(
-                f"CognitiveSampler state was saved with another configuration: saved "
-                f"{config}, this sampler {self._config()}"
-            )
         device = self._write_step.device
-        high = int(state_dict["high"])
-        # version 1 also held per-slot centred norms ("sqnorm"): checked, then not needed
-        names = ("write_step", "family") + (("sqnorm",) if version == 1 else ())
-        rows = {name: state_dict[name] for name in names}
-        saved = {t.numel() for t in rows.values()}
-        # "size": the compact state (rows [0, high)); without it, an older full-length one
-        size = int(state_dict.get("size", next(iter(saved))))
-        if len(saved) != 1 or not high <= saved.pop() <= size:
-            raise ValueError(
-                f"CognitiveSampler state is inconsistent: per-slot arrays of "
-                f"{[t.numel() for t in rows.values()]} rows for {high} slots written and a "
-                f"length of {size}"
-            )
-        fills = {"write_step": -1, "family": _UNWRITTEN}
-        full = {}
-        for name in fills:
-            saved_rows = rows[name]
-            full[name] = torch.full((size,), fills[name], dtype=saved_rows.dtype, device=device)
-            full[name][: saved_rows.numel()] = saved_rows.to(device)
-        self._write_step, self._family = full["write_step"], full["family"]
-        pending = state_dict["pending"].to(device)
-        self._pending = [pending] if pending.numel() else []
-        self._pending_count = pending.numel()
-        self._count = int(state_dict["count"])
-        self._high = int(state_dict["high"])
-        self._last_index = int(state_dict["last_index"])
-        self._n_excluded = int(state_dict["n_excluded"])
-        query = state_dict["query"]
-        self._query = None if query is None else query.clone()
-        self._query_checked = False
+        state = SamplerState.from_dict(state_dict, self._config(), device)
+        self._write_step, self._family = state.write_step, state.family
+        self._pending = [state.pending] if state.pending.numel() else []
+        self._pending_count = state.pending.numel()
+        self._count, self._high = state.count, state.high
+        self._last_index, self._n_excluded = state.last_index, state.n_excluded
+        self._query, self._query_checked = state.query, False
         self._table_cache = None
-        self._anchor = None
-        self._tracker.load_state_dict(state_dict["tracker"], device)
+        self._anchor.drop()
+        self._tracker.load_state_dict(state.tracker, device)
 
     def dumps(self, path: str | Path) -> None:
-        path = Path(path)
-        path.mkdir(parents=True, exist_ok=True)
-        torch.save(self.state_dict(), path / _STATE_FILE)
+        save_state(self.state_dict(), path)
 
     def loads(self, path: str | Path) -> None:
-        file = Path(path) / _STATE_FILE
-        if not file.exists():
-            raise FileNotFoundError(f"no CognitiveSampler state at {file}")
-        self.load_state_dict(torch.load(file, weights_only=False))
+        self.load_state_dict(load_state(path))
 
     def _config(self) -> dict[str, Any]:
         return {
@@ -689,71 +491,3 @@ class CognitiveSampler(Sampler):
             f"{type(self).__name__}(num_families={self.num_families}, "
             f"family_criterion={self.family_criterion}, decay={self.decay}{extra})"
         )
-
-
-def _topk(x: torch.Tensor, k: int, stride: int = 16) -> tuple[torch.Tensor, torch.Tensor]:
-    """``x.topk(k)`` for a long 1-d ``x``, faster: the k-th largest value of every
-    ``stride``-th element is a lower bound of the k-th largest overall, so only the elements
-    at or above it (about ``stride · k``) go through the full selection."""
-    n = x.numel()
-    if n < 8 * stride * k:
-        return x.topk(k)
-    threshold = x[::stride].topk(k).values[-1]
-    keep = (x >= threshold).nonzero().reshape(-1)
-    values, sel = x[keep].topk(k)
-    return values, keep[sel]
-
-
-def _get_key(td: TensorDictBase, key: NestedKey) -> torch.Tensor:
-    value = td.get(key, None)
-    if value is None:
-        raise KeyError(
-            f"instance key {key!r} is missing from the stored data; present keys: "
-            f"{sorted(map(str, td.keys(include_nested=True, leaves_only=True)))}"
-        )
-    return value.as_subclass(torch.Tensor)
-
-
-def _runs(tensors: dict[NestedKey, torch.Tensor], idx: torch.Tensor, max_runs: int = 8):
-    """Yields ``(slots, rows)`` over sorted slots ``idx``: slices (views, no copy) for
-    contiguous runs, as ring-buffer writes are, or one gathered copy otherwise."""
-    breaks = (idx[1:] - idx[:-1] != 1).nonzero().reshape(-1) + 1
-    if breaks.numel() >= max_runs:
-        yield idx, {k: t.index_select(0, idx) for k, t in tensors.items()}
-        return
-    bounds = [0, *breaks.tolist(), idx.numel()]
-    for a, b in itertools.pairwise(bounds):
-        lo, hi = int(idx[a]), int(idx[b - 1]) + 1
-        yield idx[a:b], {k: t[lo:hi] for k, t in tensors.items()}
-
-
-def _to_cpu(value: Any) -> Any:
-    if isinstance(value, torch.Tensor):
-        return value.cpu()
-    if isinstance(value, (list, tuple)):
-        return type(value)(_to_cpu(v) for v in value)
-    return value
-
-
-def _as_key(key: NestedKey) -> NestedKey:
-    if isinstance(key, list):
-        key = tuple(key)
-    if isinstance(key, tuple) and len(key) == 1:
-        key = key[0]
-    return key
-
-
-def _storage_device(storage: Storage) -> torch.device:
-    device = getattr(storage, "device", None)
-    if device is None or device == "auto":
-        return torch.device("cpu")
-    return torch.device(device)
-
-
-def _non_finite_detail(rows: dict[NestedKey, torch.Tensor], index: torch.Tensor) -> str:
-    parts = []
-    for key, value in rows.items():
-        bad = ~torch.isfinite(value.reshape(value.shape[0], -1)).all(-1)
-        if bool(bad.any()):
-            parts.append(f"{key!r} at index {index[bad].tolist()}")
-    return "; ".join(parts) or "a norm overflows float32"

@@ -1,4 +1,4 @@
-"""The top-K of eq. (rank) over stored features: one direct pass, then a certificate.
+"""The top-K of eq. 5 over stored features: one direct pass, then a certificate.
 
 Pure functions; :class:`~cogrun.replay.CognitiveSampler` orchestrates them. Instances are
 split into *parts* (one ``[n, d_p]`` tensor per instance key, as TorchRL stores them), the
@@ -25,22 +25,25 @@ The cost is therefore one read of the features, at most two selections and at mo
 ``max_candidates`` float64 ranks, for any data. Between full passes, :func:`anchored_topk`
 answers a query that moved a little (a robot's next step) from each row's float32 distance to
 the previous pass's query, by the triangle inequality: 8 bytes a row instead of its features,
-and only certified results. On the CPU the pass is a compiled kernel
-(numba) that runs over row chunks on a few threads that pull the next chunk when they are
-free: a core taken by another process slows it to the remaining threads' pace instead of
-stalling a barrier. Elsewhere (CUDA, or numba missing) it is plain torch, in chunks.
+and only certified results. The passes over every row are in :mod:`cogrun.replay.topk_kernels`:
+on the CPU a compiled kernel (numba) that runs over row chunks on a few threads that pull the
+next chunk when they are free (a core taken by another process slows it to the remaining
+threads' pace instead of stalling a barrier); elsewhere (CUDA, or numba missing) plain torch,
+in chunks. The float64 ranks use :func:`~cogrun.replay.memory.similarity` and
+:func:`~cogrun.replay.memory.rank` (eq. 5).
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import threading
 from collections.abc import Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import torch
+
+from cogrun.replay.memory import rank, similarity
+from cogrun.replay.topk_kernels import at_least, pass_ranks, upper_ranks
 
 __all__ = [
     "TopK",
@@ -51,15 +54,13 @@ __all__ = [
     "left_out_bound",
     "rank_error",
     "relative_sqdist_error",
+    "row_distances",
     "single_intra_op_thread",
     "top_candidates",
 ]
 
 _U32 = 2.0**-24  # unit round-off of float32
 _EXACT_CHUNK = 1 << 16  # rows per chunk of the float64 ranks
-_TORCH_CHUNK = 1 << 14  # rows per chunk of the torch pass (its temporaries stay in cache)
-_KERNEL_CHUNK = 1 << 15  # rows per task of the compiled pass
-_GROUP = 4  # parts per call of the compiled kernel
 
 
 @dataclass(frozen=True)
@@ -155,15 +156,9 @@ def top_candidates(x: torch.Tensor, k: int, stride: int = 16) -> tuple[torch.Ten
         return x.topk(k)
     sample = x[::stride]
     order = min(k, 2 * -(-k // stride) + 8)
-    kernel = _kernels() if x.device.type == "cpu" and x.dtype == torch.float32 else None
     keep = None
     for j in dict.fromkeys((order, k)):  # the guaranteed threshold second
-        threshold = sample.topk(j).values[-1]
-        if kernel is not None:  # one compiled scan: no intra-op threads to stall
-            out = torch.empty(n, dtype=torch.int64)
-            keep = out[:kernel.at_least(x.numpy(), float(threshold), out.numpy())]
-        else:
-            keep = (x >= threshold).nonzero().reshape(-1)
+        keep = at_least(x, sample.topk(j).values[-1])
         if keep.numel() >= k:
             break
     values, sel = x[keep].topk(k)
@@ -179,7 +174,8 @@ def exact_ranks(
     dtype: torch.dtype = torch.float64,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Ranks and similarities (float64) of rows ``idx``, from distances computed directly in
-    ``dtype`` (float64 by default: exact to about 1e-16).
+    ``dtype`` (float64 by default: exact to about 1e-16), by
+    :func:`~cogrun.replay.memory.similarity` and :func:`~cogrun.replay.memory.rank` (eq. 5).
 
     Examples:
         >>> parts = [torch.tensor([[0.0, 0.0], [3.0, 4.0]])]
@@ -193,9 +189,9 @@ def exact_ranks(
     table = table.to(torch.float64)
     for chunk in idx.split(_EXACT_CHUNK):
         f = torch.cat([p.index_select(0, chunk) for p in parts], 1).to(dtype)
-        sim = torch.linalg.vector_norm(f.sub_(qd), dim=-1).add_(1).reciprocal_().double()
+        sim = similarity(f, qd).double()
         sims.append(sim)
-        ranks.append(sim + table.index_select(0, family.index_select(0, chunk).long()))
+        ranks.append(rank(sim, table.index_select(0, family.index_select(0, chunk).long())))
     if len(ranks) == 1:
         return ranks[0], sims[0]
     return torch.cat(ranks), torch.cat(sims)
@@ -218,7 +214,8 @@ def approx_ranks(
     float32, indexed by family. Every row's error is at most :func:`rank_error` (plus the
     effect of ``dq``); :func:`left_out_bound` is the per-boundary form of that bound.
     ``threads`` workers pull row chunks of the compiled CPU pass. ``distances``, a float32
-    ``[n]`` tensor, receives each row's float32 distance (what :func:`anchored_topk` reads).
+    ``[n]`` tensor, receives each row's float32 distance (what :func:`anchored_topk` reads);
+    it is the only argument written. The pass is :func:`~cogrun.replay.topk_kernels.pass_ranks`.
 
     Examples:
         >>> parts = [torch.tensor([[0.0, 0.0], [3.0, 4.0]])]
@@ -227,7 +224,6 @@ def approx_ranks(
         >>> approx.tolist(), dq
         ([1.0, 1.1666666269302368], 0.0)
     """
-    n = family.numel()
     table = table.to(torch.float32)
     pieces, start, dq2 = [], 0, 0.0
     for p in parts:
@@ -238,15 +234,23 @@ def approx_ranks(
         dq2 += float(torch.linalg.vector_norm(q.double() - qw.double())) ** 2
         pieces.append((p, qw.to(p.device)))
         start += d
-    out = torch.empty(n, dtype=torch.float32, device=family.device)
-    kernel = _kernels() if out.device.type == "cpu" else None
-    if kernel is not None and all(p.dtype == torch.float32 for p, _ in pieces):
-        _compiled_pass(kernel, out, pieces, family, table, excluded, threads, distances)
-    else:
-        _torch_pass(out, pieces, family, table, distances)
-        if excluded is not None:
-            out.masked_fill_(family == excluded, -math.inf)
-    return out, math.sqrt(dq2)
+    return pass_ranks(pieces, family, table, excluded, threads, distances), math.sqrt(dq2)
+
+
+def row_distances(parts: Sequence[torch.Tensor], query: torch.Tensor) -> torch.Tensor:
+    """The float32 distance of every row to ``query``, as :func:`approx_ranks` computes it
+    (its ``distances``): the rows that :func:`anchored_topk` needs for items written after
+    the pass.
+
+    Examples:
+        >>> row_distances([torch.tensor([[0.0, 0.0], [3.0, 4.0]])], torch.zeros(2).double())
+        tensor([0., 5.])
+    """
+    n, device = parts[0].shape[0], parts[0].device
+    out = torch.empty(n, dtype=torch.float32, device=device)
+    approx_ranks(parts, query, torch.zeros(n, dtype=torch.int32, device=device),
+                 torch.zeros(1, device=device), distances=out)
+    return out
 
 
 def certified_topk(
@@ -371,16 +375,7 @@ def anchored_topk(
     delta = float(torch.linalg.vector_norm(query.double() - anchor_query.double()))
     scale = 1.0 - rho - 4 * _U32
     shift = (anchor_dq + delta) * (1 + 4 * _U32) + 1e-30
-    bound = torch.empty(n, dtype=torch.float32, device=family.device)
-    kernel = _kernels() if bound.device.type == "cpu" else None
-    if kernel is not None:
-        kernel.upper_ranks(bound.numpy(), anchor[:n].numpy(), family.numpy(), table32.numpy(),
-                           scale, shift, -1 if excluded is None else int(excluded))
-    else:
-        low = anchor[:n].mul(scale).sub_(shift).clamp_min_(0)
-        bound = low.add_(1).reciprocal_().add_(table32.index_select(0, family.long()))
-        if excluded is not None:
-            bound.masked_fill_(family == excluded, -math.inf)
+    bound = upper_ranks(anchor[:n], family, table32, scale, shift, excluded)
     cap = min(n_valid, max(k, 8 * (k + 16) if max_candidates is None else max_candidates))
     m = min(n_valid, k + max(16, k // 8))
     threshold = None
@@ -431,165 +426,3 @@ def single_intra_op_thread() -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
-
-
-# ---------------------------------------------------------------------------- the passes
-def _torch_pass(out, pieces, family, table, distances=None) -> None:
-    """The pass in torch ops, in chunks (CUDA, float64 or half data, or no numba)."""
-    n = out.numel()
-    for a in range(0, n, _TORCH_CHUNK):
-        b = min(n, a + _TORCH_CHUNK)
-        d2 = None
-        for p, q in pieces:
-            diff = p[a:b].to(q.dtype) - q  # half -> float32 is exact
-            term = diff.mul_(diff).sum(1).to(torch.float32)
-            d2 = term if d2 is None else d2.add_(term)
-        d = d2.sqrt_()
-        if distances is not None:
-            distances[a:b] = d
-        out[a:b] = d.add_(1).reciprocal_().add_(table.index_select(0, family[a:b].long()))
-
-
-def _compiled_pass(kernel, out, pieces, family, table, excluded, threads, distances) -> None:
-    """The pass as numba kernels over row chunks; ``threads`` workers pull the chunks."""
-    n = out.numel()
-    np_parts = [(p.detach().numpy(), q.numpy()) for p, q in pieces]
-    fam = family.numpy()
-    tab = table.numpy()
-    excl = -1 if excluded is None else int(excluded)
-    out_np = out.numpy()
-    groups = [np_parts[i:i + _GROUP] for i in range(0, len(np_parts), _GROUP)]
-    acc = None if len(groups) == 1 else torch.zeros(n, dtype=torch.float32).numpy()
-    empty = kernel.empty
-    dist = empty[1] if distances is None else distances.numpy()
-
-    def run(a: int, b: int) -> None:
-        for g, group in enumerate(groups):
-            args = []
-            for x, q in group + [empty] * (_GROUP - len(group)):
-                args += [x, q]
-            if g < len(groups) - 1:
-                kernel.sq_rows(acc, a, b, *args)
-            else:
-                base = acc if acc is not None else empty[1]
-                kernel.rank_rows(out_np, a, b, base, acc is not None, *args, fam, tab, excl,
-                                 dist, distances is not None)
-
-    threads = max(1, int(threads))
-    if threads == 1 or n < 2 * _KERNEL_CHUNK:
-        run(0, n)
-        return
-    pool = _pool(threads)
-    tasks = [pool.submit(run, a, min(n, a + _KERNEL_CHUNK)) for a in range(0, n, _KERNEL_CHUNK)]
-    for t in tasks:
-        t.result()
-
-
-_POOL: tuple[int, ThreadPoolExecutor] | None = None
-_POOL_LOCK = threading.Lock()
-
-
-def _pool(threads: int) -> ThreadPoolExecutor:
-    global _POOL
-    with _POOL_LOCK:
-        if _POOL is None or _POOL[0] != threads:
-            if _POOL is not None:
-                _POOL[1].shutdown(wait=False)
-            _POOL = (threads, ThreadPoolExecutor(threads, thread_name_prefix="cogrun-topk"))
-        return _POOL[1]
-
-
-class _Kernels:
-    """The compiled kernels (built on first use)."""
-
-    def __init__(self, numba) -> None:
-        import numpy as np
-
-        fast = {"reassoc", "contract", "nsz"}  # any summation order: the bound allows it
-        jit = numba.njit(fastmath=fast, boundscheck=False, nogil=True, cache=True)
-        f32 = np.float32
-
-        inline = numba.njit(fastmath=fast, boundscheck=False, nogil=True, cache=True,
-                            inline="always")
-
-        @inline
-        def part_sq(i, x, q):  # pragma: no cover - compiled
-            """``Σ_j (x[i, j] − q[j])²`` of one part (vectorised over ``j``)."""
-            s = f32(0.0)
-            for j in range(x.shape[1]):
-                t = x[i, j] - q[j]
-                s += t * t
-            return s
-
-        @inline
-        def row_sq(i, x0, q0, x1, q1, x2, q2, x3, q3):  # pragma: no cover - compiled
-            """``Σ (x − q)²`` of row ``i`` over four parts (each summed on its own)."""
-            return (part_sq(i, x0, q0) + part_sq(i, x1, q1)) + (
-                part_sq(i, x2, q2) + part_sq(i, x3, q3))
-
-        @jit
-        def sq_rows(acc, a, b, x0, q0, x1, q1, x2, q2, x3, q3):  # pragma: no cover - compiled
-            for i in range(a, b):
-                acc[i] += row_sq(i, x0, q0, x1, q1, x2, q2, x3, q3)
-
-        @jit
-        def rank_rows(out, a, b, base, use_base, x0, q0, x1, q1, x2, q2, x3, q3,
-                      family, table, excluded, dist, keep_dist):  # pragma: no cover - compiled
-            for i in range(a, b):
-                f = family[i]
-                if f == excluded:
-                    out[i] = -np.inf
-                    continue
-                s = row_sq(i, x0, q0, x1, q1, x2, q2, x3, q3)
-                if use_base:
-                    s += base[i]
-                d = np.sqrt(s)
-                if keep_dist:
-                    dist[i] = d
-                out[i] = f32(1.0) / (f32(1.0) + d) + table[f]
-
-        @jit
-        def upper_ranks(out, dist, family, table, scale, shift, excluded):  # pragma: no cover
-            for i in range(out.shape[0]):
-                f = family[i]
-                if f == excluded:
-                    out[i] = -np.inf
-                    continue
-                low = dist[i] * scale - shift
-                if low < 0:
-                    low = f32(0.0)
-                out[i] = f32(1.0) / (f32(1.0) + low) + table[f]
-
-        @jit
-        def at_least(x, threshold, out):  # pragma: no cover - compiled
-            count = 0
-            for i in range(x.shape[0]):
-                if x[i] >= threshold:
-                    out[count] = i
-                    count += 1
-            return count
-
-        self.at_least = at_least
-        self.upper_ranks = upper_ranks
-        self.sq_rows = sq_rows
-        self.rank_rows = rank_rows
-        # a zero-width part that pads a group to four (its loops never run)
-        self.empty = (np.empty((0, 0), np.float32), np.empty(0, np.float32))
-
-
-_KERNELS: _Kernels | bool | None = False  # False: not built yet; None: numba unavailable
-_KERNELS_LOCK = threading.Lock()
-
-
-def _kernels() -> _Kernels | None:
-    global _KERNELS
-    if _KERNELS is False:
-        with _KERNELS_LOCK:
-            if _KERNELS is False:
-                try:
-                    import numba
-                except ImportError:  # pragma: no cover - numba is a dependency
-                    _KERNELS = None
-                else:
-                    _KERNELS = _Kernels(numba)
-    return _KERNELS

@@ -6,7 +6,7 @@ one, and :meth:`RunConfig.from_dict` refuses keys it does not know (a typo in a 
 error, never a silently ignored setting).
 
 Examples:
-    >>> cfg = RunConfig.from_dict({"env": {"robot": "quadruped"}, "loop": {"episodes": 5}})
+    >>> cfg = RunConfig.from_dict({"env": {"robot": "quadruped"}, "loop": {"trips": 5}})
     >>> cfg.env.robot, cfg.agent.hidden, cfg.replay.batch_size
     ('quadruped', [512, 256, 128], 256)
     >>> try:
@@ -256,19 +256,20 @@ class CoordinatorConfig:
 
 @dataclass
 class LoopConfig:
-    """How the life runs: trips, updates, checkpoints."""
+    """How the life runs: trips, updates, checkpoints. (``trips`` was called ``episodes``
+    before; a config that says ``episodes`` is still read.)"""
 
-    episodes: int = 60
+    trips: int = 60
     updates_per_step: int = 1  # gradient updates per learning step
     warmup_steps: int = 256  # transitions stored before the first update
     checkpoint_every: int = 1  # trips between checkpoints (and one at the end)
     learner: str = "thread"  # beside the acting loop; "process": own core; "sync": in line
-    record: bool = True  # trips to episodes.rrd in the run folder (rerun)
+    record: bool = True  # each trip to recordings/tripNNN.rrd in the run folder (rerun)
     camera_every: int = 0  # with record: a chase-camera frame every N steps (0: none)
     torch_threads: int = 0  # torch's intra-op threads in the acting process (0: torch's choice)
 
     def validate(self) -> None:
-        _integer(self, "episodes", 1)
+        _integer(self, "trips", 1)
         _integer(self, "updates_per_step", 0)
         _integer(self, "warmup_steps", 1)
         _integer(self, "checkpoint_every", 1)
@@ -313,9 +314,9 @@ class RunConfig:
 
     def identity(self) -> dict[str, Any]:
         """What makes two configs the same life: everything but the life's length
-        (``loop.episodes``), which a resume may extend."""
+        (``loop.trips``), which a resume may extend."""
         data = self.to_dict()
-        del data["loop"]["episodes"]
+        del data["loop"]["trips"]
         return data
 
     @classmethod
@@ -323,6 +324,7 @@ class RunConfig:
         """A validated config from nested dicts (missing keys keep their defaults)."""
         if not isinstance(data, dict):
             raise ValueError(f"a config must be a mapping, got {type(data).__name__}")
+        data = _renamed(data)
         kwargs: dict[str, Any] = {}
         for f in dataclasses.fields(cls):
             if f.name not in data:
@@ -373,10 +375,32 @@ def merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
     """``base`` with ``overrides`` written over it, section by section (a copy)."""
     if not isinstance(overrides, dict):
         raise ValueError(f"config overrides must be a mapping, got {overrides!r}")
+    base, overrides = _renamed(base), _renamed(overrides)
     out = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
     for key, value in overrides.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
             out[key] = {**out[key], **value}
         else:
             out[key] = value
+    return out
+
+
+#: keys a config may still use under their older name: (section, old) -> new
+RENAMED = {("loop", "episodes"): "trips"}
+
+
+def _renamed(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` (a config or overrides, nested dicts) with the older key names of
+    :data:`RENAMED` under their new ones (a copy where anything changed); both names in one
+    section is an error."""
+    out = data
+    for (section, old), new in RENAMED.items():
+        part = data.get(section)
+        if not isinstance(part, dict) or old not in part:
+            continue
+        if new in part:
+            raise ValueError(f"config section {section!r} has both '{old}' and '{new}' "
+                             f"(the same setting: '{old}' is its older name); keep '{new}'")
+        part = {(new if k == old else k): v for k, v in part.items()}
+        out = {**out, section: part}
     return out

@@ -2,7 +2,7 @@
 
 Two processes driving the same life would interleave their trips and checkpoints and lose one
 of them; two commands continuing the same experiment would do that to every life. So
-:class:`~cogrun.runtime.RuntimeLearner` holds its folder's lock for as long as it is open, and
+:class:`~cogrun.runtime.RuntimeLife` holds its folder's lock for as long as it is open, and
 the experiment runner skips a life whose lock another process holds. The lock is the kernel's:
 a process that dies, however it dies, lets it go. Within one process it is re-entrant (the
 runner takes it before it clears a folder, then the learner it starts takes it again).

@@ -3,7 +3,7 @@
 A preset fixes what makes a method that method (the coordinator's trigger, the buffers and how
 they are drawn from, the blending) and nothing else: the env, the networks and the life's
 length come from the config it is applied to. Every baseline runs through the same
-``RuntimeLearner``, the same ``SafetyCoordinator``, the same ``DualReplayBuffer`` and the same
+``RuntimeLife``, the same ``SafetyCoordinator``, the same ``DualReplayBuffer`` and the same
 ``DDPGLoss``; no method has a code path of its own.
 
 =============== ================ ============================================= ========

@@ -1,14 +1,25 @@
 """Trips and metrics recorded for the rerun viewer.
 
-:class:`EpisodeRecorder` writes trips to one ``.rrd`` file, each trip on its own timeline.
+:class:`EpisodeRecorder` writes each trip of a life to its own ``.rrd`` file in a folder
+(``recordings/trip001.rrd``, ``trip002.rrd``, ...), each trip on its own timeline. Every file
+belongs to one rerun recording (one ``recording_id`` for the life), so the viewer shows them
+as one: ``rerun recordings/*.rrd``. A trip's file is finished (its footer written) when the trip
+ends: a life killed mid-trip leaves only that trip's file unfinished, and a resumed life
+drops it with the other trips lost since the checkpoint (:func:`drop_trips_after`), so every
+file left verifies (``rerun rrd verify``) and holds a trip the life's records count.
 
 Per trip ``n`` (timeline ``trip003``, sequence = learning step), under ``trip003/``:
 ``world/trees`` (the trees as points with their radii, static), ``world/goal`` (static),
 ``robot/position`` (every step), ``robot/path`` (the whole trajectory, at the end),
 ``rational`` (1 while the Rational-Agent was in control), ``eta``, ``action/{actor,experience,
 applied}/<i>``, ``reward/<term>`` and, every ``camera_every`` steps when asked, ``camera``
-(the env's ``render()`` frame). ``rerun episodes.rrd`` opens it; ``rerun.chunk.RrdReader`` reads
-it back.
+(the env's ``render()`` frame, JPEG-compressed). ``rerun.chunk.RrdReader`` reads a file back.
+
+What a file weighs: 1.08 kB a learning step on a 300-step forest trip, nearly all of it the
+~20 scalar entities logged each step. Rerun batches what is logged into chunks every
+``flush_seconds`` of wall time; its default (0.2 s, a live viewer's) cut that trip into
+chunks of ~6 rows whose headers outweighed the data (3.4 kB a step). A camera frame adds
+9 kB as JPEG (461 kB raw at 320 × 480).
 
 :class:`RerunLogger` is a ``torchrl.record.loggers.Logger`` (scalars, histograms, videos,
 hyper-parameters) writing into a rerun recording, its own ``.rrd`` or an
@@ -18,16 +29,16 @@ Examples:
     >>> import tempfile, torch
     >>> from pathlib import Path
     >>> from tensordict import TensorDict
-    >>> path = Path(tempfile.mkdtemp()) / "episodes.rrd"
-    >>> rec = EpisodeRecorder(path)
+    >>> folder = Path(tempfile.mkdtemp()) / "recordings"
+    >>> rec = EpisodeRecorder(folder)
     >>> rec.start_trip(1)
     >>> td = TensorDict({"action": torch.zeros(1), "next": {"reward": torch.ones(1),
     ...                  "rational": torch.tensor([True])}}, [])
     >>> rec.log_step(0, td)
     >>> rec.end_trip()
     >>> rec.close()
-    >>> path.exists()
-    True
+    >>> [p.name for p in folder.iterdir()]
+    ['trip001.rrd']
     >>> logger = RerunLogger("run", log_dir=tempfile.mkdtemp())
     >>> logger.log_scalar("loss_value", 0.5, step=1)
     >>> logger.close()
@@ -37,7 +48,9 @@ Examples:
 
 from __future__ import annotations
 
+import uuid
 from collections.abc import Sequence
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
@@ -48,22 +61,42 @@ import yaml
 from tensordict import TensorDictBase
 from torchrl.record.loggers import Logger
 
-__all__ = ["EpisodeRecorder", "RerunLogger"]
+from cogrun.runtime.trip_log import reward_terms
+
+__all__ = ["EpisodeRecorder", "RerunLogger", "drop_trips_after", "trip_file"]
 
 
 class EpisodeRecorder:
-    """Writes trips to ``path`` (an ``.rrd``) as they happen (see the module docstring)."""
+    """Writes a life's trips, one ``.rrd`` each, into ``folder`` as they happen (see the
+    module docstring).
 
-    def __init__(self, path: str | Path, application_id: str = "cogrun") -> None:
-        self.path = Path(path)
-        self.rec = rr.RecordingStream(application_id)
-        self.rec.save(self.path)
+    Args:
+        folder: where the trip files go (created).
+        application_id: rerun's application id.
+        recording_id: the life's recording id, the same in every file (a resumed life passes
+            its own, so the viewer merges its files); a new one by default.
+        flush_seconds: rerun's chunk batching period (wall time).
+    """
+
+    def __init__(self, folder: str | Path, application_id: str = "cogrun", *,
+                 recording_id: str | None = None, flush_seconds: float = 10.0) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.recording_id = recording_id or str(uuid.uuid4())
+        config = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=flush_seconds))
+        self.rec = rr.RecordingStream(application_id, recording_id=self.recording_id,
+                                      batcher_config=config)
+        self.path: Path | None = None  # the trip file being written
         self._trip: str | None = None
         self._path_points: list[list[float]] = []
 
     def start_trip(self, trip: int, world=None, origin=None) -> None:
-        """Opens trip ``trip``'s timeline; ``world`` (a ForestNav ``World``) adds its trees and
-        goal, shifted by ``origin`` (the odometry frame's origin) to match the states."""
+        """Opens trip ``trip``'s file and timeline (what was logged since the last trip
+        ended, such as hyper-parameters, goes into it); ``world`` (a ForestNav ``World``)
+        adds its trees and goal, shifted by ``origin`` (the odometry frame's origin) to match
+        the states."""
+        self.path = self.folder / trip_file(trip)
+        self.rec.save(self.path)
         self._trip = f"trip{trip:03d}"
         self._path_points = []
         if world is not None:
@@ -103,23 +136,44 @@ class EpisodeRecorder:
                 for i, v in enumerate(value.reshape(-1).tolist()):
                     rec.log(f"{t}/action/{name}/{i}", rr.Scalars([v]))
         rec.log(f"{t}/reward/total", rr.Scalars([float(nxt.get("reward").reshape(-1)[0])]))
-        terms = nxt.get("reward_terms", None)
-        if terms is not None:
-            for name, value in terms.items(True, True):
-                label = name if isinstance(name, str) else "/".join(name)
-                rec.log(f"{t}/reward/{label}", rr.Scalars([float(value.reshape(-1)[0])]))
+        for label, value in reward_terms(nxt).items():
+            rec.log(f"{t}/reward/{label}", rr.Scalars([value]))
         if frame is not None:
-            rec.log(f"{t}/camera", rr.Image(np.asarray(frame)))
+            rec.log(f"{t}/camera", rr.Image(np.asarray(frame)).compress(jpeg_quality=85))
 
     def end_trip(self) -> None:
-        """Logs the trip's whole trajectory."""
+        """Logs the trip's whole trajectory and finishes its file."""
         if self._trip is not None and len(self._path_points) > 1:
             self.rec.log(f"{self._trip}/robot/path", rr.LineStrips3D([self._path_points]))
         self._trip = None
+        if self.path is not None:
+            self.rec.flush()
+            self.rec.disconnect()  # the footer: the file is whole (later logs wait in memory)
+            self.path = None
 
     def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+        """Finishes the file being written, if any (a trip cut short is left as it is)."""
+        if self.path is not None:
+            self.rec.flush()
+            self.rec.disconnect()
+            self.path = None
+
+
+def trip_file(trip: int) -> str:
+    """The name of trip ``trip``'s file in a recorder's folder: ``trip007.rrd``."""
+    return f"trip{trip:03d}.rrd"
+
+
+def drop_trips_after(folder: Path, trips: int) -> list[Path]:
+    """Removes the files of ``folder``'s trips after trip ``trips`` (a resumed life's: lost
+    with the process, redone); returns them."""
+    dropped = []
+    for path in sorted(Path(folder).glob("trip*.rrd")):
+        number = path.stem[len("trip"):]
+        if number.isdigit() and int(number) > trips:
+            path.unlink()
+            dropped.append(path)
+    return dropped
 
 
 class RerunLogger(Logger):

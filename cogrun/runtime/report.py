@@ -54,6 +54,6 @@ def report(summary: dict, run_dir: Path) -> str:
               f"{seconds(t['last_time_to_goal'])}",
               f"files: {run_dir / 'metrics.csv'}, {run_dir / 'summary.json'}, "
               f"{run_dir / 'meanreward.png'}"
-              + (f", {run_dir / 'episodes.rrd'} (open with `rerun {run_dir / 'episodes.rrd'}`)"
-                 if (run_dir / "episodes.rrd").exists() else "")]
+              + (f", {run_dir / 'recordings'}/ (open with `rerun {run_dir / 'recordings'}/*.rrd`)"
+                 if (run_dir / "recordings").is_dir() else "")]
     return "\n".join(lines)

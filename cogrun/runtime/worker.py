@@ -24,13 +24,13 @@ runs torch on one thread (its forward pass is a batch of one) and the worker on 
 Examples:
     >>> import tempfile
     >>> from cogrun.runtime import RunConfig
-    >>> from cogrun.runtime.loop import RuntimeLearner
+    >>> from cogrun.runtime.loop import RuntimeLife
     >>> cfg = RunConfig.from_dict({"env": {"name": "cartpole", "max_steps": 40},
     ...                            "agent": {"hidden": [16]},
     ...                            "replay": {"batch_size": 8, "capacity": 500},
-    ...                            "loop": {"episodes": 1, "warmup_steps": 8,
+    ...                            "loop": {"trips": 1, "warmup_steps": 8,
     ...                                     "learner": "process", "record": False}})
-    >>> life = RuntimeLearner(cfg, tempfile.mkdtemp())
+    >>> life = RuntimeLife(cfg, tempfile.mkdtemp())
     >>> _ = life.run()
     >>> 0 < life.updates <= life.steps
     True
@@ -71,7 +71,7 @@ def _from_numpy(data: dict[tuple[str, ...], np.ndarray]) -> TensorDict:
 
 
 class LearnerProcess:
-    """Runs the updates of ``life`` (a :class:`~cogrun.runtime.loop.RuntimeLearner`) in a
+    """Runs the updates of ``life`` (a :class:`~cogrun.runtime.loop.RuntimeLife`) in a
     spawned worker process (see the module docstring)."""
 
     def __init__(self, life, replay_from: Path | None = None) -> None:

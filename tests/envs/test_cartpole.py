@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
-from cogrun.envs import SafetyCoordinator
+from cogrun.envs import EnergyTrigger, SafetyCoordinator
 from cogrun.envs.cartpole import (
     A_MATRIX,
     B_MATRIX,
@@ -122,9 +122,9 @@ def test_the_teacher_recovers_from_every_unsafe_start_under_attack(friction_shif
         base = SafeCartPole(seed=seed, reset_mode="unsafe", friction_shift=friction_shift,
                             actuator_noise=1.0, max_steps=150)
         if trigger == "energy":
-            coordinator = SafetyCoordinator(base.rational_agent("lqr"), LEARNING_SPACE,
-                                            trigger="energy", envelope=base.envelope,
-                                            epsilon=0.5, dwell=1)
+            coordinator = SafetyCoordinator(
+                base.rational_agent("lqr"), LEARNING_SPACE,
+                trigger=EnergyTrigger(base.envelope, epsilon=0.5, dwell=1))
         else:
             coordinator = SafetyCoordinator(base.rational_agent("lqr"),
                                             base.switching_set(0.5))
@@ -206,3 +206,50 @@ def test_gymnasium_registration_and_torchrl_access():
     check_env_specs(GymEnv("cogrun/SafeCartPole-v0"), seed=0)
     with pytest.raises(ValueError, match="render_mode"):
         SafeCartPoleGym(render_mode="human")
+
+
+def _trip(env, steps=5):
+    """The next episode's states, frictions and rewards under fixed pushes."""
+    td = env.reset()
+    rows = [np.r_[td["state"].numpy(), env.model.dof_damping[0]]]
+    for k in range(steps):
+        td = env.step(act(3.0 * (-1) ** k))["next"]
+        rows.append(np.r_[td["state"].numpy(), float(td["reward"])])
+    return np.array(rows)
+
+
+def test_random_state_is_the_checkpoints_form_and_restores_the_next_episode():
+    kwargs = dict(friction_shift=(10.0, 40.0), disturbance=2.0, actuator_noise=0.5)
+    a = SafeCartPole(seed=0, **kwargs)
+    _trip(a), _trip(a)
+    state = a.random_state()
+    # what a checkpoint has always stored for an env (so an old one loads)
+    assert state == {"bit_generator": a._rng.bit_generator.state, "episode": a._episode}
+    assert state["episode"] == 1
+    expected = _trip(a)
+    # another seed without the state: another episode; with it: the same, to the bit
+    assert not np.array_equal(_trip(SafeCartPole(seed=7, **kwargs)), expected)
+    b = SafeCartPole(seed=7, **kwargs)
+    b.set_random_state(state)
+    assert np.array_equal(_trip(b), expected)
+    assert b.random_state() == a.random_state()
+    # the dict is a snapshot: ``a`` moved on, and it still replays the same episode
+    c = SafeCartPole(seed=3, **kwargs)
+    c.set_random_state(state)
+    assert np.array_equal(_trip(c), expected)
+
+
+def test_set_random_state_takes_a_partial_state_and_names_bad_ones():
+    a = SafeCartPole(seed=0, reset_mode="unsafe")
+    b = SafeCartPole(seed=0, reset_mode="unsafe")
+    b.set_random_state({"episode": 3})  # the unsafe starts cycle with the episode counter
+    assert np.allclose(b.reset()["state"], UNSAFE_INITIAL_CONDITIONS[4])
+    generator = a.random_state()["bit_generator"]
+    a.set_random_state({"bit_generator": generator})  # the episode counter stays
+    assert a.random_state()["episode"] == -1
+    with pytest.raises(ValueError, match="unknown random-state keys"):
+        a.set_random_state({"episode": 0, "seed": 1})
+    with pytest.raises(ValueError, match="episode must be an integer >= -1"):
+        a.set_random_state({"episode": -2})
+    with pytest.raises(TypeError, match="dict from random_state"):
+        a.set_random_state([("episode", 0)])

@@ -10,12 +10,20 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tensordict import TensorDict
+from tensordict.utils import unravel_key
 from torchrl.collectors import Collector
 from torchrl.envs import GymEnv, TransformedEnv
-from torchrl.envs.transforms import RenameTransform
+from torchrl.envs.transforms import Compose, RenameTransform
 from torchrl.envs.utils import check_env_specs
 
-from cogrun.envs import REWARD_TERM, SafetyCoordinator, StallTrigger
+from cogrun.envs import (
+    REWARD_TERM,
+    EnergyTrigger,
+    SafetyCoordinator,
+    SetTrigger,
+    ShieldTrigger,
+    StallTrigger,
+)
 from cogrun.modules import LQRPolicy, dlqr_gain
 from cogrun.replay import DualReplayBuffer
 from cogrun.safety import SafetySet, safety_envelope
@@ -180,16 +188,25 @@ def test_collector_carries_the_flags_and_the_dual_buffer_routes_them():
 def test_bad_configuration_is_named():
     with pytest.raises(ValueError, match="trigger must be"):
         SafetyCoordinator(cart_rational(), BOX, trigger="magic")
-    with pytest.raises(ValueError, match="envelope"):
+    with pytest.raises(ValueError, match=r"trigger=EnergyTrigger\(envelope"):
         SafetyCoordinator(cart_rational(), BOX, trigger="energy")
-    with pytest.raises(ValueError, match="model"):
+    with pytest.raises(ValueError, match=r"trigger=ShieldTrigger\(model, envelope"):
         SafetyCoordinator(cart_rational(), BOX, trigger="shield")
+    # the trigger settings the coordinator once took name where they went
+    for stale, where in (("envelope", "EnergyTrigger"), ("epsilon", "EnergyTrigger"),
+                         ("dwell", "EnergyTrigger"), ("hysteresis", "SetTrigger"),
+                         ("model", "ShieldTrigger"), ("horizon", "ShieldTrigger"),
+                         ("safety_fn", "ShieldTrigger")):
+        with pytest.raises(TypeError, match=rf"SafetyCoordinator\({stale}=\).*{where}\("):
+            SafetyCoordinator(cart_rational(), BOX, **{stale: 1})
+    with pytest.raises(TypeError, match="unexpected keyword argument 'hysterisis'"):
+        SafetyCoordinator(cart_rational(), BOX, hysterisis=0.1)
 
 
 def test_energy_trigger_through_the_coordinator_dwells():
     envelope = safety_envelope(BOX)  # energy = x² + v²
-    env, base, _ = cart_env(substeps=1, init_scale=0.0, trigger="energy", envelope=envelope,
-                            epsilon=0.25, dwell=3)
+    env, base, _ = cart_env(substeps=1, init_scale=0.0,
+                            trigger=EnergyTrigger(envelope, epsilon=0.25, dwell=3))
     env.reset()
     flags = []
     for x in (0.1, 0.6, 0.0, 0.0, 0.0, 0.0):
@@ -205,8 +222,10 @@ def test_shield_through_the_coordinator_keeps_recoverable_actions():
         v = s[..., 1:] + a.to(s.dtype) * 0.005
         return torch.cat([s[..., :1] + v * 0.005, v], -1)
 
-    env, base, _ = cart_env(substeps=1, init_scale=0.0, trigger="shield", model=model,
-                            envelope=envelope, horizon=400)
+    # built without S and backup: the coordinator binds BOX and its LQR
+    shield = ShieldTrigger(model, envelope, horizon=400)
+    env, base, coordinator = cart_env(substeps=1, init_scale=0.0, trigger=shield)
+    assert shield.safety_set is BOX and shield.backup == coordinator._rational_control
     env.reset()
     base._s = torch.tensor([0.0, 0.0], dtype=torch.float64)
     assert not bool(env.step(policy(1.0)(TensorDict({}, [])))["next", "rational"])
@@ -266,8 +285,8 @@ def test_single_robot_fast_path_decides_as_the_batched_path(seed, hysteresis):
     """decide_single (numpy, one robot) and decide (tensors) on the same sequence of states,
     NaN and out-of-spec actions included: same applied action and flags at every step."""
     rng = np.random.default_rng(seed)
-    env_a, _, fast = cart_env(hysteresis=hysteresis)
-    env_b, _, slow = cart_env(hysteresis=hysteresis)
+    env_a, _, fast = cart_env(trigger=SetTrigger(hysteresis=hysteresis))
+    env_b, _, slow = cart_env(trigger=SetTrigger(hysteresis=hysteresis))
     env_a.reset()
     env_b.reset()
     for _ in range(30):
@@ -375,12 +394,10 @@ def test_a_numpy_supervisor_call_decides_and_records_as_a_tensor_one(trigger):
     """CogRun's envs call the supervisor with numpy vectors and get numpy back; a third-party
     env may pass tensors and gets a tensor. Both give the same actions at every fast step and
     the same keys; a trigger without a one-robot path (energy) takes the tensor path inside."""
-    kw = {"trigger": trigger}
-    if trigger == "energy":
-        kw["envelope"] = safety_envelope(BOX)
     runs = []
     for numpy_protocol in (True, False):
-        env, base, _ = cart_env(seed=2, numpy=numpy_protocol, **kw)
+        made = EnergyTrigger(safety_envelope(BOX)) if trigger == "energy" else trigger
+        env, base, _ = cart_env(seed=2, numpy=numpy_protocol, trigger=made)
         torch.manual_seed(1)
         td = env.reset()
         applied, steps = [], []
@@ -430,3 +447,78 @@ def test_a_fault_is_judged_per_step_even_when_the_env_reuses_the_action_array():
         flags.append([coordinator.decide_single(np.zeros(2), np.zeros(2), held)[2]
                       for _ in range(3)])
     assert flags == [[True] * 3, [False] * 3, [True] * 3, [False] * 3]
+
+
+def _renamed(keys):
+    """Every key under ``("coordinator", ...)``: nested, the reward term two levels down."""
+    return [("coordinator", *((k,) if isinstance(k, str) else k)) for k in keys]
+
+
+def _batched(**kw):
+    from torchrl.envs import SerialEnv
+
+    base = SerialEnv(2, lambda: SubstepCart(substeps=10, init_scale=0.5))
+    return TransformedEnv(base, SafetyCoordinator(cart_rational(), BOX, **kw))
+
+
+def _stalled(**kw):
+    stall = StallTrigger("set", lambda s: 1.0 - s[..., 0], patience=0.02, dt=0.005)
+    return cart_env(trigger=stall, init_scale=0.5, **kw)[0]
+
+
+def _constant(action):
+    def fn(td):
+        return td.set("action", action.clone())
+    return fn
+
+
+@pytest.mark.parametrize("make, keys", [
+    (lambda **kw: cart_env(numpy=True, init_scale=0.5, **kw)[0], SafetyCoordinator.OUT_KEYS),
+    (_batched, SafetyCoordinator.OUT_KEYS),
+    (_stalled, SafetyCoordinator.OUT_KEYS + SafetyCoordinator.STALL_OUT_KEYS),
+    (pendulum_env, SafetyCoordinator.OUT_KEYS),
+], ids=["one-robot", "batched", "stall", "gym"])
+def test_renamed_out_keys_carry_what_the_default_keys_carry(make, keys):
+    """The same env, seed and actions with the default and with renamed keys: the specs hold
+    for the renamed keys, every renamed key carries its default's values, and no default key
+    is written."""
+    renamed = _renamed(keys)
+    default_env, env = make(), make(out_keys=renamed)
+    coordinators = [t for e in (default_env, env) for t in ([*e.transform] if isinstance(
+        e.transform, Compose) else [e.transform]) if isinstance(t, SafetyCoordinator)]
+    assert [list(c.out_keys) for c in coordinators] == [list(keys), renamed]
+    check_env_specs(env, seed=0)
+    rollouts = []
+    for e in (default_env, env):
+        e.set_seed(3)
+        push = torch.full(e.action_spec.shape, 3.0, dtype=e.action_spec.dtype)
+        rollouts.append(e.rollout(12, _constant(push), break_when_any_done=False))
+    plain, moved = rollouts
+    assert bool(plain["next", "rational"].any()), "the Rational-Agent must act at some step"
+    for old, new in zip(keys, renamed, strict=True):
+        for where in ((), ("next",)):
+            assert torch.equal(plain[(*where, *((old,) if isinstance(old, str) else old))],
+                               moved[(*where, *new)]), (where, old)
+    assert torch.equal(plain["next", "reward"], moved["next", "reward"])
+    written = set(moved.keys(True, True)) | set(moved["next"].keys(True, True))
+    assert not written & {unravel_key(k) for k in keys}
+    if "stall" in keys:
+        assert bool(plain["next", "stall"].any()), "the stall rule must act at some step"
+
+
+def test_out_keys_are_one_per_output_and_distinct():
+    stall = StallTrigger("set", lambda s: s[..., 0])
+    with pytest.raises(ValueError, match="7 keys, in the order"):
+        SafetyCoordinator(cart_rational(), BOX, out_keys=["a", "b"])
+    with pytest.raises(ValueError, match=r"9 keys \(a StallTrigger's two included\)"):
+        SafetyCoordinator(cart_rational(), BOX, trigger=stall, out_keys=list("abcdefg"))
+    with pytest.raises(ValueError, match="differ from each other"):
+        SafetyCoordinator(cart_rational(), BOX, out_keys=list("abcdefa"))
+    with pytest.raises(ValueError, match="from 'reward'"):
+        SafetyCoordinator(cart_rational(), BOX, out_keys=[*"abcdef", "reward"])
+    for wrong in ("rational", dict(zip("abcdefg", "abcdefg", strict=True))):
+        with pytest.raises(TypeError, match="a sequence of 7 keys"):
+            SafetyCoordinator(cart_rational(), BOX, out_keys=wrong)
+    assert SafetyCoordinator(cart_rational(), BOX).out_keys == [
+        "rational", "rational_fraction", "fault", "emergency", "action_learning",
+        "action_applied", REWARD_TERM]

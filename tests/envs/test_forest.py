@@ -16,7 +16,7 @@ from torchrl.envs import GymWrapper, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 import cogrun.envs  # noqa: F401  (registers the gymnasium ids)
-from cogrun.envs import SafetyCoordinator
+from cogrun.envs import EnergyTrigger, SafetyCoordinator, ShieldTrigger
 from cogrun.envs.forest import EVENTS, REWARD_TERMS, ForestNav, _room_kernel, braking_room
 from cogrun.envs.forest_robots import ROBOTS
 from cogrun.envs.forest_world import WorldConfig, generate_world
@@ -102,7 +102,7 @@ def test_each_trips_world_is_a_function_of_seed_and_trip():
         worlds.append(a.world.trees.copy())
     assert not np.array_equal(worlds[0], worlds[1])
     b = ForestNav(robot="vehicle", seed=5)
-    b._episode = 1  # a life resumed before its third trip redraws that trip's world
+    b.set_random_state({"episode": 1})  # a life resumed before its third trip redraws it
     b.reset()
     assert np.array_equal(b.world.trees, worlds[2])
     fixed = ForestNav(robot="vehicle", seed=5, world_per_episode=False)
@@ -166,7 +166,7 @@ def test_closing_fast_the_coordinator_hands_over_in_time_to_stop(braking):
     w.trees[0, :2] = w.home + np.array([3.0, 3.0])
     base = ForestNav(robot="vehicle", world=w)
     if not braking:
-        base._brake = math.inf  # the plain distance
+        base.perception.braking.brake = math.inf  # the plain distance
     safe = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.safety_set))
     steps = _drive(safe, [1.0, 1.0, 0.0], 200)
     assert any(bool(t["rational"]) for t in steps)
@@ -262,7 +262,7 @@ def test_reward_terms_are_the_papers_formulas(action_mode):
         goal = env.goal()
         assert terms["goaldistance"] == pytest.approx(-((s[:2] - goal) ** 2).sum(), rel=1e-4)
         # R_ps reads the plain perceived distance; the safety state's d_min less braking
-        d_min = env._d_min(s)
+        d_min = env.perception.rangefinder.nearest(s)
         assert y[0] <= d_min + 1e-5
         assert terms["pathsafety"] == pytest.approx(-1 / (d_min + 0.1), rel=1e-4)
         assert terms["jerk"] == pytest.approx(-((a - prev) ** 2).sum(), rel=1e-4)
@@ -417,10 +417,10 @@ def test_every_trigger_but_none_keeps_full_speed_off_a_tree(robot, mode, action)
         w = _flat_world(trees=[[0.0, 0.0, 0.25]])
         w.trees[0, :2] = w.home + np.array(offset)
         base = ForestNav(robot=robot, world=w, action_mode=mode)
-        extra = {"energy": {"envelope": base.blending_envelope()},
-                 "shield": base.shield_model()}.get(trigger, {})
+        made = EnergyTrigger(base.blending_envelope()) if trigger == "energy" else \
+            ShieldTrigger(**base.shield_model()) if trigger == "shield" else trigger
         env = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.safety_set,
-                                                     trigger=trigger, **extra))
+                                                     trigger=made))
         steps = _drive(env, action, 150)
         rational = [bool(t["rational"]) for t in steps]
         if trigger == "none":
@@ -439,11 +439,11 @@ def test_acceleration_mode_keeps_the_balance_reflex(robot):
     r = ROBOTS[robot]
     kp, kd = r.attitude_gain
     ix, iy, _ = r.inertia()
-    lim_x, lim_y = env._tilt_torque
+    lim_x, lim_y = env.controller.tilt_torque
     s = np.zeros(12)
     s[3], s[4], s[9], s[10] = 0.01, -0.02, 0.05, 0.1  # roll, pitch, roll rate, pitch rate
     action = np.array([0.0, 0.0, 0.0, 0.5, -0.3, 0.2])
-    wrench = env._wrench(s, action, soft=False)
+    wrench = env.controller.wrench(s, action, soft=False)
     assert wrench[3] == pytest.approx(np.clip(ix * (0.5 - kp * 0.01 - kd * 0.05), -lim_x, lim_x))
     assert wrench[4] == pytest.approx(np.clip(iy * (-0.3 + kp * 0.02 - kd * 0.1), -lim_y, lim_y))
     assert wrench[5] == pytest.approx(r.inertia()[2] * 0.2)
@@ -492,9 +492,9 @@ def test_closing_sideways_the_braking_distance_uses_the_lateral_limit(brake, col
     w = _flat_world(trees=[[0.0, 0.0, 0.25]])
     w.trees[0, :2] = w.home + np.array([0.0, 8.0])
     base = ForestNav(robot="quadruped", world=w, action_mode="acceleration")
-    assert base._brake == 2.0
+    assert base.perception.braking.brake == 2.0
     if brake is not None:
-        base._brake = brake
+        base.perception.braking.brake = brake
     # (the memoryless navigator: its nominal heads for the goal, past the tree, and only the
     # barrier, fed by d_min's hand-over, stops it)
     env = TransformedEnv(base, SafetyCoordinator(base.rational_agent(route=False),
@@ -573,8 +573,9 @@ def test_soft_ground_is_felt_where_the_robot_drove_over_it_and_d_min_counts_its_
     diff = m.hazards[:, :2] - s[:2]
     r = np.hypot(diff[:, 0], diff[:, 1])
     closing = np.maximum(diff @ s[6:8] / r, 0.0)
-    rim = (r - m.hazards[:, 2] - closing ** 2 / (2 * env._brake)).min()
-    horizon = env.ray_range - float(s[6:8] @ s[6:8]) / (2 * env._brake)
+    brake = env.perception.braking.brake
+    rim = (r - m.hazards[:, 2] - closing ** 2 / (2 * brake)).min()
+    horizon = env.ray_range - float(s[6:8] @ s[6:8]) / (2 * brake)
     assert float(steps[-1]["safety_state"][0]) == pytest.approx(min(rim, horizon), abs=1e-5)
 
 
@@ -658,3 +659,39 @@ def test_handed_control_at_a_gap_the_set_closes_the_route_goes_around(route):
         assert summary["goal_reached"] and summary["time_to_goal"] < 40.0
     else:  # the memoryless filter stalls at the gap's mouth for the whole minute
         assert not summary["goal_reached"]
+
+
+# ---------------------------------------------------------------- public accessors
+def test_random_state_restores_the_next_trip_and_is_the_checkpoints_form():
+    a = ForestNav(robot="vehicle", seed=5, max_steps=5)
+    for _ in range(2):
+        _drive(a, [0.8, 0.0, 0.2], 3)
+    state = a.random_state()
+    # ForestNav draws no random numbers (each trip's world is a function of seed and trip):
+    # the episode counter is all a checkpoint has ever stored for it
+    assert state == {"episode": a._episode} == {"episode": 1}
+    expected = [t["observation"] for t in _drive(a, [0.8, 0.0, 0.2], 4)]
+    fresh = ForestNav(robot="vehicle", seed=5, max_steps=5)
+    assert not torch.equal(_drive(fresh, [0.8, 0.0, 0.2], 1)[0]["observation"], expected[0])
+    b = ForestNav(robot="vehicle", seed=5, max_steps=5)
+    b.set_random_state(state)
+    got = [t["observation"] for t in _drive(b, [0.8, 0.0, 0.2], 4)]
+    assert np.array_equal(b.world.trees, a.world.trees)
+    assert torch.equal(torch.stack(got), torch.stack(expected))
+    assert b.random_state() == a.random_state() == {"episode": 2}
+    with pytest.raises(ValueError, match="draws no random numbers"):
+        b.set_random_state({"bit_generator": {}, "episode": 0})
+
+
+def test_origin_is_home_on_the_terrain_read_only_and_none_before_a_reset():
+    env = ForestNav(robot="vehicle", world="leaves", seed=2, max_steps=5)
+    assert env.origin is None
+    env.reset()
+    origin = env.origin
+    home = env.world.home
+    assert origin.tolist() == [home[0], home[1], env.world.height_at(*home)]
+    # the odometry frame's origin: world position = state position + origin
+    s = _drive(env, [1.0, 0.0, 0.0], 10)[-1]["state"].double().numpy()
+    assert np.allclose(env.position(), s[:2] + origin[:2], atol=1e-5)
+    with pytest.raises(ValueError, match="read-only"):
+        origin[0] = 0.0

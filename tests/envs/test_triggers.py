@@ -8,7 +8,14 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cogrun.envs.triggers import EnergyTrigger, SetTrigger, ShieldTrigger, StallTrigger
+from cogrun.envs.triggers import (
+    EnergyTrigger,
+    NeverTrigger,
+    SetTrigger,
+    ShieldTrigger,
+    StallTrigger,
+    as_trigger,
+)
 from cogrun.modules import LQRPolicy
 from cogrun.safety import SafetySet, safety_envelope
 
@@ -65,7 +72,7 @@ def _double_integrator():
 
 def test_shield_keeps_only_recoverable_actions():
     S, env, backup, model = _double_integrator()
-    shield = ShieldTrigger(model, backup.control, S, env, horizon=60)
+    shield = ShieldTrigger(model, env, horizon=60, backup=backup.control, safety_set=S)
     g = torch.Generator().manual_seed(0)
     states = (torch.rand(400, 2, generator=g, dtype=torch.float64) * 1.6 - 0.8)
     actions = torch.randn(400, 1, generator=g, dtype=torch.float64) * 8
@@ -89,7 +96,7 @@ def test_shield_keeps_only_recoverable_actions():
 
 def test_shield_refuses_non_finite_actions_and_needs_an_action():
     S, env, backup, model = _double_integrator()
-    shield = ShieldTrigger(model, backup.control, S, env, horizon=10)
+    shield = ShieldTrigger(model, env, horizon=10, backup=backup.control, safety_set=S)
     s = torch.zeros(2, 2, dtype=torch.float64)
     a = torch.tensor([[float("nan")], [0.0]], dtype=torch.float64)
     assert shield.step(s, action=a).tolist() == [True, False]
@@ -101,12 +108,53 @@ def test_shield_refuses_non_finite_actions_and_needs_an_action():
     (lambda: SetTrigger(S1, hysteresis=-0.1), "hysteresis"),
     (lambda: EnergyTrigger(safety_envelope(S1), dwell=0), "dwell"),
     (lambda: EnergyTrigger(safety_envelope(S1), epsilon=0.0), "epsilon"),
-    (lambda: ShieldTrigger(lambda s, a: s, lambda s: s, S1, safety_envelope(S1), horizon=0),
-     "horizon"),
+    (lambda: ShieldTrigger(lambda s, a: s, safety_envelope(S1), horizon=0), "horizon"),
+    (lambda: ShieldTrigger(None, safety_envelope(S1)), "model must be callable"),
+    (lambda: as_trigger("energy"), r"EnergyTrigger\(envelope"),
+    (lambda: as_trigger("shield"), r"ShieldTrigger\(model, envelope"),
+    (lambda: as_trigger("magic"), "trigger must be"),
+    (lambda: StallTrigger("shield", lambda s: s[..., 0]), "ShieldTrigger"),
 ])
 def test_bad_trigger_parameters_are_named(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+def test_a_name_stands_only_for_a_trigger_without_settings():
+    assert type(as_trigger("set")) is SetTrigger and as_trigger("set").hysteresis == 0.0
+    assert type(as_trigger("none")) is NeverTrigger
+    trig = EnergyTrigger(safety_envelope(S1))
+    assert as_trigger(trig) is trig
+    assert type(StallTrigger("set", lambda s: s[..., 0]).inner) is SetTrigger
+
+
+def test_a_trigger_built_without_s_or_backup_gets_them_by_bind_and_keeps_its_own():
+    S, env, backup, model = _double_integrator()
+    free = SetTrigger(hysteresis=0.5)
+    with pytest.raises(ValueError, match="SetTrigger has no safety_set"):
+        free.step(torch.tensor([0.0]))
+    assert free.bind(S1, backup.control) is free
+    assert run(free, [1.2, 0.6, 0.4]) == [True, True, False]  # S1's margin, hysteresis 0.5
+    own = SetTrigger(SafetySet(torch.eye(1), [-2.0], [2.0]))
+    own.bind(S1, backup.control)
+    assert run(own, [1.5]) == [False]  # its own S (|y| <= 2), not S1
+    shield = ShieldTrigger(model, env, horizon=60)
+    with pytest.raises(ValueError, match="ShieldTrigger has no safety_set"):
+        shield.step(torch.zeros(1, 2, dtype=torch.float64), action=torch.ones(1, 1))
+    with pytest.raises(ValueError, match="ShieldTrigger has no backup"):
+        ShieldTrigger(model, env, horizon=60, safety_set=S).step(
+            torch.tensor([[0.0, 0.9]], dtype=torch.float64), action=torch.zeros(1, 1))
+    bound = ShieldTrigger(model, env, horizon=60, backup=backup.control, safety_set=S)
+    shield.bind(S, backup.control)
+    g = torch.Generator().manual_seed(1)
+    states = torch.rand(200, 2, generator=g, dtype=torch.float64) * 1.6 - 0.8
+    actions = torch.randn(200, 1, generator=g, dtype=torch.float64) * 8
+    decided = shield.step(states, action=actions)
+    assert 0 < int(decided.sum()) < 200
+    assert torch.equal(decided, bound.step(states, action=actions))
+    stall = StallTrigger(SetTrigger(), lambda s: s[..., 0])
+    stall.bind(S1, backup.control)
+    assert stall.inner.safety_set is S1
 
 
 def _stall(inner=None, patience=0.05, progress=0.5, resume=1.0, dt=0.01, setback=None,

@@ -210,11 +210,11 @@ def test_an_experiment_run_under_other_package_versions_is_flagged(quick):
     assert not any(line.startswith("warning") for line in said)
 
 
-def tiny_life(seed, episodes=2):
+def tiny_life(seed, trips=2):
     return RunConfig.from_dict({
         "env": {"name": "forest-nav", "max_steps": 15}, "agent": {"hidden": [16]},
         "replay": {"batch_size": 16, "capacity": 500}, "seed": seed,
-        "loop": {"episodes": episodes, "warmup_steps": 4, "learner": "sync", "record": False}})
+        "loop": {"trips": trips, "warmup_steps": 4, "learner": "sync", "record": False}})
 
 
 def _rows(folder):
@@ -225,7 +225,7 @@ def test_killed_lives_resume_and_parallel_lives_equal_serial_ones(tmp_path):
     lives = [Life(f"m/seed{s}", tiny_life(s)) for s in (0, 1)]
     run_lives(lives, tmp_path / "serial", log=None)
     # one life stopped after its first trip (its checkpoint is all that is left)
-    run_lives([Life("m/seed0", tiny_life(0, episodes=1))], tmp_path / "parallel", log=None)
+    run_lives([Life("m/seed0", tiny_life(0, trips=1))], tmp_path / "parallel", log=None)
     (tmp_path / "parallel" / "m" / "seed0" / "summary.json").unlink()
     lines = []
     run_lives(lives, tmp_path / "parallel", jobs=2, log=lines.append)

@@ -36,11 +36,11 @@ def lives_of(root):
     return sorted(p.parent.relative_to(root) for p in root.rglob("metrics.csv"))
 
 
-def tiny_life(seed, episodes=3, steps=150):
+def tiny_life(seed, trips=3, steps=150):
     return RunConfig.from_dict({
         "env": {"name": "forest-nav", "max_steps": steps}, "agent": {"hidden": [16]},
         "replay": {"batch_size": 16, "capacity": 500}, "seed": seed,
-        "loop": {"episodes": episodes, "warmup_steps": 4, "learner": "sync", "record": False}})
+        "loop": {"trips": trips, "warmup_steps": 4, "learner": "sync", "record": False}})
 
 
 def test_an_experiment_through_ray_is_the_one_through_jobs(tmp_path, capsys):
@@ -111,7 +111,7 @@ def test_a_packed_folder_comes_back_whole_and_drops_old_checkpoints(tmp_path):
 
 
 def test_bad_backend_input_is_a_clear_error(tmp_path, capsys):
-    life = [Life("m/seed0", tiny_life(0, episodes=1, steps=10))]
+    life = [Life("m/seed0", tiny_life(0, trips=1, steps=10))]
     with pytest.raises(ValueError, match="backend must be one of"):
         run_lives(life, tmp_path, backend="slurm", log=None)
     with pytest.raises(ValueError, match="the Ray backend's"):

@@ -33,7 +33,7 @@ def test_a_finished_life_lands_and_its_checkpoints_stay_local(tmp_path):
     cfg = RunConfig.from_dict({"env": {"name": "cartpole", "max_steps": 10},
                                "agent": {"hidden": [8]},
                                "replay": {"batch_size": 8, "capacity": 100},
-                               "loop": {"episodes": 2, "warmup_steps": 4, "learner": "sync",
+                               "loop": {"trips": 2, "warmup_steps": 4, "learner": "sync",
                                         "record": False}})
     run_lives([Life("m/seed0", cfg)], tmp_path, log=None)
     life = tmp_path / "m" / "seed0"

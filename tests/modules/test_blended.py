@@ -144,3 +144,172 @@ def test_bad_arguments():
     with pytest.raises(KeyError, match="safety state"):
         BlendedActor(constant_actor(0.0), memory=filled_buffer(), envelope=ENVELOPE)(
             TensorDict({"observation": torch.zeros(3)}, []))
+
+
+def experience_of(rb: DualReplayBuffer, instance, k: int) -> float:
+    """The experience action for one query, computed from a bare draw (eq. 11)."""
+    rb.rational.sampler.set_query(instance)
+    top = rb.rational.sample(k)
+    weights = torch.softmax(top["rank"].double(), 0)
+    return float((weights * top["action"].double().reshape(-1)).sum())
+
+
+def test_a_batch_of_envs_gets_one_experience_action_per_env():
+    rb = filled_buffer()
+    policy = BlendedActor(constant_actor(0.7), memory=rb, envelope=ENVELOPE, k=16)
+    stored = rb.rational.storage.get(slice(0, len(rb.rational)))
+    queries = stored[torch.tensor([3, 40, 77])].clone()  # each env's newest transition
+    y = torch.tensor([[3.0, 0.0], [0.0, 0.0], [math.sqrt(0.5), 0.0]])  # η = 1, 0, 0.5
+    batch = TensorDict({"observation": torch.zeros(3, 3), "safety_state": y}, [3])
+    policy.set_query(queries)
+    out = policy(batch)
+    assert out["action_experience"].shape == (3, 1) and out["eta"].shape == (3, 1)
+    assert out["eta"].reshape(-1).tolist() == pytest.approx([1.0, 0.0, 0.5], rel=1e-5)
+    rows = out["action_experience"].reshape(-1).tolist()
+    assert len({round(r, 6) for r in rows}) == 3  # not one robot's experience broadcast
+    # the rational sampler ranks against the memory's query again afterwards
+    after = rb.rational.sample(16)["index"]
+    rb.rational.sampler.set_query(rb.query)
+    assert torch.equal(after, rb.rational.sample(16)["index"])
+    single = BlendedActor(constant_actor(0.7), memory=rb, envelope=ENVELOPE, k=16)
+    for i in range(3):
+        # row i is, to the bit, what one robot ranked against env i's query gets, whether
+        # the query is the memory's (today's one-robot path) or the actor's own
+        rb.set_query(queries[i])
+        alone = single(batch[i].clone())
+        rb.set_query(None)
+        assert torch.equal(alone["action_experience"], out["action_experience"][i])
+        single.set_query(queries[i])
+        assert torch.equal(single(batch[i].clone())["action_experience"],
+                           out["action_experience"][i])
+        single.set_query(None)
+        assert rows[i] == pytest.approx(experience_of(rb, queries[i], 16), rel=1e-5)
+        eta = float(out["eta"][i])
+        assert float(out["action"][i]) == pytest.approx((1 - eta) * 0.7 + eta * rows[i],
+                                                        rel=1e-5)
+    # a [2, 2] batch: the same rows, in the batch's order
+    grid = stored[torch.tensor([3, 40, 77, 5])].clone()
+    policy.set_query(grid.reshape(2, 2))
+    two = policy(TensorDict({"observation": torch.zeros(2, 2, 3),
+                             "safety_state": torch.full((2, 2, 2), 3.0)}, [2, 2]))
+    policy.set_query(grid)
+    flat = policy(TensorDict({"observation": torch.zeros(4, 3),
+                              "safety_state": torch.full((4, 2), 3.0)}, [4]))
+    assert torch.equal(two["action_experience"].reshape(4, 1), flat["action_experience"])
+    assert torch.equal(flat["action_experience"][:3], out["action_experience"])
+
+
+def test_a_batch_needs_one_query_per_env():
+    rb = filled_buffer()
+    policy = BlendedActor(constant_actor(0.0), memory=rb, envelope=ENVELOPE, k=4)
+    batch = TensorDict({"observation": torch.zeros(2, 3), "safety_state": torch.ones(2, 2)}, [2])
+    empty = DualReplayBuffer(capacity=10, k_learning=2, k_rational=2,
+                             sampler=lambda: CognitiveSampler(10, 1.0, 0.5))
+    first = BlendedActor(constant_actor(0.3), memory=empty, envelope=ENVELOPE)(batch.clone())
+    assert first["eta"].reshape(-1).tolist() == [0.0, 0.0]  # a life's first step: no query yet
+    with pytest.raises(ValueError, match="batch of 2 envs"):
+        policy(batch.clone())
+    stored = rb.rational.storage.get(slice(0, 3))
+    policy.set_query(stored)
+    with pytest.raises(ValueError, match=r"queries for batch size \[3\]"):
+        policy(batch.clone())
+    bad = stored[:2].clone()
+    bad["observation"][1, 0] = float("nan")
+    policy.set_query(bad)
+    with pytest.raises(ValueError, match="query of env 1"):
+        policy(batch.clone())
+    with pytest.raises(TypeError, match="TensorDict"):
+        policy.set_query({"observation": torch.zeros(3)})
+    with pytest.raises(ValueError, match="one query instance"):
+        policy.experience(stored[:2])
+    policy.set_query(stored[:1])  # one robot: [1] queries for a [] input
+    assert policy.query is not None and policy.query.batch_size == (1,)
+    assert float(policy(query([3.0, 0.0]))["action_experience"]) == pytest.approx(
+        experience_of(rb, stored[0], 4), rel=1e-5)
+    policy.set_query(None)
+    assert policy.query is rb.query
+
+
+def test_a_serial_env_of_cart_poles_blends_each_robot_with_its_own_experience():
+    from torchrl.envs import SerialEnv, TransformedEnv
+    from torchrl.envs.utils import step_mdp
+
+    from cogrun.envs import SafetyCoordinator
+    from cogrun.envs.cartpole import SafeCartPole
+
+    base = SafeCartPole(max_steps=50)
+    env = TransformedEnv(SerialEnv(2, lambda: SafeCartPole(max_steps=50)),
+                         SafetyCoordinator(base.rational_agent(), base.switching_set()))
+    env.set_seed(0)
+    rational = DualReplayBuffer(capacity=1000, k_learning=4, k_rational=4,
+                                sampler=lambda: CognitiveSampler(10, 1.0, 0.5))
+    actor = TensorDictModule(lambda o: 0.5 * o[..., :1], in_keys=["observation"],
+                             out_keys=["action"])
+    policy = BlendedActor(actor, memory=rational, envelope=base.envelope, k=8)
+    single = BlendedActor(actor, memory=rational, envelope=base.envelope, k=8)
+    td = env.reset()
+    seen = 0
+    for step in range(12):
+        td = policy(td)
+        if step >= 4:  # B_R has instances: each row is that robot's own blend
+            for i in range(2):
+                single.set_query(policy.query[i])
+                alone = single(td[i].exclude(*policy.out_keys))
+                assert torch.equal(alone["action_experience"], td["action_experience"][i])
+                assert torch.allclose(alone["action"], td["action"][i], rtol=1e-6, atol=1e-7)
+            seen += int(not torch.equal(td["action_experience"][0], td["action_experience"][1]))
+        td = env.step(td)
+        data = td.exclude("collector")
+        data["next", "rational"] = torch.ones(2, 1, dtype=torch.bool)  # every step in B_R
+        rational.extend(data)
+        policy.set_query(data)  # each robot's newest transition
+        td = step_mdp(td)
+        if bool(td["done"].any()):
+            td = env.reset(td)
+    assert seen > 0 and len(rational.rational) == 24
+
+
+def test_each_query_and_its_draw_hold_the_memorys_lock():
+    """A learner thread's draw (it takes ``DualReplayBuffer.lock``) can never fall between an
+    env's query and the draw ranked against it: at every ``set_query`` and every draw of the
+    rational sampler, another thread cannot take the lock."""
+    import threading
+
+    rb = filled_buffer()
+    policy = BlendedActor(constant_actor(0.7), memory=rb, envelope=ENVELOPE, k=8)
+    sampler = rb.rational.sampler
+    free: list[bool] = []
+
+    def lock_is_free() -> bool:
+        got: list[bool] = []
+
+        def attempt():
+            taken = rb.lock.acquire(blocking=False)
+            got.append(taken)
+            if taken:
+                rb.lock.release()
+
+        thread = threading.Thread(target=attempt)
+        thread.start()
+        thread.join()
+        return got[0]
+
+    set_query, sample = sampler.set_query, sampler.sample
+
+    def watched_set_query(instance):
+        free.append(lock_is_free())
+        return set_query(instance)
+
+    def watched_sample(storage, batch_size):
+        free.append(lock_is_free())
+        return sample(storage, batch_size)
+
+    sampler.set_query, sampler.sample = watched_set_query, watched_sample
+    stored = rb.rational.storage.get(slice(0, len(rb.rational)))
+    policy.set_query(stored[torch.tensor([3, 40])].clone())
+    policy(TensorDict({"observation": torch.zeros(2, 3),
+                       "safety_state": torch.full((2, 2), 3.0)}, [2]))
+    policy.set_query(None)
+    policy(query([3.0, 0.0]))  # one robot, the memory's query
+    assert len(free) >= 6 and not any(free)
+    assert lock_is_free()  # and it is let go

@@ -135,3 +135,19 @@ def test_a_numpy_state_gives_a_numpy_action_equal_to_the_batched_one(shape):
             pi.control(bad)
         with pytest.raises(ValueError, match=f"{n}-dim state"):
             pi.control(np.zeros(n + 1))
+
+
+def test_every_rational_agent_writes_its_action_key_and_names_a_missing_state_key():
+    from cogrun.modules import CBFNavigator
+    from cogrun.modules.state_policy import StatePolicy
+    from tests.modules.test_cbf import _Scene
+
+    lqr = LQRPolicy([[1.0, 2.0]], state_key="s", action_key="u")
+    nav = CBFNavigator(_Scene(np.zeros((0, 2)), [10.0, 0.0]), speed=0.5, clearance=0.5,
+                       state_key="s", action_key="u")
+    for policy, state in [(lqr, torch.tensor([1.0, -1.0])), (nav, torch.zeros(12))]:
+        assert isinstance(policy, StatePolicy)
+        out = policy(TensorDict({"s": state}))
+        torch.testing.assert_close(out["u"], policy.control(state))
+        with pytest.raises(KeyError, match=rf"{type(policy).__name__} needs 's'"):
+            policy(TensorDict({"state": state}))

@@ -1,4 +1,4 @@
-"""A deliberately plain re-implementation of eq. (rank) and Algorithm 1: Python loops, floats.
+"""A deliberately plain re-implementation of eq. 5 and Algorithm 1: Python loops, floats.
 
 The tests compare the vectorised library against this. Nothing here imports cogrun.
 """

@@ -43,7 +43,7 @@ def test_a_partly_filled_storage_saves_its_rows_only(tmp_path):
     assert saved.shape == torch.Size([37])
     assert (saved.exclude("index") == data).all()
     # the disk holds 37 rows, the full-size checkpoint CAPACITY rows
-    row = _bytes_per_row(rb.storage._storage)
+    row = _bytes_per_row(rb.storage.get(slice(0, 1)))
     assert _memmap_bytes(tmp_path / "storage") == 37 * row
     full = _buffer(compact=False)
     full.extend(data)
@@ -150,7 +150,7 @@ def test_the_dual_buffer_saves_the_filled_rows_of_both_buffers(tmp_path, storage
     rb = dual(tmp_path / "scratch_a")
     rb.extend(data)
     rb.dumps(tmp_path / "ckpt")
-    row = _bytes_per_row(rb.learning.storage._storage)
+    row = _bytes_per_row(rb.learning.storage.get(slice(0, 1)))
     assert _memmap_bytes(tmp_path / "ckpt" / "learning" / "storage") == 20 * row
     assert _memmap_bytes(tmp_path / "ckpt" / "rational" / "storage") == 10 * row
     fresh = dual(tmp_path / "scratch_b")

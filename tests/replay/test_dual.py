@@ -337,3 +337,23 @@ def test_keys_store_only_what_is_named_and_the_newest_keeps_everything():
     assert len(rb) == before
     with pytest.raises(ValueError, match="at least one key"):
         DualReplayBuffer(capacity=10, keys=[])
+
+
+def test_a_query_is_ranked_as_it_would_be_stored_with_the_applied_action():
+    """An env step's output holds the proposal in ``action`` and the applied action beside it:
+    stored, the applied one is ``action``; a query set from such an output ranks the same
+    way, so the newest stored transition is found again with similarity 1."""
+    rb = DualReplayBuffer(capacity=300, k_learning=5, k_rational=0, sampler=cognitive)
+    data = transitions(60, seed=3, rational=torch.zeros(60, dtype=torch.bool))  # all to B_L
+    data["next", "action_applied"] = data["action"] + 1.0
+    rb.extend(data)
+    stored = rb.learning.storage.get(slice(0, len(rb.learning)))
+    assert torch.equal(stored["action"], data["next", "action_applied"])
+    assert torch.equal(stored["action_learning"], data["action"])
+    rb.set_query(data[17])  # as an env step gives it: the proposal in "action"
+    assert torch.equal(rb.query["action"], data["next", "action_applied"][17])
+    assert torch.equal(data[17]["action"], data["action"][17])  # the caller's is untouched
+    batch = rb.sample()
+    assert batch["index"][0].item() == 17 and batch["similarity"][0].item() == pytest.approx(1.0)
+    plain = rb.as_stored(data[:2].exclude(("next", "action_applied")))
+    assert torch.equal(plain["action"], data["action"][:2])  # nothing applied: as it comes

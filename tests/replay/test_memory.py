@@ -122,3 +122,70 @@ def test_larger_families_rank_higher_at_equal_ages(ages, extra, decay):
     fam = torch.cat([torch.zeros(len(a0)), torch.ones(len(a1))]).long()
     table = memory.family_activation(fam, torch.cat([a0, a1]), 1, decay)
     assert table[0] > table[1]
+
+
+def test_the_similarity_forms_are_one_formula():
+    """S = 1/(1 + d) (eq. 5) from a distance, a squared distance or the instances: the same
+    bits, since the two others go through similarity_from_distance."""
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(40, 6, generator=g, dtype=torch.float64)
+    q = torch.randn(6, generator=g, dtype=torch.float64)
+    d = torch.linalg.vector_norm(x - q, dim=-1)
+    s = memory.similarity_from_distance(d)
+    assert s.tolist() == pytest.approx([1 / (1 + v) for v in d.tolist()], rel=1e-15)
+    assert torch.equal(memory.similarity(x, q), s)
+    assert torch.equal(memory.similarity_from_sqdist(d.square()),
+                       memory.similarity_from_distance(d.square().sqrt()))
+
+
+@pytest.mark.parametrize("decay", [0.1, 0.5, 2.0])
+def test_family_decay_sums_are_the_sums_inside_eq_10(decay):
+    g = torch.Generator().manual_seed(4)
+    F = 5
+    fam = torch.randint(0, F, (200,), generator=g)  # family F stays empty
+    ages = torch.randint(1, 5000, (200,), generator=g)
+    sums = memory.family_decay_sums(fam, ages, F, decay)
+    want = [sum(a ** -decay for f, a in zip(fam.tolist(), ages.tolist(), strict=True) if f == j)
+            for j in range(F + 1)]
+    assert sums.tolist() == pytest.approx(want, rel=1e-12)
+    assert sums[F] == 0.0
+    # the direct route of family_activation is their log, bit for bit
+    assert torch.equal(memory.family_activation(fam, ages, F, decay), sums.log())
+
+
+@pytest.mark.parametrize("decay", [0.5, 80.0])  # the direct and the log-space routes
+def test_the_functions_do_not_write_to_their_inputs(decay):
+    g = torch.Generator().manual_seed(5)
+    fam = torch.randint(0, 3, (50,), generator=g)
+    ages = torch.randint(1, 3000, (50,), generator=g).double()  # float64: no copy on the way in
+    x, q = torch.randn(50, 4, generator=g), torch.randn(4, generator=g)
+    d = torch.rand(50, generator=g)
+    before = [t.clone() for t in (fam, ages, x, q, d)]
+    memory.family_activation(fam, ages, 3, decay)
+    memory.family_decay_sums(fam, ages, 3, decay)
+    memory.frequency_recency(fam, ages, 3, decay)
+    memory.similarity(x, q)
+    memory.similarity_from_distance(d)
+    memory.similarity_from_sqdist(d)
+    for b, t in zip(before, (fam, ages, x, q, d), strict=True):
+        assert torch.equal(b, t)
+
+
+def test_the_float64_ranks_of_the_sampler_are_these_functions():
+    """topk.exact_ranks, what ranks every returned instance, is rank(similarity, table[family])
+    bit for bit; the tracker's tables are family_activation's (tests/replay/test_activation)."""
+    from cogrun.replay.topk import exact_ranks
+
+    g = torch.Generator().manual_seed(6)
+    parts = [torch.randn(300, 5, generator=g), torch.randn(300, 1, generator=g)]
+    fam = torch.randint(0, 4, (300,), generator=g, dtype=torch.int32)
+    table = torch.randn(4, generator=g, dtype=torch.float64)
+    q = torch.randn(6, generator=g, dtype=torch.float64)
+    idx = torch.randperm(300, generator=g)[:50]
+    rank, sim = exact_ranks(parts, idx, q, fam, table)
+    x = torch.cat(parts, 1)[idx].double()
+    want_sim = memory.similarity(x, q)
+    assert torch.equal(sim, want_sim)
+    assert torch.equal(rank, memory.rank(want_sim, table[fam[idx].long()]))
+    assert sim.tolist() == pytest.approx(
+        [ref.similarity(row, q.tolist()) for row in x.tolist()], rel=1e-12)

@@ -304,6 +304,7 @@ def test_non_finite_reward_is_reported_by_index_and_excluded():
 
 def test_can_sample_says_false_when_every_stored_instance_is_excluded():
     rb, _ = make_rb(10)
+    assert not rb.can_sample(2)  # empty
     data = transitions(3, seed=22)
     data["next", "reward"][:] = float("nan")
     rb.extend(data)
@@ -465,6 +466,7 @@ def test_the_torch_and_compiled_passes_and_any_worker_count_agree():
     """The pass on CUDA (torch ops) and on the CPU (compiled, any number of workers) must give
     the same top-K; the compiled one must be identical whatever the workers."""
     import cogrun.replay.topk as topk
+    from cogrun.replay.topk_kernels import torch_pass
 
     n = 70_000  # above two kernel chunks: the workers really split it
     data = _wide_with_a_tight_cluster(n, 400, spread=20.0, radius=0.05, seed=11)
@@ -484,12 +486,11 @@ def test_the_torch_and_compiled_passes_and_any_worker_count_agree():
     q, fam = sampler._query_features(parts, size), sampler._family[:size]
     table32 = sampler._table(size).float()
     compiled, _ = topk.approx_ranks(parts, q, fam, table32, threads=2)
-    plain = torch.empty_like(compiled)
     pieces, start = [], 0
     for p in parts:
         pieces.append((p, q[start:start + p.shape[1]].float()))
         start += p.shape[1]
-    topk._torch_pass(plain, pieces, fam, table32)
+    plain = torch_pass(pieces, fam, table32)
     assert float((compiled - plain).abs().max()) < 1e-5  # both within the float32 bound
     assert torch.equal(results[0]["index"], rb.sample(48)["index"])
 
@@ -568,9 +569,9 @@ def test_a_moving_robot_draws_from_the_anchor_and_stays_exact(monkeypatch):
     """A drive, one transition written before each draw (the query moves a step): most draws
     are answered from the distances to the last full pass's query, and every one is the
     reference top-K."""
-    import cogrun.replay.sampler as sampler_module
+    import cogrun.replay.anchor as anchor_module
 
-    monkeypatch.setattr(sampler_module, "_ANCHOR_MIN_ITEMS", 0)  # (a small buffer, for speed)
+    monkeypatch.setattr(anchor_module, "_MIN_ITEMS", 0)  # (a small buffer, for speed)
     cap, total = 2500, 1500
     walk = torch.randn(cap, 6, generator=torch.Generator().manual_seed(70)).mul_(0.05).cumsum(0)
     data = transitions(cap, seed=71, obs_dim=6)

@@ -59,7 +59,7 @@ def test_the_blending_band_reaches_the_envelope():
     ({"agent": {"hidden": [64, -1]}}, "AgentConfig.hidden"),
     ({"replay": {"rational_share": 2.0}}, "ReplayConfig.rational_share"),
     ({"replay": {"sampler": "prioritised"}}, "ReplayConfig.sampler"),
-    ({"loop": {"episodes": 0}}, "LoopConfig.episodes"),
+    ({"loop": {"trips": 0}}, "LoopConfig.trips"),
     ({"loop": {"learner": "fork"}}, "LoopConfig.learner"),
     ({"agent": {"device": "gpu"}}, "AgentConfig.device"),
     ({"loop": {"camera_every": -1}}, "LoopConfig.camera_every"),
@@ -121,3 +121,12 @@ def test_no_rational_share_with_one_buffer_or_without_learning_from_it():
     assert RunConfig.from_dict({"replay": {"buffers": "single"}, "agent": {"blend": False}}
                                ).replay.split() == (256, 0)
     assert RunConfig.from_dict({"replay": {"learn_rational": False}}).replay.split() == (256, 0)
+
+
+def test_loop_trips_is_still_read_under_its_older_name_episodes():
+    assert RunConfig.from_dict({"loop": {"episodes": 5}}).loop.trips == 5
+    base = RunConfig.from_dict({"loop": {"trips": 7}})
+    assert base.merged({"loop": {"episodes": 3}}).loop.trips == 3  # the override wins
+    assert "episodes" not in base.to_dict()["loop"]  # written under the new name
+    with pytest.raises(ValueError, match="both 'episodes' and 'trips'"):
+        RunConfig.from_dict({"loop": {"episodes": 5, "trips": 5}})

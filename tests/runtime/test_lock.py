@@ -14,11 +14,11 @@ import pytest
 from cogrun.experiments import Life, run_lives
 from cogrun.runtime import RunConfig, RunDirBusyError, RunDirLock
 from cogrun.runtime import lock as lock_module
-from cogrun.runtime.loop import RuntimeLearner
+from cogrun.runtime.loop import RuntimeLife
 
 CFG = {"env": {"name": "cartpole", "max_steps": 10}, "agent": {"hidden": [8]},
        "replay": {"batch_size": 8, "capacity": 100},
-       "loop": {"episodes": 1, "warmup_steps": 4, "learner": "sync", "record": False}}
+       "loop": {"trips": 1, "warmup_steps": 4, "learner": "sync", "record": False}}
 # the other processes load lock.py alone (no torch: they start in a fraction of a second)
 LOCK_PY = str(Path(lock_module.__file__))
 LOAD = ("import importlib.util, sys\n"
@@ -59,11 +59,11 @@ def test_a_folder_another_process_holds_is_refused_and_freed_when_it_dies(tmp_pa
     try:
         with pytest.raises(RunDirBusyError, match=rf"in use by another process \(pid "
                                                   rf"{holder.proc.pid}\)"):
-            RuntimeLearner(RunConfig.from_dict(CFG), run)
+            RuntimeLife(RunConfig.from_dict(CFG), run)
         assert not (run / "config.yaml").exists()  # refused before anything was written
     finally:
         holder.stop(kill=True)  # SIGKILL: the kernel lets the lock go
-    learner = RuntimeLearner(RunConfig.from_dict(CFG), run)
+    learner = RuntimeLife(RunConfig.from_dict(CFG), run)
     try:
         assert not another_process_can_take(run)  # now this process holds it
     finally:
@@ -81,7 +81,7 @@ def test_the_lock_is_reentrant_in_one_process_and_a_failed_start_lets_it_go(tmp_
     assert another_process_can_take(tmp_path)
     # a learner whose start fails (a resume with no checkpoint) does not keep the folder
     with pytest.raises(Exception):  # noqa: B017 (whatever resume raises, the lock must go)
-        RuntimeLearner(RunConfig.from_dict(CFG), tmp_path / "empty", resume=True)
+        RuntimeLife(RunConfig.from_dict(CFG), tmp_path / "empty", resume=True)
     assert another_process_can_take(tmp_path / "empty")
 
 

@@ -10,14 +10,14 @@ import pytest
 import torch
 
 from cogrun.runtime import CheckpointError, RunConfig
-from cogrun.runtime.loop import RuntimeLearner
+from cogrun.runtime.loop import RuntimeLife
 
 
 def tiny(env="cartpole", learner="sync", **loop):
     data = {"env": {"name": env, "max_steps": 25},
             "agent": {"hidden": [32, 32], "blend_k": 8},
             "replay": {"batch_size": 16, "capacity": 2000},
-            "loop": {"episodes": 3, "warmup_steps": 8, "learner": learner, **loop},
+            "loop": {"trips": 3, "warmup_steps": 8, "learner": learner, **loop},
             "seed": 1}
     if env == "forest-nav":
         data["env"]["max_steps"] = 15
@@ -37,12 +37,12 @@ def _rows(history):
 
 @pytest.mark.parametrize("env", ["cartpole", "forest-nav"])
 def test_resumed_life_equals_the_uninterrupted_one(tmp_path, env):
-    whole = RuntimeLearner(tiny(env), tmp_path / "whole")
+    whole = RuntimeLife(tiny(env), tmp_path / "whole")
     whole.run()
-    first = RuntimeLearner(tiny(env), tmp_path / "split")
-    first.run(episodes=1)  # ... and the process dies here
+    first = RuntimeLife(tiny(env), tmp_path / "split")
+    first.run(trips=1)  # ... and the process dies here
     del first
-    second = RuntimeLearner(tiny(env), tmp_path / "split", resume=True)
+    second = RuntimeLife(tiny(env), tmp_path / "split", resume=True)
     assert second.trips == 1
     second.run()
     assert _rows(second.history) == _rows(whole.history)
@@ -54,7 +54,7 @@ def test_resumed_life_equals_the_uninterrupted_one(tmp_path, env):
 
 
 def test_trips_learn_and_record(tmp_path):
-    learner = RuntimeLearner(tiny(), tmp_path / "run")
+    learner = RuntimeLife(tiny(), tmp_path / "run")
     before = _params(learner).clone()
     history = learner.run()
     assert len(history) == 3 and learner.updates > 0
@@ -66,13 +66,13 @@ def test_trips_learn_and_record(tmp_path):
 
 
 def test_a_run_folder_is_never_overwritten_and_resume_checks_the_config(tmp_path):
-    RuntimeLearner(tiny(), tmp_path / "run").run(episodes=1)
+    RuntimeLife(tiny(), tmp_path / "run").run(trips=1)
     with pytest.raises(FileExistsError, match="already holds a run"):
-        RuntimeLearner(tiny(), tmp_path / "run")
+        RuntimeLife(tiny(), tmp_path / "run")
     other = tiny()
     other.agent.actor_lr = 3e-4
     with pytest.raises(CheckpointError, match="another config"):
-        RuntimeLearner(other, tmp_path / "run", resume=True)
+        RuntimeLife(other, tmp_path / "run", resume=True)
 
 
 def _edit_saved_config(run, edit) -> None:
@@ -92,26 +92,26 @@ def _edit_saved_config(run, edit) -> None:
 
 def test_a_checkpoint_from_before_a_config_field_existed_resumes_with_its_default(tmp_path):
     run = tmp_path / "run"
-    RuntimeLearner(tiny("forest-nav"), run).run(episodes=1)
+    RuntimeLife(tiny("forest-nav"), run).run(trips=1)
     # a cogrun without env.safety_bounds wrote this checkpoint: the field's default applies
     _edit_saved_config(run, lambda config: config["env"].pop("safety_bounds"))
-    resumed = RuntimeLearner(tiny("forest-nav"), run, resume=True)
+    resumed = RuntimeLife(tiny("forest-nav"), run, resume=True)
     assert resumed.trips == 1
     # a field given a value other than its default is still another config
     bounded = tiny("forest-nav").merged({"env": {"safety_bounds": {"roll_rate": [-1, 1]}}})
     with pytest.raises(CheckpointError, match=r"another config \(env.safety_bounds.roll_rate: "
                                               r"the checkpoint has \(absent\), this config "
                                               r"\[-1, 1\]\)"):
-        RuntimeLearner(bounded, run, resume=True)
+        RuntimeLife(bounded, run, resume=True)
     # a saved key this cogrun does not know is named, not ignored
     _edit_saved_config(run, lambda config: config["env"].update(gravity=3.7))
     with pytest.raises(CheckpointError, match=r"no longer validates: unknown config key "
                                               r"'env\.gravity'"):
-        RuntimeLearner(tiny("forest-nav"), run, resume=True)
+        RuntimeLife(tiny("forest-nav"), run, resume=True)
 
 
 def test_threaded_learner_learns_beside_the_acting_loop_and_never_runs_ahead(tmp_path):
-    learner = RuntimeLearner(tiny(learner="thread", episodes=2), tmp_path / "run")
+    learner = RuntimeLife(tiny(learner="thread", trips=2), tmp_path / "run")
     before = _params(learner).clone()
     history = learner.run()
     assert learner.updates > 0 and not torch.equal(before, _params(learner))
@@ -125,22 +125,87 @@ def test_threaded_learner_learns_beside_the_acting_loop_and_never_runs_ahead(tmp
 def test_trips_are_recorded_for_rerun_and_read_back(tmp_path):
     from rerun.chunk import RrdReader
 
-    learner = RuntimeLearner(tiny(env="forest-nav", episodes=2), tmp_path / "run")
+    learner = RuntimeLife(tiny(env="forest-nav", trips=2), tmp_path / "run")
     history = learner.run()
-    learner.recorder.close()
-    rows: dict[str, int] = {}
-    for chunk in RrdReader(tmp_path / "run" / "episodes.rrd").stream().to_chunks():
-        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    learner.close()
+    folder = tmp_path / "run" / "recordings"
+    assert sorted(p.name for p in folder.iterdir()) == ["trip001.rrd", "trip002.rrd"]
     for trip, row in enumerate(history, 1):
+        rows: dict[str, int] = {}
+        for chunk in RrdReader(folder / f"trip{trip:03d}.rrd").stream().to_chunks():
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
         t = f"/trip{trip:03d}"
         assert rows[f"{t}/robot/position"] == row["steps"]
         assert rows[f"{t}/rational"] == rows[f"{t}/eta"] == row["steps"]
         assert rows[f"{t}/reward/sta"] == rows[f"{t}/action/applied/0"] == row["steps"]
         assert rows[f"{t}/world/trees"] == 1 and rows[f"{t}/robot/path"] == 1
+        assert rows["/trips/return"] == 1  # the trip's own metrics, in its own file
+        assert not any(path.startswith(f"/trip{3 - trip:03d}/") for path in rows)
+        assert ("/trips/hparams" in rows) == (trip == 1)
+    assert verify_rrd(*folder.iterdir())
+
+
+def verify_rrd(*paths) -> bool:
+    """``rerun rrd verify`` on ``paths`` (footers included): every file whole."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    done = subprocess.run([exe, "rrd", "verify", *map(str, paths)], capture_output=True,
+                          text=True, env={"RERUN_ANALYTICS": "0", "PATH": ""}, timeout=120)
+    return done.returncode == 0
+
+
+def test_a_resumed_life_drops_the_lost_trips_recording_and_every_file_verifies(tmp_path):
+    from rerun.chunk import RrdReader
+
+    cfg = tiny(env="forest-nav", trips=3)
+    first = RuntimeLife(cfg, tmp_path / "run")
+    first.run(trips=1)
+    with pytest.raises(KeyboardInterrupt):  # killed in trip 2, after 5 steps
+        _interrupted_trip(first, after=5)
+    folder = tmp_path / "run" / "recordings"
+    assert sorted(p.name for p in folder.iterdir()) == ["trip001.rrd", "trip002.rrd"]
+    first.close()
+    del first
+    second = RuntimeLife(cfg, tmp_path / "run", resume=True)
+    assert sorted(p.name for p in folder.iterdir()) == ["trip001.rrd"]  # the lost trip
+    history = second.run()
+    second.close()
+    assert sorted(p.name for p in folder.iterdir()) == ["trip001.rrd", "trip002.rrd",
+                                                        "trip003.rrd"]
+    assert verify_rrd(*folder.iterdir())
+    ids = set()
+    for trip, row in enumerate(history, 1):
+        reader = RrdReader(folder / f"trip{trip:03d}.rrd")
+        ids |= {entry.recording_id for entry in reader.recordings()}
+        steps = sum(c.num_rows for c in reader.stream().to_chunks()
+                    if c.entity_path == f"/trip{trip:03d}/robot/position")
+        assert steps == row["steps"]  # trip 2 as redone, not the lost one's 5 steps more
+    assert len(ids) == 1  # one recording: the viewer shows the files as one life
+
+
+def _interrupted_trip(life, after: int) -> None:
+    """A learning trip stopped by a KeyboardInterrupt at its ``after``-th step."""
+    step, count = life.env.step, [0]
+
+    def stopping(td):
+        count[0] += 1
+        if count[0] > after:
+            raise KeyboardInterrupt
+        return step(td)
+
+    life.env.step = stopping
+    try:
+        life.trip()
+    finally:
+        life.env.step = step
 
 
 def test_run_folder_holds_steps_reference_summary_and_plot(tmp_path):
-    learner = RuntimeLearner(tiny(env="forest-nav", episodes=2), tmp_path / "run")
+    learner = RuntimeLife(tiny(env="forest-nav", trips=2), tmp_path / "run")
     history = learner.run()
     run = tmp_path / "run"
     with (run / "steps.csv").open() as f:
@@ -171,20 +236,20 @@ def test_run_folder_holds_steps_reference_summary_and_plot(tmp_path):
 
 
 def test_a_csv_begun_with_fewer_columns_keeps_its_own(tmp_path):
-    from cogrun.runtime.loop import _append_csv
+    from cogrun.runtime.trip_log import append_csv
 
     path = tmp_path / "steps.csv"
     path.write_text("trip,step,reward\n1,1,-1.5\n")  # a life begun before x and y
-    _append_csv(path, ["trip", "step", "reward", "x", "y"],
-                [{"trip": 1, "step": 2, "reward": -2.0, "x": 3.0, "y": 4.0}])
+    append_csv(path, ["trip", "step", "reward", "x", "y"],
+               [{"trip": 1, "step": 2, "reward": -2.0, "x": 3.0, "y": 4.0}])
     with path.open() as f:
         assert list(csv.reader(f)) == [["trip", "step", "reward"], ["1", "1", "-1.5"],
                                        ["1", "2", "-2.0"]]
 
 
 def test_the_robot_acts_with_the_learned_weights(tmp_path):
-    learner = RuntimeLearner(tiny(), tmp_path / "run")
-    learner.run(episodes=1)
+    learner = RuntimeLife(tiny(), tmp_path / "run")
+    learner.run(trips=1)
     assert learner.updates > 0
     learned = torch.cat([p.reshape(-1) for p in learner.loss.actor_network_params.values(
         True, True)])
@@ -195,13 +260,13 @@ def test_the_robot_acts_with_the_learned_weights(tmp_path):
 
 
 def test_resume_drops_the_steps_of_trips_lost_in_a_crash(tmp_path):
-    learner = RuntimeLearner(tiny(checkpoint_every=2), tmp_path / "run")
-    learner.run(episodes=2)  # checkpointed after trip 2
+    learner = RuntimeLife(tiny(checkpoint_every=2), tmp_path / "run")
+    learner.run(trips=2)  # checkpointed after trip 2
     learner.trip()  # trip 3: written to the csv files, not checkpointed ... and a crash
     with (tmp_path / "run" / "steps.csv").open() as f:
         assert {int(r["trip"]) for r in csv.DictReader(f)} == {1, 2, 3}
     del learner
-    resumed = RuntimeLearner(tiny(checkpoint_every=2), tmp_path / "run", resume=True)
+    resumed = RuntimeLife(tiny(checkpoint_every=2), tmp_path / "run", resume=True)
     assert resumed.trips == 2
     with (tmp_path / "run" / "steps.csv").open() as f:
         assert {int(r["trip"]) for r in csv.DictReader(f)} == {1, 2}
@@ -210,16 +275,16 @@ def test_resume_drops_the_steps_of_trips_lost_in_a_crash(tmp_path):
 
 
 def test_progress_bar_and_camera_frames(tmp_path, capsys):
-    learner = RuntimeLearner(tiny(env="forest-nav", episodes=1, camera_every=5),
-                             tmp_path / "run", progress=True)
+    learner = RuntimeLife(tiny(env="forest-nav", trips=1, camera_every=5),
+                          tmp_path / "run", progress=True)
     row = learner.trip()
-    learner.recorder.close()
+    learner.close()
     err = capsys.readouterr().err
     assert "trip 1/1" in err and "step" in err
     from rerun.chunk import RrdReader
 
-    frames = sum(c.num_rows for c in RrdReader(tmp_path / "run" / "episodes.rrd").stream()
-                 .to_chunks() if c.entity_path == "/trip001/camera")
+    frames = sum(c.num_rows for c in RrdReader(tmp_path / "run" / "recordings" / "trip001.rrd")
+                 .stream().to_chunks() if c.entity_path == "/trip001/camera")
     assert frames == -(-row["steps"] // 5)
 
 
@@ -232,7 +297,7 @@ def test_a_cuda_device_that_is_not_there_is_an_error(tmp_path):
         cfg = tiny()
         cfg.agent.device = "cuda"
         with pytest.raises(ValueError, match="no CUDA device"):
-            RuntimeLearner(cfg, tmp_path / "run")
+            RuntimeLife(cfg, tmp_path / "run")
         assert not (tmp_path / "run" / "config.yaml").exists()
     cfg = tiny()
     cfg.agent.device = "gpu"
@@ -241,8 +306,8 @@ def test_a_cuda_device_that_is_not_there_is_an_error(tmp_path):
 
 
 def test_learner_process_learns_checkpoints_and_resumes(tmp_path):
-    learner = RuntimeLearner(tiny(learner="process", episodes=2, record=False),
-                             tmp_path / "run")
+    learner = RuntimeLife(tiny(learner="process", trips=2, record=False),
+                          tmp_path / "run")
     try:
         before = _params(learner).clone()
         history = learner.run()
@@ -252,15 +317,15 @@ def test_learner_process_learns_checkpoints_and_resumes(tmp_path):
         # the checkpoint holds the worker's networks (moved) and its buffers
         assert not torch.equal(before, _params(learner))
         acting = torch.cat([p.detach().reshape(-1) for p in learner.actor.parameters()])
-        worker = learner._worker.weights
+        worker = learner.updater.worker.weights
         assert torch.equal(acting, worker[:acting.numel()])  # the robot acts with them
         latest = tmp_path / "run" / (tmp_path / "run" / "LATEST").read_text().strip()
         assert (latest / "replay-learner").is_dir() and (latest / "replay").is_dir()
         trained = _params(learner).clone()
     finally:
         learner.close()
-    resumed = RuntimeLearner(tiny(learner="process", episodes=3, record=False),
-                             tmp_path / "run", resume=True)
+    resumed = RuntimeLife(tiny(learner="process", trips=3, record=False),
+                          tmp_path / "run", resume=True)
     try:
         assert resumed.trips == 2 and torch.equal(_params(resumed), trained)
         updates = resumed.updates
@@ -274,10 +339,10 @@ def test_learner_process_learns_checkpoints_and_resumes(tmp_path):
 def test_a_failure_in_the_learner_process_is_raised_with_its_traceback(tmp_path):
     import numpy as np
 
-    learner = RuntimeLearner(tiny(learner="process", episodes=1, record=False),
-                             tmp_path / "run")
+    learner = RuntimeLife(tiny(learner="process", trips=1, record=False),
+                          tmp_path / "run")
     try:
-        worker = learner._learner_process()
+        worker = learner.updater.process()
         worker._inbox.put(("data", {("bogus",): np.zeros((1, 2), dtype=np.float32)}))
         with pytest.raises(RuntimeError, match="learner process failed") as err:
             worker.pause()
@@ -288,18 +353,18 @@ def test_a_failure_in_the_learner_process_is_raised_with_its_traceback(tmp_path)
 
 def test_a_world_schedule_moves_one_learner_through_the_worlds(tmp_path):
     schedule = [["stones", 1], ["leaves", 2], ["rocky_path", 1]]
-    cfg = tiny("forest-nav", episodes=4).merged({"env": {"world_schedule": schedule}})
-    whole = RuntimeLearner(cfg, tmp_path / "whole")
+    cfg = tiny("forest-nav", trips=4).merged({"env": {"world_schedule": schedule}})
+    whole = RuntimeLife(cfg, tmp_path / "whole")
     whole.run()
     worlds = ["stones", "leaves", "leaves", "rocky_path"]
     assert [row["world"] for row in whole.history] == worlds
     assert len(whole.replay) == sum(row["steps"] for row in whole.history)  # never reset
     assert whole.updates == sum(row["updates"] for row in whole.history)
     # killed half-way through world 2, the resumed life re-enters the same forest
-    first = RuntimeLearner(cfg, tmp_path / "split")
-    first.run(episodes=2)
+    first = RuntimeLife(cfg, tmp_path / "split")
+    first.run(trips=2)
     del first
-    second = RuntimeLearner(cfg, tmp_path / "split", resume=True)
+    second = RuntimeLife(cfg, tmp_path / "split", resume=True)
     second.run()
     assert _rows(second.history) == _rows(whole.history)
     assert second.base.world.seed == whole.base.world.seed
@@ -308,8 +373,8 @@ def test_a_world_schedule_moves_one_learner_through_the_worlds(tmp_path):
 
 
 def test_an_evaluation_trip_calls_on_step_once_per_step(tmp_path):
-    learner = RuntimeLearner(tiny(), tmp_path / "run")
-    learner.run(episodes=1)
+    learner = RuntimeLife(tiny(), tmp_path / "run")
+    learner.run(trips=1)
     seen = []
     row = learner.trip(learn=False, on_step=lambda env, td: seen.append(bool(td["next", "done"])))
     assert len(seen) == row["steps"] and seen[-1] and not any(seen[:-1])
@@ -324,23 +389,24 @@ def test_a_life_without_a_checkpoint_leaves_its_records_aside_for_a_new_one(tmp_
     run.mkdir()
     (run / "metrics.csv").write_text("trip,return\n1,-5\n2,-4\n3,-3\n")
     (run / "reference.json").write_text(json.dumps({"return": -821.6, "time_to_goal": 1.0}))
-    (run / "episodes.rrd").write_bytes(b"old")
+    (run / "recordings").mkdir()
+    (run / "recordings" / "trip001.rrd").write_bytes(b"old")
     with pytest.warns(RuntimeWarning, match="moved to .*replaced-"):
-        learner = RuntimeLearner(tiny(episodes=1), run)
+        learner = RuntimeLife(tiny(trips=1), run)
     learner.run()
     learner.close()
     with (run / "metrics.csv").open() as f:
         assert [r["trip"] for r in csv.DictReader(f)] == ["1"]
     assert json.loads((run / "reference.json").read_text())["return"] != -821.6
     (aside,) = run.glob("replaced-*")
-    assert sorted(p.name for p in aside.iterdir()) == ["episodes.rrd", "metrics.csv",
+    assert sorted(p.name for p in aside.iterdir()) == ["metrics.csv", "recordings",
                                                        "reference.json"]
     assert (aside / "metrics.csv").read_text().count("\n") == 4  # kept whole
 
 
 def test_a_learner_gives_the_thread_count_back_and_a_resume_under_another_warns(tmp_path):
     threads = torch.get_num_threads()
-    learner = RuntimeLearner(tiny(episodes=1, torch_threads=1), tmp_path / "pinned")
+    learner = RuntimeLife(tiny(trips=1, torch_threads=1), tmp_path / "pinned")
     assert torch.get_num_threads() == 1
     learner.run()
     learner.close()
@@ -349,20 +415,20 @@ def test_a_learner_gives_the_thread_count_back_and_a_resume_under_another_warns(
     # it is not the same life to the last digit, and says so
     try:
         torch.set_num_threads(1)
-        first = RuntimeLearner(tiny(episodes=1), tmp_path / "free")
+        first = RuntimeLife(tiny(trips=1), tmp_path / "free")
         first.run()
         first.close()
         torch.set_num_threads(2)
         with pytest.warns(RuntimeWarning, match="ran with 1 torch thread"):
-            again = RuntimeLearner(tiny(episodes=2), tmp_path / "free", resume=True)
+            again = RuntimeLife(tiny(trips=2), tmp_path / "free", resume=True)
         again.close()
     finally:
         torch.set_num_threads(threads)
 
 
 def test_the_runtime_map_is_checkpointed_and_resumed(tmp_path):
-    cfg = tiny("forest-nav", episodes=1)
-    learner = RuntimeLearner(cfg, tmp_path / "run")
+    cfg = tiny("forest-nav", trips=1)
+    learner = RuntimeLife(cfg, tmp_path / "run")
     learner.run()
     # each trip's row names the dead zones met (none in these 15 steps) and the hazards kept
     assert json.loads(learner.history[0]["dead_zones_met"]) == []
@@ -372,7 +438,7 @@ def test_the_runtime_map_is_checkpointed_and_resumed(tmp_path):
     learner.checkpoint()
     state = m.state_dict()
     learner.close()
-    again = RuntimeLearner(tiny("forest-nav", episodes=2), tmp_path / "run", resume=True)
+    again = RuntimeLife(tiny("forest-nav", trips=2), tmp_path / "run", resume=True)
     restored = again.base.runtime_map.state_dict()
     assert restored["label"] == state["label"] and restored["extent"] == state["extent"]
     for key in ("occupied", "seen", "hazards", "kinds"):

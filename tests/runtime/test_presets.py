@@ -1,5 +1,5 @@
 """The baselines: each preset wires the intended trigger, buffers, sampler, split and blending
-into the same RuntimeLearner; users add their own the same way."""
+into the same RuntimeLife; users add their own the same way."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from cogrun.envs import EnergyTrigger, NeverTrigger, SetTrigger, ShieldTrigger, 
 from cogrun.modules import BlendedActor
 from cogrun.replay import CognitiveSampler, EnergySplit
 from cogrun.runtime import PRESETS, RunConfig, apply_preset, register_preset
-from cogrun.runtime.loop import RuntimeLearner
+from cogrun.runtime.loop import RuntimeLife
 from cogrun.runtime.presets import preset
 
 # name: trigger, one buffer?, sampler, rational drawn?, energy split?, blending?, pure B_R? (a
@@ -33,7 +33,7 @@ def tiny(**env):
     return RunConfig.from_dict({
         "env": {"name": "forest-nav", "max_steps": 12, **env}, "agent": {"hidden": [16]},
         "replay": {"batch_size": 16, "capacity": 500},
-        "loop": {"episodes": 1, "warmup_steps": 4, "learner": "sync", "record": False}})
+        "loop": {"trips": 1, "warmup_steps": 4, "learner": "sync", "record": False}})
 
 
 def test_every_method_of_the_issue_is_a_preset():
@@ -43,7 +43,7 @@ def test_every_method_of_the_issue_is_a_preset():
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_preset_wires_its_method(tmp_path, name):
     trigger, single, sampler, drawn, energy, blend, pure = EXPECTED[name]
-    life = RuntimeLearner(apply_preset(tiny(), name), tmp_path)
+    life = RuntimeLife(apply_preset(tiny(), name), tmp_path)
     coordinator = life.env.transform
     if isinstance(trigger, tuple):  # the progress-aware hand-over over the safety rule
         (trigger,) = trigger
@@ -112,7 +112,7 @@ def test_users_add_methods_by_name_or_yaml_file(tmp_path):
 @pytest.mark.parametrize("finish", [2.5, None])
 def test_the_stall_finish_of_the_config_reaches_the_trigger(tmp_path, finish):
     cfg = apply_preset(tiny(), "cogrun").merged({"coordinator": {"stall_finish": finish}})
-    life = RuntimeLearner(cfg, tmp_path)
+    life = RuntimeLife(cfg, tmp_path)
     try:
         assert life.env.transform.trigger.finish == finish  # None: off, handed back as any
     finally:

@@ -41,12 +41,27 @@ def test_rerun_logger_is_a_torchrl_logger_and_reads_back(tmp_path):
 
 
 def test_rerun_logger_shares_an_episode_recording_and_rejects_a_bad_video(tmp_path):
-    recorder = EpisodeRecorder(tmp_path / "episodes.rrd")
+    recorder = EpisodeRecorder(tmp_path / "recordings")
     logger = RerunLogger("trips", tmp_path, recording=recorder.rec, timeline="trip")
-    logger.log_scalar("return", -3.0, step=1)
+    logger.log_scalar("return", -3.0, step=1)  # before the trip: goes into its file
+    recorder.start_trip(1)
     with pytest.raises(ValueError, match=r"\[T, C, H, W\]"):
         logger.log_video("bad", torch.zeros(8, 8))
     logger.close()  # leaves the shared recording open
+    recorder.end_trip()
+    logger.log_scalar("return", -2.0, step=2)  # (waits for trip 2's file)
+    recorder.start_trip(2)
     recorder.close()
     assert not (tmp_path / "trips.rrd").exists()
-    assert _rows(tmp_path / "episodes.rrd")["/trips/return"] == 1
+    assert _rows(tmp_path / "recordings" / "trip001.rrd")["/trips/return"] == 1
+    assert _rows(tmp_path / "recordings" / "trip002.rrd")["/trips/return"] == 1
+
+
+def test_dropping_the_trips_after_a_checkpoint_keeps_the_others(tmp_path):
+    from cogrun.runtime.recording import drop_trips_after
+
+    for name in ("trip001.rrd", "trip002.rrd", "trip010.rrd", "notes.txt"):
+        (tmp_path / name).write_bytes(b"x")
+    assert [p.name for p in drop_trips_after(tmp_path, 2)] == ["trip010.rrd"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt", "trip001.rrd",
+                                                          "trip002.rrd"]

@@ -1,0 +1,134 @@
+"""What a life is built from: the env with its coordinator, the world of each trip, the
+Rational-Agent's reference trip and the learner's device, from a
+:class:`~cogrun.runtime.RunConfig`.
+
+Examples:
+    >>> from cogrun.runtime import RunConfig
+    >>> base, env, envelope = make_env(RunConfig.from_dict({"env": {"name": "cartpole"}}))
+    >>> type(base).__name__, type(env.transform).__name__
+    ('SafeCartPole', 'SafetyCoordinator')
+    >>> world_for_trip(RunConfig.from_dict({"env": {"world_schedule": [["stones", 2],
+    ...                                                              ["leaves", 1]]}}), 3)
+    'leaves'
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import step_mdp
+
+from cogrun.envs import SafetyCoordinator
+from cogrun.envs.triggers import EnergyTrigger, SetTrigger, ShieldTrigger, StallTrigger, Trigger
+from cogrun.runtime.config import RunConfig
+from cogrun.runtime.trip_log import TripStats
+
+# called after every step of an evaluation or reference trip: (base env, the step's tensordict)
+StepHook = Callable[[Any, TensorDictBase], None]
+
+__all__ = ["StepHook", "make_env", "rational_reference", "resolve_device", "world_for_trip"]
+
+
+def resolve_device(name: str) -> torch.device:
+    """``agent.device`` as a ``torch.device``: ``"auto"`` is CUDA when present, else CPU; a
+    CUDA device asked for on a machine without one is an error, never a silent CPU run."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"agent.device is {name!r} but this machine has no CUDA device "
+                         f"(torch.cuda.is_available() is False); use 'auto' or 'cpu'")
+    return device
+
+
+def make_env(config: RunConfig):
+    """``(base env, env with the coordinator, blending envelope)`` for ``config.env``, the
+    coordinator's trigger as ``config.coordinator`` says (``"energy"`` on the blending
+    envelope, ``"shield"`` with the env's :meth:`~cogrun.envs.ForestNav.shield_model`; with
+    ``stall``, inside a :class:`~cogrun.envs.triggers.StallTrigger` on the Rational-Agent's
+    :meth:`~cogrun.modules.CBFNavigator.distance_to_goal`: the way still to drive on the
+    robot's map)."""
+    e = config.env
+    if e.name == "forest-nav":
+        from cogrun.envs.forest import ForestNav
+
+        world = e.world_schedule[0][0] if e.world_schedule else e.world
+        base = ForestNav(robot=e.robot, world=world, action_mode=e.action_mode,
+                         perception=e.perception, max_steps=e.max_steps,
+                         world_per_episode=e.world_per_episode,
+                         safety_bounds=e.safety_bounds or None, seed=config.seed)
+        rational, safety_set = base.rational_agent(), base.safety_set
+        envelope = base.blending_envelope(band=config.agent.blend_band)
+    else:
+        from cogrun.envs.cartpole import SafeCartPole
+
+        extra = {"friction_shift": (10.0, 40.0), "actuator_noise": 1.0, "disturbance": 5.0} \
+            if e.unknown_unknowns else {}
+        base = SafeCartPole(max_steps=e.max_steps, seed=config.seed, reset_mode=e.reset_mode,
+                            **extra)
+        rational, safety_set = base.rational_agent(), base.switching_set()
+        envelope = base.envelope
+    c = config.coordinator
+    trigger: str | Trigger = c.trigger  # "none" is named
+    if c.trigger == "set":
+        trigger = SetTrigger(hysteresis=c.hysteresis)
+    elif c.trigger == "energy":
+        trigger = EnergyTrigger(envelope, epsilon=c.epsilon, dwell=c.dwell)
+    elif c.trigger == "shield":
+        trigger = ShieldTrigger(horizon=c.horizon, **base.shield_model())
+    if c.stall:  # progress: along the Rational-Agent's map when it has one
+        distance = getattr(rational, "distance_to_goal", None) or base.goal_distance
+        trigger = StallTrigger(trigger, distance, patience=c.stall_patience,
+                               progress=c.stall_progress, resume=c.stall_resume,
+                               setback=c.stall_setback, escalate=c.stall_escalate,
+                               finish=c.stall_finish, dt=1.0 / base.fast_hz)
+    weight = getattr(base, "activation_weight", 1.0)
+    coordinator = SafetyCoordinator(rational, safety_set, trigger=trigger,
+                                    activation_weight=weight)
+    return base, TransformedEnv(base, coordinator), envelope
+
+
+def world_for_trip(config: RunConfig, trip: int) -> str:
+    """The world of trip ``trip`` (1-based) in ``env.world_schedule`` (the last world stays
+    after the schedule ends), else ``env.world``."""
+    schedule = config.env.world_schedule
+    if not schedule:
+        return config.env.world
+    end = 0
+    for world, trips in schedule:
+        end += trips
+        if trip <= end:
+            return world
+    return schedule[-1][0]
+
+
+def rational_reference(config: RunConfig, on_step: StepHook | None = None) -> dict[str, Any]:
+    """The life's first trip driven by the Rational-Agent alone (no learning, no switching:
+    the verified controller at every fast step), in the same world: the reference line of the
+    paper's Fig. 3. Returns its :class:`TripStats` row (``rational_fraction`` 1).
+    ``on_step(env, td)`` is called after every step with the env and the step's tensordict
+    (``examples/plot_trip.py`` draws the path from it)."""
+    base, _, _ = make_env(config)
+    agent = base.rational_agent()
+    base.set_supervisor(lambda safety_state, state, action: agent.control(state))
+    stats = TripStats()
+    td = base.reset()  # (never activate()d: no hand-over happens, the agent drives alone)
+    start = time.perf_counter()
+    while True:
+        td.set("action", torch.zeros(base.action_spec.shape))
+        td = base.step(td)
+        stats.add(td)
+        if on_step is not None:
+            on_step(base, td)
+        if bool(td["next", "done"]):
+            break
+        td = step_mdp(td)
+    row = stats.row(base, td["next"])
+    row.update(rational_fraction=1.0, wall_seconds=time.perf_counter() - start)
+    base.close(raise_if_closed=False)
+    return row
