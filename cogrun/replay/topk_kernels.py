@@ -15,8 +15,8 @@ take the same formulas in torch ops, in chunks. The compiled kernels compute eq.
 inline (numba cannot call torch); the torch form calls :mod:`cogrun.replay.memory`, and the
 two are tested against each other within :func:`~cogrun.replay.topk.rank_error`.
 
-Module-level caches: the compiled kernels (built on first use; numba also caches them on disk)
-and the worker pool (rebuilt when the worker count changes).
+Module-level caches: the compiled kernels (:mod:`cogrun.replay.topk_numba`, imported on first
+use; numba caches them on disk) and the worker pool (rebuilt when the worker count changes).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import math
 import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
+from types import ModuleType
 
 import torch
 
@@ -212,97 +213,19 @@ def _pool(threads: int) -> ThreadPoolExecutor:
         return _POOL[1]
 
 
-class _Kernels:
-    """The compiled kernels (built on first use)."""
-
-    def __init__(self, numba) -> None:
-        import numpy as np
-
-        fast = {"reassoc", "contract", "nsz"}  # any summation order: the bound allows it
-        jit = numba.njit(fastmath=fast, boundscheck=False, nogil=True, cache=True)
-        f32 = np.float32
-
-        inline = numba.njit(fastmath=fast, boundscheck=False, nogil=True, cache=True,
-                            inline="always")
-
-        @inline
-        def part_sq(i, x, q):  # pragma: no cover - compiled
-            """``Σ_j (x[i, j] − q[j])²`` of one part (vectorised over ``j``)."""
-            s = f32(0.0)
-            for j in range(x.shape[1]):
-                t = x[i, j] - q[j]
-                s += t * t
-            return s
-
-        @inline
-        def row_sq(i, x0, q0, x1, q1, x2, q2, x3, q3):  # pragma: no cover - compiled
-            """``Σ (x − q)²`` of row ``i`` over four parts (each summed on its own)."""
-            return (part_sq(i, x0, q0) + part_sq(i, x1, q1)) + (
-                part_sq(i, x2, q2) + part_sq(i, x3, q3))
-
-        @jit
-        def sq_rows(acc, a, b, x0, q0, x1, q1, x2, q2, x3, q3):  # pragma: no cover - compiled
-            for i in range(a, b):
-                acc[i] += row_sq(i, x0, q0, x1, q1, x2, q2, x3, q3)
-
-        @jit
-        def rank_rows(out, a, b, base, use_base, x0, q0, x1, q1, x2, q2, x3, q3,
-                      family, table, excluded, dist, keep_dist):  # pragma: no cover - compiled
-            for i in range(a, b):
-                f = family[i]
-                if f == excluded:
-                    out[i] = -np.inf
-                    continue
-                s = row_sq(i, x0, q0, x1, q1, x2, q2, x3, q3)
-                if use_base:
-                    s += base[i]
-                d = np.sqrt(s)
-                if keep_dist:
-                    dist[i] = d
-                out[i] = f32(1.0) / (f32(1.0) + d) + table[f]
-
-        @jit
-        def upper_ranks(out, dist, family, table, scale, shift, excluded):  # pragma: no cover
-            for i in range(out.shape[0]):
-                f = family[i]
-                if f == excluded:
-                    out[i] = -np.inf
-                    continue
-                low = dist[i] * scale - shift
-                if low < 0:
-                    low = f32(0.0)
-                out[i] = f32(1.0) / (f32(1.0) + low) + table[f]
-
-        @jit
-        def at_least(x, threshold, out):  # pragma: no cover - compiled
-            count = 0
-            for i in range(x.shape[0]):
-                if x[i] >= threshold:
-                    out[count] = i
-                    count += 1
-            return count
-
-        self.at_least = at_least
-        self.upper_ranks = upper_ranks
-        self.sq_rows = sq_rows
-        self.rank_rows = rank_rows
-        # a zero-width part that pads a group to four (its loops never run)
-        self.empty = (np.empty((0, 0), np.float32), np.empty(0, np.float32))
-
-
-_KERNELS: _Kernels | bool | None = False  # False: not built yet; None: numba unavailable
+_KERNELS: ModuleType | bool | None = False  # False: not built yet; None: numba unavailable
 _KERNELS_LOCK = threading.Lock()
 
 
-def _kernels() -> _Kernels | None:
+def _kernels() -> ModuleType | None:
     global _KERNELS
     if _KERNELS is False:
         with _KERNELS_LOCK:
             if _KERNELS is False:
                 try:
-                    import numba
+                    from cogrun.replay import topk_numba
                 except ImportError:  # pragma: no cover - numba is a dependency
                     _KERNELS = None
                 else:
-                    _KERNELS = _Kernels(numba)
+                    _KERNELS = topk_numba
     return _KERNELS

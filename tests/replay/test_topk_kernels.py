@@ -64,3 +64,42 @@ def test_upper_ranks_and_at_least_compiled_and_in_torch(monkeypatch):
         assert torch.allclose(got[valid].double(), want[valid], rtol=0, atol=1e-6)
     assert torch.equal(keep, kernels.at_least(x, threshold))
     assert keep.tolist() == [i for i, v in enumerate(x.tolist()) if v >= float(threshold)]
+
+
+_EVERY_KERNEL = """
+import torch
+import cogrun.replay.topk_kernels as k
+g = torch.Generator().manual_seed(0)
+fam = torch.zeros(100, dtype=torch.int32)
+table, q = torch.zeros(1), torch.zeros(3)
+for n_parts in (1, 6):  # rank_rows; sq_rows then rank_rows
+    k.compiled_pass([(torch.randn(100, 3, generator=g), q)] * n_parts, fam, table)
+k.upper_ranks(torch.rand(100, generator=g), fam, table, 1.0, 0.1)
+k.at_least(torch.rand(100, generator=g), torch.tensor(0.5))
+"""
+
+
+def test_a_second_process_loads_every_kernel_from_numbas_cache(tmp_path):
+    """The kernels are module-level functions: the first process compiles and stores each one,
+    the next loads them all and stores nothing new (a kernel that missed the cache was compiled
+    again in every process and left one more file)."""
+    import os
+    import subprocess
+    import sys
+
+    cache = tmp_path / "numba-cache"
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "NUMBA_DEBUG_CACHE": "1"}
+
+    def run() -> str:
+        done = subprocess.run([sys.executable, "-c", _EVERY_KERNEL], env=env, text=True,
+                              capture_output=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        return done.stdout + done.stderr
+
+    first = run()
+    files = sorted(p.name for p in cache.rglob("*.nb?"))
+    for name in ("rank_rows", "sq_rows", "upper_ranks", "at_least"):
+        assert f"topk_numba.{name}" in first and any(f"topk_numba.{name}-" in f for f in files)
+    second = run()
+    assert "data saved" not in second and "data loaded" in second, second
+    assert sorted(p.name for p in cache.rglob("*.nb?")) == files
