@@ -32,8 +32,8 @@ Examples:
     ...                                     "learner": "process", "record": False}})
     >>> life = RuntimeLife(cfg, tempfile.mkdtemp())
     >>> _ = life.run()
-    >>> 0 < life.updates <= life.steps
-    True
+    >>> life.trips, life.updates <= life.steps  # never ahead of the data
+    (1, True)
     >>> life.close()
 """
 
