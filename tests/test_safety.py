@@ -179,9 +179,10 @@ def test_real_drl_cartpole_envelope_is_invariant_under_its_gain():
         e0 = e1
 
 
-def test_the_same_program_is_solved_once_per_process(monkeypatch):
+def test_the_same_program_is_solved_once_per_process(monkeypatch, tmp_path):
     import cogrun.safety.envelope as safety
 
+    monkeypatch.setenv("COGRUN_CACHE_DIR", str(tmp_path))  # nothing stored by other tests
     calls = []
     solve = safety._envelope_dynamic
 
@@ -208,6 +209,55 @@ def test_the_same_program_is_solved_once_per_process(monkeypatch):
         safety_envelope(SafetySet(torch.eye(2), [-1.0, -1.0], [1.0, 1.0]),
                         A=[[1.5, 0.0], [0.0, 0.5]], B=[[0.0], [1.0]], alpha=0.9)
     assert len(safety._SOLVED) == 2
+
+
+def _counting_solves(monkeypatch):
+    """``_envelope_dynamic`` counted, and the in-process store emptied (a new process)."""
+    import cogrun.safety.envelope as safety
+
+    calls = []
+    solve = safety._envelope_dynamic
+
+    def counted(*args):
+        calls.append(args[3])
+        return solve(*args)
+
+    monkeypatch.setattr(safety, "_envelope_dynamic", counted)
+    monkeypatch.setattr(safety, "_SOLVED", {})
+    return calls, lambda: monkeypatch.setattr(safety, "_SOLVED", {})
+
+
+def test_a_solved_program_is_kept_on_disk_checked_and_never_trusted(monkeypatch, tmp_path):
+    """A new process loads the stored solution (the same P and F to the bit) instead of solving;
+    a damaged file, or one whose gain fails the Lyapunov check, is solved again and rewritten;
+    COGRUN_CACHE_DIR=off keeps nothing."""
+    monkeypatch.setenv("COGRUN_CACHE_DIR", str(tmp_path))
+    calls, new_process = _counting_solves(monkeypatch)
+    program = {"A": A_CARTPOLE, "B": B_CARTPOLE, "alpha": 0.849, "beta": 0.002}
+    first = safety_envelope(CARTPOLE_BOX, **program)
+    files = list((tmp_path / "envelopes").glob("*.npz"))
+    assert len(calls) == 1 and len(files) == 1 and not first.info["cached"]
+    new_process()
+    again = safety_envelope(CARTPOLE_BOX, **program)
+    assert len(calls) == 1 and again.info["cached"]
+    assert torch.equal(again.P, first.P) and torch.equal(again.F, first.F)
+    assert again.info["lyapunov_max_eig"] == first.info["lyapunov_max_eig"]
+    # a gain that no longer makes the ellipsoid decrease: solved again, the file rewritten
+    with np.load(files[0]) as data:
+        stored = dict(data)
+    np.savez(files[0], **{**stored, "F": stored["F"] * 30})
+    new_process()
+    third = safety_envelope(CARTPOLE_BOX, **program)
+    assert len(calls) == 2 and not third.info["cached"] and torch.equal(third.F, first.F)
+    with np.load(files[0]) as data:
+        assert np.array_equal(data["F"], stored["F"])
+    files[0].write_bytes(b"not an npz file")  # damaged: solved again
+    new_process()
+    assert torch.equal(safety_envelope(CARTPOLE_BOX, **program).P, first.P) and len(calls) == 3
+    monkeypatch.setenv("COGRUN_CACHE_DIR", "off")
+    new_process()
+    safety_envelope(CARTPOLE_BOX, **{**program, "alpha": 0.9})
+    assert len(calls) == 4 and len(list((tmp_path / "envelopes").glob("*.npz"))) == 1
 
 
 def test_envelope_errors_name_the_problem():

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from cogrun.safety import solved
 from cogrun.safety.sets import ArrayLike, SafetySet, _as_float64
 
 __all__ = ["EnvelopeError", "SafetyEnvelope", "safety_envelope"]
@@ -212,10 +213,15 @@ def safety_envelope(
             )
         cached = key in _SOLVED
         if not cached:
+            stored = solved.load(key)
+            if stored is not None and _lyapunov_ok(stored[0], stored[1], As, Bs, alpha, tol):
+                cached = True
+            else:
+                stored = _envelope_dynamic(Cbar, As, Bs, alpha, beta, solvers, tol, inscribed)
+                solved.store(key, stored)
             if len(_SOLVED) >= _SOLVED_MAX:
                 _SOLVED.pop(next(iter(_SOLVED)))
-            _SOLVED[key] = _envelope_dynamic(Cbar, As, Bs, alpha, beta, solvers, tol,
-                                             inscribed)
+            _SOLVED[key] = stored
         P, F, info, solver, status = _SOLVED[key]
         P, F, info = P.copy(), F.copy(), {**info, "cached": cached}
     elapsed = time.perf_counter() - start
@@ -309,12 +315,8 @@ def _envelope_dynamic(Cbar, As, Bs, alpha, beta, solvers, tol, inscribed):
     Xv = _symmetric(X.value)
     P = _symmetric(np.linalg.inv(Xv))
     F = R.value @ P
-    scale = np.abs(P).max()
-    decrease = max(
-        np.linalg.eigvalsh((A + B @ F).T @ P @ (A + B @ F) - alpha * P).max()
-        for A, B in zip(As, Bs, strict=True)
-    )
-    if decrease > tol * max(1.0, scale) * 10:
+    decrease = _lyapunov_decrease(P, F, As, Bs, alpha)
+    if decrease > _lyapunov_tol(P, tol):
         raise EnvelopeError(
             f"the solution fails the Lyapunov check: max eig of (A+BF)ᵀP(A+BF) − αP is "
             f"{decrease:.3g}", status=status)
@@ -323,6 +325,28 @@ def _envelope_dynamic(Cbar, As, Bs, alpha, beta, solvers, tol, inscribed):
         _LOG.info("envelope solved inaccurately by %s (%s); the post-solve checks passed",
                   solver, status)
     return P, F, info, solver, status
+
+
+def _lyapunov_decrease(P, F, As, Bs, alpha) -> float:
+    """The largest eigenvalue of ``(A+BF)ᵀP(A+BF) − αP`` over the model vertices (≤ 0: the
+    ellipsoid decreases by ``α`` under ``u = F y``, eq. 11)."""
+    return max(
+        float(np.linalg.eigvalsh((A + B @ F).T @ P @ (A + B @ F) - alpha * P).max())
+        for A, B in zip(As, Bs, strict=True)
+    )
+
+
+def _lyapunov_tol(P: np.ndarray, tol: float) -> float:
+    return tol * max(1.0, float(np.abs(P).max())) * 10
+
+
+def _lyapunov_ok(P, F, As, Bs, alpha, tol) -> bool:
+    """A stored solution passes the check a fresh one must pass (shapes included)."""
+    n, m = Bs[0].shape
+    if P.shape != (n, n) or F.shape != (m, n) or not (np.isfinite(P).all() and
+                                                      np.isfinite(F).all()):
+        return False
+    return _lyapunov_decrease(P, F, As, Bs, alpha) <= _lyapunov_tol(P, tol)
 
 
 def _symmetric(M: np.ndarray) -> np.ndarray:
