@@ -229,7 +229,8 @@ def _counting_solves(monkeypatch):
 
 def test_a_solved_program_is_kept_on_disk_checked_and_never_trusted(monkeypatch, tmp_path):
     """A new process loads the stored solution (the same P and F to the bit) instead of solving;
-    a damaged file, or one whose gain fails the Lyapunov check, is solved again and rewritten;
+    a damaged file, or one whose gain fails the Lyapunov check or whose P leaves the set or is
+    not positive definite, is solved again and rewritten;
     COGRUN_CACHE_DIR=off keeps nothing."""
     monkeypatch.setenv("COGRUN_CACHE_DIR", str(tmp_path))
     calls, new_process = _counting_solves(monkeypatch)
@@ -251,13 +252,21 @@ def test_a_solved_program_is_kept_on_disk_checked_and_never_trusted(monkeypatch,
     assert len(calls) == 2 and not third.info["cached"] and torch.equal(third.F, first.F)
     with np.load(files[0]) as data:
         assert np.array_equal(data["F"], stored["F"])
+    # a P that leaves the set (scaled: the Lyapunov check alone passes it) or is not positive
+    # definite: solved again, never an error and never taken
+    for damaged in (stored["P"] * 0.01, -stored["P"]):
+        np.savez(files[0], **{**stored, "P": damaged})
+        new_process()
+        solved_again = safety_envelope(CARTPOLE_BOX, **program)
+        assert not solved_again.info["cached"] and torch.equal(solved_again.P, first.P)
+    assert len(calls) == 4
     files[0].write_bytes(b"not an npz file")  # damaged: solved again
     new_process()
-    assert torch.equal(safety_envelope(CARTPOLE_BOX, **program).P, first.P) and len(calls) == 3
+    assert torch.equal(safety_envelope(CARTPOLE_BOX, **program).P, first.P) and len(calls) == 5
     monkeypatch.setenv("COGRUN_CACHE_DIR", "off")
     new_process()
     safety_envelope(CARTPOLE_BOX, **{**program, "alpha": 0.9})
-    assert len(calls) == 4 and len(list((tmp_path / "envelopes").glob("*.npz"))) == 1
+    assert len(calls) == 6 and len(list((tmp_path / "envelopes").glob("*.npz"))) == 1
 
 
 def test_envelope_errors_name_the_problem():

@@ -214,7 +214,7 @@ def safety_envelope(
         cached = key in _SOLVED
         if not cached:
             stored = solved.load(key)
-            if stored is not None and _lyapunov_ok(stored[0], stored[1], As, Bs, alpha, tol):
+            if stored is not None and _stored_ok(stored[0], stored[1], Cbar, As, Bs, alpha, tol):
                 cached = True
             else:
                 stored = _envelope_dynamic(Cbar, As, Bs, alpha, beta, solvers, tol, inscribed)
@@ -340,11 +340,19 @@ def _lyapunov_tol(P: np.ndarray, tol: float) -> float:
     return tol * max(1.0, float(np.abs(P).max())) * 10
 
 
-def _lyapunov_ok(P, F, As, Bs, alpha, tol) -> bool:
-    """A stored solution passes the check a fresh one must pass (shapes included)."""
+def _stored_ok(P, F, Cbar, As, Bs, alpha, tol) -> bool:
+    """A stored solution passes every check a fresh one passes: the shapes, ``P`` symmetric and
+    positive definite (a fresh one is ``X⁻¹`` with ``X ≻ 0``), the Lyapunov decrease (eq. 11)
+    and the ellipsoid inside the set (:func:`_check_inside`'s bound), so a file that fails any
+    of them is solved again instead of raising."""
     n, m = Bs[0].shape
     if P.shape != (n, n) or F.shape != (m, n) or not (np.isfinite(P).all() and
                                                       np.isfinite(F).all()):
+        return False
+    if not np.array_equal(P, P.T) or np.linalg.eigvalsh(P).min() <= 0:
+        return False
+    reach = np.sqrt(np.einsum("ij,ji->i", Cbar, np.linalg.solve(P, Cbar.T)).clip(min=0))
+    if reach.max() > 1 + 1e3 * tol:
         return False
     return _lyapunov_decrease(P, F, As, Bs, alpha) <= _lyapunov_tol(P, tol)
 
