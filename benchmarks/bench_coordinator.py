@@ -23,7 +23,7 @@ from torchrl.envs import GymEnv, TransformedEnv
 from torchrl.envs.transforms import RenameTransform, Transform
 
 from cogrun.envs import SafetyCoordinator
-from cogrun.envs.coordinator import REWARD_TERM
+from cogrun.envs.transforms.coordinator import REWARD_TERM
 from cogrun.modules import BlendedActor, LQRPolicy
 from cogrun.replay import CognitiveSampler, DualReplayBuffer
 from cogrun.safety import SafetySet, safety_envelope

@@ -79,11 +79,11 @@ def breakdown(args, folder: str) -> dict[str, float]:
     import mujoco
     from torchrl.envs import TransformedEnv
 
-    from cogrun.envs.coordinator import SafetyCoordinator
     from cogrun.envs.forest import ForestNav
-    from cogrun.envs.forest_sensing import Rangefinder
+    from cogrun.envs.forest.sensing import Rangefinder
+    from cogrun.envs.transforms.coordinator import SafetyCoordinator
     from cogrun.modules.blended import BlendedActor
-    from cogrun.modules.rational import CBFNavigator
+    from cogrun.navigation import CBFNavigator
     from cogrun.replay.dual import DualReplayBuffer
     from cogrun.runtime.learner import DDPGLearner
 

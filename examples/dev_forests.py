@@ -48,8 +48,8 @@ parser.add_argument("--jobs", type=int, default=1)
 
 def development_seeds(count: int, robot: str) -> list[int]:
     """The first ``count`` development forests the robot's safety set can cross."""
-    from cogrun.envs.forest_robots import ROBOTS
-    from cogrun.envs.forest_world import PRESETS, draw_world
+    from cogrun.envs.forest.robots import ROBOTS
+    from cogrun.envs.forest.world import PRESETS, draw_world
 
     bound = ROBOTS[robot].safety_bounds["d_min"][0] + crossing_margin(robot)
     seeds = [s for s in DEVELOPMENT if draw_world(PRESETS["stones"], s).widest_route() >= bound]

@@ -33,8 +33,8 @@ import numpy as np
 import torch
 
 from cogrun.envs.forest import ForestNav
-from cogrun.envs.forest_robots import ROBOTS
-from cogrun.envs.forest_world import PRESETS, draw_world
+from cogrun.envs.forest.robots import ROBOTS
+from cogrun.envs.forest.world import PRESETS, draw_world
 from cogrun.experiments.common import crossing_margin
 
 parser = argparse.ArgumentParser(description="the forest's Rational-Agent alone, over forests")

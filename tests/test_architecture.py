@@ -1,9 +1,12 @@
-"""The package's layering: safety → replay → modules → envs → runtime → experiments → cli.
+"""The package's layering: safety → replay → modules → navigation → envs → runtime →
+experiments → cli, and inside envs the transforms apart from the robots.
 
 A module imports only from its own layer or the layers before it (lazy imports inside
 functions included), no import cycle joins two modules, nothing under ``cogrun/`` but the
-command line imports ``cogrun.cli``, and the leaf module ``cogrun.checks`` imports none of
-them. The checks are run on the real tree, and on small
+command line imports ``cogrun.cli``, the leaf module ``cogrun.checks`` imports none of
+them, the env transforms (the coordinator and its triggers) import no robot env and no robot
+env imports them. Imports inside functions count as any other, so no import is lazy only to
+break a cycle. The checks are run on the real tree, and on small
 synthetic trees to show that each one fails when such an import is added.
 """
 
@@ -14,7 +17,10 @@ from pathlib import Path
 
 import pytest
 
-LAYERS = ("safety", "replay", "modules", "envs", "runtime", "experiments", "cli")
+LAYERS = ("safety", "replay", "modules", "navigation", "envs", "runtime", "experiments", "cli")
+# inside the envs layer: the transforms supervise any env, and no env needs them
+TRANSFORMS = "cogrun.envs.transforms"
+ROBOTS = ("cogrun.envs.forest", "cogrun.envs.cartpole")
 PACKAGE = Path(__file__).resolve().parents[1] / "cogrun"
 
 
@@ -28,9 +34,14 @@ def module_sources(root: Path = PACKAGE) -> dict[str, str]:
     return out
 
 
+def _within(module: str, package: str) -> bool:
+    return module == package or module.startswith(package + ".")
+
+
 def imports(sources: dict[str, str]) -> dict[str, set[str]]:
     """Each module's imports of the package's own modules (``from cogrun.x import y`` is an
-    import of ``cogrun.x.y`` when that is a module, else of ``cogrun.x``)."""
+    import of ``cogrun.x.y`` when that is a module, else of ``cogrun.x``), those inside
+    functions included: with no cycle among them, no import is lazy to break one."""
     edges: dict[str, set[str]] = {}
     for name, source in sources.items():
         found = set()
@@ -67,6 +78,16 @@ def leaf_imports(edges: dict[str, set[str]]) -> list[tuple[str, str]]:
 def cli_imports(edges: dict[str, set[str]]) -> list[str]:
     return sorted(m for m, deps in edges.items() if m != "cogrun.cli"
                   and any(d == "cogrun.cli" or d.startswith("cogrun.cli.") for d in deps))
+
+
+def transform_robot_imports(edges: dict[str, set[str]]) -> list[tuple[str, str]]:
+    """Imports between the env transforms and the robot envs, either way."""
+    def side(m: str) -> str | None:
+        if _within(m, TRANSFORMS):
+            return "transforms"
+        return "robots" if any(_within(m, r) for r in ROBOTS) else None
+    return sorted((m, d) for m, deps in edges.items() for d in deps
+                  if side(m) and side(d) and side(m) != side(d))
 
 
 def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
@@ -106,11 +127,13 @@ def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
 
 def test_the_package_imports_only_downward_with_no_cycle_and_never_the_cli():
     edges = imports(module_sources())
-    assert len(edges) > 40 and "cogrun.envs.coordinator" in edges  # the tree was read
+    assert len(edges) > 40 and "cogrun.navigation.planner" in edges  # the tree was read
     assert upward_imports(edges) == []
     assert cycles(edges) == []
     assert cli_imports(edges) == []
     assert leaf_imports(edges) == [] and "cogrun.checks" in edges
+    assert transform_robot_imports(edges) == []
+    assert "cogrun.envs.transforms.coordinator" in edges and "cogrun.envs.forest.env" in edges
 
 
 SYNTHETIC = {
@@ -119,8 +142,11 @@ SYNTHETIC = {
     "cogrun.checks": "",
     "cogrun.replay": "",
     "cogrun.replay.memory": "from cogrun.safety import SafetySet\n",
+    "cogrun.navigation": "from cogrun.replay import memory\n",
     "cogrun.envs": "from cogrun.envs.coordinator import SafetyCoordinator\n",
     "cogrun.envs.coordinator": "from cogrun.replay import memory\nfrom cogrun import safety\n",
+    "cogrun.envs.transforms": "from cogrun.safety import SafetySet\n",
+    "cogrun.envs.forest": "from cogrun.navigation import memory\n",
     "cogrun.experiments": "",
     "cogrun.experiments.runner": "from cogrun.envs import SafetyCoordinator\n",
     "cogrun.cli": "from cogrun.experiments import runner\n",
@@ -133,19 +159,23 @@ def test_the_synthetic_tree_passes():
     assert edges["cogrun.envs.coordinator"] == {"cogrun.replay.memory", "cogrun.safety"}
     assert edges["cogrun.safety"] == {"cogrun.checks"}
     assert (upward_imports(edges), cycles(edges), cli_imports(edges),
-            leaf_imports(edges)) == ([], [], [], [])
+            leaf_imports(edges), transform_robot_imports(edges)) == ([], [], [], [], [])
 
 
 @pytest.mark.parametrize("module, added, check", [
     # a lower layer reaching up, also from inside a function
     ("cogrun.replay.memory", "def f():\n    from cogrun.envs import coordinator\n", "up"),
     ("cogrun.safety", "import cogrun.experiments.runner\n", "up"),
+    ("cogrun.navigation", "def f():\n    from cogrun.envs import forest\n", "up"),
     # two modules of one layer importing each other
     ("cogrun.envs", "", "cycle"),
     # the library importing its own command line
     ("cogrun.experiments.runner", "from cogrun.cli import main\n", "cli"),
     # the leaf utility module reaching into a layer
     ("cogrun.checks", "from cogrun.replay import memory\n", "leaf"),
+    # the transforms and the robots importing each other
+    ("cogrun.envs.transforms", "from cogrun.envs.forest import ForestNav\n", "robot"),
+    ("cogrun.envs.forest", "import cogrun.envs.transforms\n", "robot"),
 ])
 def test_each_check_fails_when_such_an_import_is_added(module, added, check):
     tree = dict(SYNTHETIC)
@@ -156,7 +186,7 @@ def test_each_check_fails_when_such_an_import_is_added(module, added, check):
         tree[module] += added
     edges = imports(tree)
     results = {"up": upward_imports(edges), "cycle": cycles(edges), "cli": cli_imports(edges),
-               "leaf": leaf_imports(edges)}
+               "leaf": leaf_imports(edges), "robot": transform_robot_imports(edges)}
     assert results[check], f"the {check} check missed it"
     if check == "cycle":
         assert ["cogrun.envs.coordinator", "cogrun.envs.other"] in results["cycle"]

@@ -1,12 +1,17 @@
-"""Environments and the Coordinator: the SafetyCoordinator transform, its trigger rules, and the
-MuJoCo robots (SafeCartPole, ForestNav)."""
+"""Envs: the robots and the transform that keeps them safe. Layer 5 of 8 (safety → replay →
+modules → navigation → **envs** → runtime → experiments → cli): :mod:`.transforms` holds the
+:class:`SafetyCoordinator` and its triggers, :mod:`.forest` the forest robot
+(:class:`ForestNav`), :mod:`.cartpole` Real-DRL's cart-pole (:class:`SafeCartPole`); beside
+them the gymnasium face of both, their random state and the per-step scalars.
+"""
 
 from cogrun.envs.cartpole import SafeCartPole
-from cogrun.envs.coordinator import REWARD_TERM, SafetyCoordinator
 from cogrun.envs.forest import ForestNav
-from cogrun.envs.triggers import (
+from cogrun.envs.transforms import (
+    REWARD_TERM,
     EnergyTrigger,
     NeverTrigger,
+    SafetyCoordinator,
     SetTrigger,
     ShieldTrigger,
     StallTrigger,
@@ -27,7 +32,7 @@ def _register() -> None:
                            entry_point="cogrun.envs.cartpole:SafeCartPoleGym",
                            max_episode_steps=None)
     if "cogrun/ForestNav-v0" not in gymnasium.registry:
-        gymnasium.register("cogrun/ForestNav-v0", entry_point="cogrun.envs.forest:ForestNavGym",
+        gymnasium.register("cogrun/ForestNav-v0", entry_point="cogrun.envs.forest.env:ForestNavGym",
                            max_episode_steps=None)
 
 

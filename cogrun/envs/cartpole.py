@@ -37,6 +37,7 @@ from cogrun.checks import check_integer
 from cogrun.envs.gym_adapter import TorchRLGymEnv
 from cogrun.envs.random_state import RandomStateMixin
 from cogrun.envs.scalars import flag, scalar
+from cogrun.modules import LQRPolicy, PHYTeacher
 from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
 
 __all__ = [
@@ -273,8 +274,6 @@ class SafeCartPole(RandomStateMixin, EnvBase):
     def rational_agent(self, kind: str = "lqr", chi: float = 0.3):
         """The Rational-Agent of this env: the envelope's gain as an ``LQRPolicy`` or a
         ``PHYTeacher`` (``kind="phy"``, patch centre ``chi``), inside the action spec."""
-        from cogrun.modules import LQRPolicy, PHYTeacher
-
         if kind == "lqr":
             return LQRPolicy.from_envelope(self.envelope, action_spec=self.action_spec)
         if kind == "phy":

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from cogrun.envs.forest_robots import ROBOTS
+from cogrun.envs.forest.robots import ROBOTS
 from cogrun.experiments.common import (
     base_config,
     ci95,

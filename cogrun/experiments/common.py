@@ -63,7 +63,7 @@ def crossing_margin(robot: str) -> float:
         (0.25, 0.167)
     """
     from cogrun.envs.forest import RETURN_MARGIN
-    from cogrun.envs.forest_robots import ROBOTS
+    from cogrun.envs.forest.robots import ROBOTS
 
     r = ROBOTS[robot]
     return max(RETURN_MARGIN, r.twist_limit[0] ** 2 / (2.0 * min(r.accel_limit[:2])))
@@ -74,7 +74,7 @@ def crossable_seeds(count: int, robot: str, worlds: list[str], margin: float | N
     """The first ``count`` life seeds (0, 1, 2, ... below ``max_seed``) whose forest in every
     one of ``worlds`` (presets, one forest each for the whole life) is a task ``robot``'s safety
     set allows: a route home → goal keeps the d_min bound + ``margin`` (default
-    :func:`crossing_margin`; :meth:`~cogrun.envs.forest_world.World.widest_route`). The choice
+    :func:`crossing_margin`; :meth:`~cogrun.envs.forest.world.World.widest_route`). The choice
     reads only the forests, never a result, so every method gets the same seeds
     (docs/results-notes/comparison.md says why).
 
@@ -82,8 +82,8 @@ def crossable_seeds(count: int, robot: str, worlds: list[str], margin: float | N
         >>> crossable_seeds(3, "vehicle", ["stones"])  # d_min >= 0.55 + 0.17 m: every forest
         [0, 1, 2]
     """
-    from cogrun.envs.forest_robots import ROBOTS
-    from cogrun.envs.forest_world import PRESETS, draw_world
+    from cogrun.envs.forest.robots import ROBOTS
+    from cogrun.envs.forest.world import PRESETS, draw_world
 
     margin = crossing_margin(robot) if margin is None else margin
     bound = ROBOTS[robot].safety_bounds["d_min"][0] + margin

@@ -1,4 +1,5 @@
-"""The error the Rational-Agent controllers raise (:mod:`cogrun.modules.rational`)."""
+"""The error the Rational-Agent controllers raise (:mod:`cogrun.modules.feedback`,
+:mod:`cogrun.navigation.navigator`)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """``StatePolicy``: the TensorDict face every Rational-Agent shares
-(:mod:`~cogrun.modules.feedback`, :mod:`~cogrun.modules.navigator`)."""
+(:mod:`~cogrun.modules.feedback`, :mod:`~cogrun.navigation.navigator`)."""
 
 from __future__ import annotations
 

@@ -24,7 +24,13 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import step_mdp
 
 from cogrun.envs import SafetyCoordinator
-from cogrun.envs.triggers import EnergyTrigger, SetTrigger, ShieldTrigger, StallTrigger, Trigger
+from cogrun.envs.transforms.triggers import (
+    EnergyTrigger,
+    SetTrigger,
+    ShieldTrigger,
+    StallTrigger,
+    Trigger,
+)
 from cogrun.runtime.config import RunConfig
 from cogrun.runtime.trip_log import TripStats
 
@@ -50,8 +56,8 @@ def make_env(config: RunConfig):
     """``(base env, env with the coordinator, blending envelope)`` for ``config.env``, the
     coordinator's trigger as ``config.coordinator`` says (``"energy"`` on the blending
     envelope, ``"shield"`` with the env's :meth:`~cogrun.envs.ForestNav.shield_model`; with
-    ``stall``, inside a :class:`~cogrun.envs.triggers.StallTrigger` on the Rational-Agent's
-    :meth:`~cogrun.modules.CBFNavigator.distance_to_goal`: the way still to drive on the
+    ``stall``, inside a :class:`~cogrun.envs.StallTrigger` on the Rational-Agent's
+    :meth:`~cogrun.navigation.CBFNavigator.distance_to_goal`: the way still to drive on the
     robot's map)."""
     e = config.env
     if e.name == "forest-nav":

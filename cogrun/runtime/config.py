@@ -87,8 +87,8 @@ class EnvConfig:
         if self.world_schedule and self.name != "forest-nav":
             raise ValueError("EnvConfig.world_schedule needs env.name 'forest-nav'")
         if self.name == "forest-nav":
-            from cogrun.envs.forest_robots import ROBOTS
-            from cogrun.envs.forest_world import PRESETS
+            from cogrun.envs.forest.robots import ROBOTS
+            from cogrun.envs.forest.world import PRESETS
 
             _choice(self, "robot", sorted(ROBOTS))
             _choice(self, "world", sorted(PRESETS))

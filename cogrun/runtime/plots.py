@@ -107,7 +107,7 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
 
 def draw_forest(ax, world) -> None:
     """A ForestNav forest on the matplotlib axes ``ax``: its trees, leaf-covered holes and
-    dead zones (discs ``(x, y, r)`` of :class:`~cogrun.envs.forest_world.World`), home and the
+    dead zones (discs ``(x, y, r)`` of :class:`~cogrun.envs.forest.world.World`), home and the
     goal, at equal scale. Paths drawn over it are in the same metres."""
     import matplotlib.pyplot as plt
 

@@ -27,7 +27,7 @@ B_R holds only what the Rational-Agent did, what the paper's B_R holds); the bas
 "any" (B_R: every step the Rational-Agent touched): only CogRun's rule was measured on
 development forests (docs/results-notes/finishing-the-task.md).
 
-"+ stall" is the progress-aware hand-over (:class:`~cogrun.envs.triggers.StallTrigger`): none of
+"+ stall" is the progress-aware hand-over (:class:`~cogrun.envs.StallTrigger`): none of
 the baselines' papers has it, so only CogRun's preset does; ``cogrun-no-stall`` is CogRun
 without it, so the difference can be measured. Every method shares the Rational-Agent (the
 route-planning CBF navigator on the runtime map) and the remembered hazards in ``d_min``: they

@@ -284,7 +284,7 @@ def test_results_page_is_generated_from_the_stored_results(quick, tmp_path):
 
 
 def test_the_forest_experiments_run_in_forests_their_safety_set_can_cross():
-    from cogrun.envs.forest_world import PRESETS, draw_world
+    from cogrun.envs.forest.world import PRESETS, draw_world
     from cogrun.experiments.common import crossable_seeds, crossing_margin
 
     def widest(seed, world="stones"):

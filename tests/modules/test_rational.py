@@ -138,9 +138,9 @@ def test_a_numpy_state_gives_a_numpy_action_equal_to_the_batched_one(shape):
 
 
 def test_every_rational_agent_writes_its_action_key_and_names_a_missing_state_key():
-    from cogrun.modules import CBFNavigator
     from cogrun.modules.state_policy import StatePolicy
-    from tests.modules.test_cbf import _Scene
+    from cogrun.navigation import CBFNavigator
+    from tests.navigation.test_cbf import _Scene
 
     lqr = LQRPolicy([[1.0, 2.0]], state_key="s", action_key="u")
     nav = CBFNavigator(_Scene(np.zeros((0, 2)), [10.0, 0.0]), speed=0.5, clearance=0.5,

@@ -1,5 +1,5 @@
 """``CBFNavigator``: the forest's Rational-Agent, a route on the robot's runtime map filtered
-by the exact 2-D CBF-QP of :mod:`cogrun.modules.cbf`."""
+by the exact 2-D CBF-QP of :mod:`cogrun.navigation.cbf`."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import numpy as np
 import torch
 from tensordict.utils import NestedKey
 
-from cogrun.modules.cbf import cbf_qp_2d
 from cogrun.modules.errors import RationalPolicyError
 from cogrun.modules.state_policy import StatePolicy
+from cogrun.navigation.cbf import cbf_qp_2d
 
 __all__ = ["CBFNavigator"]
 
@@ -22,8 +22,8 @@ class CBFNavigator(StatePolicy):
     QP over the obstacle points perceived now and the hazards the robot remembers.
 
     Per call: the nominal velocity points along the route of ``planner`` (a
-    :class:`~cogrun.modules.planner.RoutePlanner` over the robot's
-    :class:`~cogrun.modules.runtime_map.RuntimeMap`), or straight at the goal without one, at
+    :class:`~cogrun.navigation.planner.RoutePlanner` over the robot's
+    :class:`~cogrun.navigation.runtime_map.RuntimeMap`), or straight at the goal without one, at
     ``speed`` (slower near the goal and where the pitch and roll rates rise); obstacle
     constraints that no velocity within ``speed`` can violate are dropped exactly; the QP
     ``min ‖u − u_nom‖² s.t. A u ≥ b`` is solved in closed form (:func:`cbf_qp_2d`); the result
@@ -161,7 +161,7 @@ class CBFNavigator(StatePolicy):
 
     @classmethod
     def from_robot(cls, robot, perception, action_mode: str = "twist", **kwargs) -> CBFNavigator:
-        """A navigator with a :class:`~cogrun.envs.forest_robots.RobotConfig`'s speed,
+        """A navigator with a :class:`~cogrun.envs.forest.robots.RobotConfig`'s speed,
         clearance, limits and low-level gains."""
         params = {"speed": robot.navigator_speed, "clearance": robot.navigator_clearance,
                   "twist_limit": robot.twist_limit, "tracking_gain": robot.tracking_gain,
@@ -189,8 +189,8 @@ class CBFNavigator(StatePolicy):
     def distance_to_goal(self, state):
         """How far the robot in ``state`` (``[..., 12]``, a tensor or an array) still has to
         drive: along the map's shortest way with a planner
-        (:meth:`~cogrun.modules.planner.RoutePlanner.distance_to_go`), else the straight
-        line. What a :class:`~cogrun.envs.triggers.StallTrigger` counts as progress.
+        (:meth:`~cogrun.navigation.planner.RoutePlanner.distance_to_go`), else the straight
+        line. What a :class:`~cogrun.envs.StallTrigger` counts as progress.
 
         Examples:
             >>> class Open:

@@ -24,8 +24,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from cogrun.envs.forest_control import LowLevelController
-from cogrun.envs.forest_robots import RobotConfig
+from cogrun.envs.forest.control import LowLevelController
+from cogrun.envs.forest.robots import RobotConfig
+from cogrun.navigation import CBFNavigator, RoutePlanner
 from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
 
 __all__ = ["BLEND_BAND", "RETURN_MARGIN", "BrakingRoom", "braking_room", "forest_navigator",
@@ -185,7 +186,7 @@ def shield_model(controller: LowLevelController, safety_state: Callable[[np.ndar
     ``safety_set`` with ``margin`` more ``d_min``.
 
     Examples:
-        >>> from cogrun.envs.forest_robots import ROBOTS
+        >>> from cogrun.envs.forest.robots import ROBOTS
         >>> r = ROBOTS["vehicle"]
         >>> shield = shield_model(LowLevelController(r, "twist", 200.0), lambda s: s[:1],
         ...                       r.safety_set(), -np.ones(3), np.ones(3), dt=0.05)
@@ -233,12 +234,12 @@ def shield_model(controller: LowLevelController, safety_state: Callable[[np.ndar
 
 def forest_navigator(robot: RobotConfig, perception, safety_set: SafetySet, runtime_map,
                      action_mode: str, fast_hz: float, route: bool = True, **kwargs):
-    """The forest's Rational-Agent: a :class:`~cogrun.modules.CBFNavigator` with ``robot``'s
+    """The forest's Rational-Agent: a :class:`~cogrun.navigation.CBFNavigator` with ``robot``'s
     parameters, reading ``perception`` (``obstacles()``, ``goal()``), called at ``fast_hz``.
     Once a coordinator hands it control, it restores ``RETURN_MARGIN`` beyond the safety
     set's ``d_min`` bound (its ``return_clearance``), so control comes back to the
     Learning-Agent. With ``route`` and a ``runtime_map``, it follows a route planned on the
-    map (:class:`~cogrun.modules.planner.RoutePlanner`: nearly closed where the return
+    map (:class:`~cogrun.navigation.planner.RoutePlanner`: nearly closed where the return
     clearance cannot be kept, preferring a map cell more); ``route=False`` (or no map) drives
     straight at the goal with the memoryless detour rule. ``kwargs`` go to the navigator.
 
@@ -250,9 +251,6 @@ def forest_navigator(robot: RobotConfig, perception, safety_set: SafetySet, runt
         >>> nav.return_clearance, nav.planner is not None        # 0.55 m + RETURN_MARGIN
         (0.65, True)
     """
-    from cogrun.modules import CBFNavigator
-    from cogrun.modules.planner import RoutePlanner
-
     S = safety_set
     clearance = kwargs.get("clearance", robot.navigator_clearance)
     if "d_min" in S.names and "return_clearance" not in kwargs:

@@ -26,7 +26,7 @@ Keys (:func:`trip_specs`; odometry frame: the home base is the origin, x towards
   surface or the fence, minimum over the step) and ``("metrics", "time")``.
 
 Examples:
-    >>> from cogrun.envs.forest_robots import ROBOTS
+    >>> from cogrun.envs.forest.robots import ROBOTS
     >>> trip = Trip(7, "stones", max_steps=100, robot=ROBOTS["vehicle"], goal=np.zeros(2))
     >>> trip.contact(True); trip.contact(True); trip.contact(False); trip.contact(True)
     >>> trip.summary["collisions"]                     # onsets: two separate contacts
@@ -42,8 +42,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, TensorSpec, Unbounded
 
-from cogrun.envs.forest_robots import RobotConfig
-from cogrun.envs.forest_scene import ForestScene
+from cogrun.envs.forest.robots import RobotConfig
+from cogrun.envs.forest.scene import ForestScene
 from cogrun.envs.scalars import flag, scalar
 
 __all__ = ["EVENTS", "GOAL_RADIUS", "REWARD_TERMS", "ForestReward", "Trip", "trip_specs",
@@ -90,7 +90,7 @@ def weights_for(robot: RobotConfig, action_mode: str,
     task adds the jerk term, ξ₆ = 0.0002), with ``overrides`` (keys among them).
 
     Examples:
-        >>> from cogrun.envs.forest_robots import ROBOTS
+        >>> from cogrun.envs.forest.robots import ROBOTS
         >>> weights_for(ROBOTS["quadruped"], "acceleration")["jerk"]
         0.0002
         >>> weights_for(ROBOTS["vehicle"], "twist", {"fall": 0.0})["fall"]
@@ -119,7 +119,7 @@ class ForestReward:
         max_steps: the trip's length in learning steps.
 
     Examples:
-        >>> from cogrun.envs.forest_robots import ROBOTS
+        >>> from cogrun.envs.forest.robots import ROBOTS
         >>> r = ROBOTS["vehicle"]
         >>> reward = ForestReward(r, weights_for(r, "twist"), max_steps=10)
         >>> reward.reset(3)

@@ -20,7 +20,7 @@ A hazard's *rim* is its circle: :meth:`RuntimeMap.hazard_clearance` is the dista
 nearest rim, negative inside a disc, so a safety state can count a remembered hazard as an
 obstacle. :meth:`RuntimeMap.clearance_field` is the distance from every cell to the nearest
 obstacle point or hazard disc (scipy's Euclidean distance transform), the planner's input
-(:mod:`cogrun.modules.planner`).
+(:mod:`cogrun.navigation.planner`).
 
 The map persists across the trips of a life (:meth:`state_dict`, :meth:`load_state_dict` for
 the checkpoint) until :meth:`clear` (``forget``). Its counters ``version`` (obstacle cells

@@ -12,12 +12,12 @@ import torch
 
 from cogrun.envs.cartpole import SafeCartPole, SafeCartPoleGym
 from cogrun.envs.forest import ForestNav, ForestNavGym
-from cogrun.envs.forest_control import LowLevelController
-from cogrun.envs.forest_robots import ROBOTS
-from cogrun.envs.forest_scene import ForestScene, resolve_world, trip_world
-from cogrun.envs.forest_sensing import ForestPerception
-from cogrun.envs.forest_shield import BrakingRoom, braking_room, shield_model
-from cogrun.envs.forest_trip import EVENTS, ForestReward, Trip, weights_for
+from cogrun.envs.forest.control import LowLevelController
+from cogrun.envs.forest.robots import ROBOTS
+from cogrun.envs.forest.scene import ForestScene, resolve_world, trip_world
+from cogrun.envs.forest.sensing import ForestPerception
+from cogrun.envs.forest.shield import BrakingRoom, braking_room, shield_model
+from cogrun.envs.forest.trip import EVENTS, ForestReward, Trip, weights_for
 from cogrun.envs.gym_adapter import TorchRLGymEnv
 
 

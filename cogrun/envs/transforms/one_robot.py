@@ -4,7 +4,7 @@ The coordinator decides at every fast sub-step. For a batch it decides on tensor
 (:meth:`~cogrun.envs.SafetyCoordinator.decide`); for one robot the same rule runs here in plain
 Python and numpy, because one robot's decision on tensors cost about 20 µs against 4.5 µs
 (``docs/benchmarks.md``, "The safety layer"), and the per-step keys are built from plain
-numbers. The tests of ``tests/envs/test_coordinator.py`` hold the two paths equal.
+numbers. The tests of ``tests/envs/transforms/test_coordinator.py`` hold the two paths equal.
 """
 
 from __future__ import annotations

@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from cogrun.modules.planner import RoutePlanner, cell_costs, plan_route, pursuit_target
-from cogrun.modules.runtime_map import RuntimeMap
+from cogrun.navigation.planner import RoutePlanner, cell_costs, plan_route, pursuit_target
+from cogrun.navigation.runtime_map import RuntimeMap
 
 
 def _route_cost(cost, cells):

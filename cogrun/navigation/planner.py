@@ -1,11 +1,11 @@
 """Route planning over the runtime map: the nominal command of the forest's Rational-Agent.
 
 The planner keeps a route from the robot to the goal over what the robot has sensed
-(:class:`~cogrun.modules.runtime_map.RuntimeMap`), replanned at a low rate and at once when a
+(:class:`~cogrun.navigation.runtime_map.RuntimeMap`), replanned at a low rate and at once when a
 hazard is felt or the robot is off the route. The robot's place on the route only moves on
 (:func:`nearest_ahead`): a route that winds past itself is followed on, not round again from
 the stretch that happens to lie nearest. It only chooses where to go: the CBF-QP of the
-:class:`~cogrun.modules.CBFNavigator` filters the command it gives, and that filter keeps the
+:class:`~cogrun.navigation.CBFNavigator` filters the command it gives, and that filter keeps the
 safety guarantee. Space the sensor has not reached is planned through, at a cost (the map
 only grows as the robot sees), and space outside the map is closed.
 
@@ -28,7 +28,7 @@ minimum-cost path (Dijkstra over the 8-connected grid, :func:`plan_route`).
 
 Examples:
     >>> import numpy as np
-    >>> from cogrun.modules.runtime_map import RuntimeMap
+    >>> from cogrun.navigation.runtime_map import RuntimeMap
     >>> m = RuntimeMap((-2.0, 12.0, -6.0, 6.0), cell=0.2)
     >>> _ = m.add_points(np.array([[5.0, y] for y in np.arange(-2.0, 2.01, 0.1)]))  # a wall
     >>> planner = RoutePlanner(m, keep=0.6, hard=0.4)
@@ -43,7 +43,7 @@ import math
 
 import numpy as np
 
-from cogrun.modules.runtime_map import RuntimeMap
+from cogrun.navigation.runtime_map import RuntimeMap
 
 __all__ = ["RoutePlanner", "cell_costs", "geodesic_field", "nearest_ahead", "plan_route",
            "pursuit_target"]
@@ -187,7 +187,7 @@ def _pursue(route: np.ndarray, arc: np.ndarray, k: int, off: float, lookahead: f
 
 
 class RoutePlanner:
-    """A route over a :class:`~cogrun.modules.runtime_map.RuntimeMap`, kept up to date (see
+    """A route over a :class:`~cogrun.navigation.runtime_map.RuntimeMap`, kept up to date (see
     the module docstring).
 
     Args:
@@ -360,7 +360,7 @@ class RoutePlanner:
         is felt, the goal moves, or the map has grown for ``replan_period``), plus the way
         out to the nearest open cell from inside a closed one. Where the map closes every way
         it is the relaxed map's, and the straight line where even that is closed. The progress
-        a :class:`~cogrun.envs.triggers.StallTrigger` watches: backing out of a dead end to
+        a :class:`~cogrun.envs.StallTrigger` watches: backing out of a dead end to
         go around is progress, creeping deeper into it is not."""
         m = self.map
         g = (float(goal[0]), float(goal[1]))

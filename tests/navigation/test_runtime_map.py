@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cogrun.modules.runtime_map import RuntimeMap, resistance, tilt_point
+from cogrun.navigation.runtime_map import RuntimeMap, resistance, tilt_point
 
 EXTENT = (-4.0, 8.0, -3.0, 5.0)
 

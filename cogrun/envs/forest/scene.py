@@ -8,7 +8,7 @@ data, the odometry frame (the home base is its origin), and what the env reads o
 a contact with a tree).
 
 Examples:
-    >>> from cogrun.envs.forest_robots import ROBOTS
+    >>> from cogrun.envs.forest.robots import ROBOTS
     >>> config, fixed = resolve_world("stones")
     >>> world = trip_world(config, fixed, seed=0, trip=0, density_jitter=0.25, goal=None,
     ...                    footprint=0.3)
@@ -26,9 +26,9 @@ import math
 import mujoco
 import numpy as np
 
-from cogrun.envs.forest_control import LowLevelController
-from cogrun.envs.forest_robots import RobotConfig, robot_mjcf
-from cogrun.envs.forest_world import PRESETS, World, WorldConfig, draw_world, world_mjcf
+from cogrun.envs.forest.control import LowLevelController
+from cogrun.envs.forest.robots import RobotConfig, robot_mjcf
+from cogrun.envs.forest.world import PRESETS, World, WorldConfig, draw_world, world_mjcf
 
 __all__ = ["ForestScene", "check_goal", "preset_name", "resolve_world", "rpy", "trip_world"]
 
@@ -87,7 +87,7 @@ def check_goal(world: World, footprint: float) -> None:
 def trip_world(config: WorldConfig, fixed: World | None, seed: int, trip: int,
                density_jitter: float, goal: np.ndarray | None, footprint: float) -> World:
     """The world of one trip: a copy of ``fixed`` if there is one, else
-    :func:`~cogrun.envs.forest_world.draw_world` of ``config`` for ``(seed, trip)`` (a pure
+    :func:`~cogrun.envs.forest.world.draw_world` of ``config`` for ``(seed, trip)`` (a pure
     function of them: a resumed life redraws it); ``goal`` (xy, world frame) overrides its
     goal, checked against it (:func:`check_goal`).
 

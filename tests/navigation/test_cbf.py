@@ -12,9 +12,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cogrun.modules import CBFNavigator
-from cogrun.modules.rational import cbf_constraints, cbf_qp_2d
-from cogrun.modules.runtime_map import RuntimeMap
+from cogrun.navigation import CBFNavigator, cbf_constraints, cbf_qp_2d
+from cogrun.navigation.runtime_map import RuntimeMap
 
 
 def _reference_qp(u_nom, A, b):
@@ -272,7 +271,7 @@ def test_handed_control_the_route_takes_a_gap_narrower_than_the_return_clearance
     # barrier keeps 0.65 m while a velocity can (stopping always can): with the headway rule
     # it gives way to the 0.5 m barrier once it holds the robot on its route, and the robot
     # drives through; with (almost) none it waits at the gap's mouth
-    from cogrun.modules.planner import RoutePlanner
+    from cogrun.navigation.planner import RoutePlanner
 
     ys = np.linspace(-8.0, 8.0, 321)
     wall = np.column_stack([np.full(ys.size, 2.0), ys])[np.abs(ys) >= 0.6 - 1e-9]

@@ -1,8 +1,8 @@
 """``ForestNav``: a ground robot in a procedurally generated wild forest (paper "Experiment").
 
-The robot (``robot="quadruped"`` or ``"vehicle"``, :mod:`cogrun.envs.forest_robots`) drives
+The robot (``robot="quadruped"`` or ``"vehicle"``, :mod:`cogrun.envs.forest.robots`) drives
 from its home base to a goal about 30 m away through a seeded forest
-(:mod:`cogrun.envs.forest_world`): trees it perceives only through its onboard rangefinder,
+(:mod:`cogrun.envs.forest.world`): trees it perceives only through its onboard rangefinder,
 rough terrain with swales, leaf-covered holes that only proprioception notices, and dead zones
 of soft ground that slow it to a crawl.
 
@@ -17,17 +17,17 @@ and ``d_min`` is recomputed from them at every fast step, as an onboard obstacle
 
 The keys a step carries (``state``, ``perception``, ``observation``, ``safety_state`` with the
 braking-aware ``d_min``, the paper's ``reward_terms``, ``events`` and ``metrics``) are listed in
-:mod:`cogrun.envs.forest_trip`.
+:mod:`cogrun.envs.forest.trip`.
 
 A loss of balance (tilt beyond ``tip_angle`` or the body down at ``fall_height``) or reaching
 the goal (within 1 m) ends the episode; ``env.summary()`` reports the episode.
 
-``ForestNav`` composes parts with one job each: the world (:mod:`~cogrun.envs.forest_scene`:
-the trip's forest in MuJoCo), the low-level controller (:mod:`~cogrun.envs.forest_control`),
-what the robot senses and knows (:mod:`~cogrun.envs.forest_sensing`), the safety models
-(:mod:`~cogrun.envs.forest_shield`: the braking-aware ``d_min``, the envelopes, the shield
-model), the trip's keys, record and reward (:mod:`~cogrun.envs.forest_trip`) and the cameras
-(:mod:`~cogrun.envs.forest_render`); ``ForestNavGym`` is its gymnasium face.
+``ForestNav`` composes parts with one job each: the world (:mod:`~cogrun.envs.forest.scene`:
+the trip's forest in MuJoCo), the low-level controller (:mod:`~cogrun.envs.forest.control`),
+what the robot senses and knows (:mod:`~cogrun.envs.forest.sensing`), the safety models
+(:mod:`~cogrun.envs.forest.shield`: the braking-aware ``d_min``, the envelopes, the shield
+model), the trip's keys, record and reward (:mod:`~cogrun.envs.forest.trip`) and the cameras
+(:mod:`~cogrun.envs.forest.render`); ``ForestNavGym`` is its gymnasium face.
 
 Examples:
     >>> env = ForestNav(robot="vehicle", seed=0)
@@ -48,12 +48,12 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
 from cogrun.checks import check_integer
-from cogrun.envs.forest_control import LowLevelController
-from cogrun.envs.forest_render import ForestCameras, depth_feature
-from cogrun.envs.forest_robots import RobotConfig, robot_for
-from cogrun.envs.forest_scene import ForestScene, check_goal, preset_name, resolve_world, trip_world
-from cogrun.envs.forest_sensing import ForestPerception
-from cogrun.envs.forest_shield import (
+from cogrun.envs.forest.control import LowLevelController
+from cogrun.envs.forest.render import ForestCameras, depth_feature
+from cogrun.envs.forest.robots import RobotConfig, robot_for
+from cogrun.envs.forest.scene import ForestScene, check_goal, preset_name, resolve_world, trip_world
+from cogrun.envs.forest.sensing import ForestPerception
+from cogrun.envs.forest.shield import (
     BLEND_BAND,
     RETURN_MARGIN,
     braking_room,
@@ -61,9 +61,8 @@ from cogrun.envs.forest_shield import (
     one_sided_envelope,
     shield_model,
 )
-from cogrun.envs.forest_shield import _room_kernel as _room_kernel  # (re-exported)
-from cogrun.envs.forest_trip import EVENTS, REWARD_TERMS, ForestReward, Trip, trip_specs
-from cogrun.envs.forest_world import World, WorldConfig
+from cogrun.envs.forest.trip import EVENTS, REWARD_TERMS, ForestReward, Trip, trip_specs
+from cogrun.envs.forest.world import World, WorldConfig
 from cogrun.envs.gym_adapter import TorchRLGymEnv
 from cogrun.envs.random_state import RandomStateMixin
 from cogrun.safety import SafetyEnvelope
@@ -118,7 +117,7 @@ class ForestNav(RandomStateMixin, EnvBase):
             :meth:`RobotConfig.with_safety_bounds`): e.g. ``{"roll_rate": (-1, 1),
             "pitch_rate": (-1, 1)}`` on the quadruped, whose paper set (d_min, h) does not see
             a tilt.
-        memory: keep a :class:`~cogrun.modules.runtime_map.RuntimeMap` (``runtime_map``) of
+        memory: keep a :class:`~cogrun.navigation.runtime_map.RuntimeMap` (``runtime_map``) of
             what the robot senses and feels, for the trips of one forest, which ``d_min`` and
             the Rational-Agent's route read (:class:`ForestPerception`, "Memory"); ``False``:
             a memoryless robot (no remembered hazards, no route).
@@ -239,7 +238,7 @@ class ForestNav(RandomStateMixin, EnvBase):
                      ) -> dict[str, Any]:
         """What a Model Predictive Shielding trigger needs here (``SafetyCoordinator(...,
         trigger=ShieldTrigger(**env.shield_model()))``): ``model``, ``safety_fn`` and
-        ``envelope`` (:func:`~cogrun.envs.forest_shield.shield_model` of this robot's low-level
+        ``envelope`` (:func:`~cogrun.envs.forest.shield.shield_model` of this robot's low-level
         controller).
 
         ``model`` predicts the state one decision (``dt``, the learning period by default)
@@ -263,8 +262,8 @@ class ForestNav(RandomStateMixin, EnvBase):
                             self._high, dt, margin)
 
     def rational_agent(self, route: bool = True, **kwargs):
-        """The forest's Rational-Agent (:func:`~cogrun.envs.forest_shield.forest_navigator`):
-        a :class:`~cogrun.modules.CBFNavigator` with this robot's parameters, reading this
+        """The forest's Rational-Agent (:func:`~cogrun.envs.forest.shield.forest_navigator`):
+        a :class:`~cogrun.navigation.CBFNavigator` with this robot's parameters, reading this
         env's perception (``obstacles()``, ``goal()``, ``runtime_map``); it restores
         ``RETURN_MARGIN`` beyond the safety set's ``d_min`` bound once handed control. With
         ``route`` (and the env's memory), it follows a route planned on the runtime map;
@@ -322,7 +321,7 @@ class ForestNav(RandomStateMixin, EnvBase):
     def goal_distance(self, state):
         """The straight-line distance from the position in ``state`` (``[..., 12]``, odometry
         frame; a tensor or an array) to the goal: the progress a
-        :class:`~cogrun.envs.triggers.StallTrigger` watches.
+        :class:`~cogrun.envs.StallTrigger` watches.
 
         Examples:
             >>> env = ForestNav(robot="vehicle", max_steps=5, seed=0)

@@ -16,10 +16,11 @@ import math
 import mujoco
 import numpy as np
 
-from cogrun.envs.forest_robots import RobotConfig
-from cogrun.envs.forest_scene import ForestScene, rpy
-from cogrun.envs.forest_shield import BrakingRoom
-from cogrun.envs.forest_world import World
+from cogrun.envs.forest.robots import RobotConfig
+from cogrun.envs.forest.scene import ForestScene, rpy
+from cogrun.envs.forest.shield import BrakingRoom
+from cogrun.envs.forest.world import World
+from cogrun.navigation import RuntimeMap
 
 __all__ = ["MAP_MARGIN", "ForestPerception", "Rangefinder"]
 
@@ -132,19 +133,17 @@ class ForestPerception:
         """What ``robot`` knows with a fan of ``rays`` rays up to ``ray_range`` (pooled into
         ``features`` sectors): its ``d_min`` brakes at the weaker of its forward and lateral
         acceleration limits, as it may close on a point sideways; with ``memory``, a
-        :class:`~cogrun.modules.runtime_map.RuntimeMap` (keywords ``map_options``) fed at
+        :class:`~cogrun.navigation.runtime_map.RuntimeMap` (keywords ``map_options``) fed at
         ``fast_hz``, one object for a life (:meth:`new_forest` re-centres it).
 
         Examples:
-            >>> from cogrun.envs.forest_robots import ROBOTS
+            >>> from cogrun.envs.forest.robots import ROBOTS
             >>> known = ForestPerception.of_robot(ROBOTS["quadruped"], 192, 8.0, 24, True, 200.0)
             >>> known.braking.brake, known.runtime_map is not None
             (2.0, True)
         """
         runtime_map = None
         if memory:
-            from cogrun.modules.runtime_map import RuntimeMap
-
             runtime_map = RuntimeMap((-1.0, 1.0, -1.0, 1.0),
                                      **{"dt": 1.0 / fast_hz, **(map_options or {})})
         return cls(Rangefinder(rays, ray_range, features, robot.sensor_height),
@@ -194,7 +193,7 @@ class ForestPerception:
 
     def d_min(self, s: np.ndarray) -> float:
         """The braking-aware ``d_min`` at the state ``s``
-        (:func:`~cogrun.envs.forest_shield.braking_room` of the perceived points and the
+        (:func:`~cogrun.envs.forest.shield.braking_room` of the perceived points and the
         remembered hazards)."""
         hazards = None if self.runtime_map is None else self.runtime_map.hazards
         return self.braking(self.rangefinder.points, hazards, s)

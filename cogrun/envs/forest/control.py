@@ -3,10 +3,10 @@
 The paper's robots have their own low-level controllers, which a learner commands through a
 twist (or a body acceleration); here :class:`LowLevelController` plays that part, turning the
 command into a world-frame wrench on the robot's body, limited by what the ground can take
-(see :mod:`cogrun.envs.forest_robots`).
+(see :mod:`cogrun.envs.forest.robots`).
 
 Examples:
-    >>> from cogrun.envs.forest_robots import ROBOTS
+    >>> from cogrun.envs.forest.robots import ROBOTS
     >>> control = LowLevelController(ROBOTS["vehicle"], "twist", fast_hz=200.0)
     >>> wrench = control.wrench(np.zeros(12), np.array([0.0, 0.0, 0.0]), soft=False)
     >>> wrench.shape, float(abs(wrench).max())         # at rest, asked to stay at rest
@@ -20,7 +20,7 @@ import math
 import mujoco
 import numpy as np
 
-from cogrun.envs.forest_robots import RobotConfig
+from cogrun.envs.forest.robots import RobotConfig
 
 __all__ = ["LowLevelController"]
 
@@ -51,7 +51,7 @@ class LowLevelController:
         tilt_torque: the levelling torque limits ``(roll, pitch)``.
 
     Examples:
-        >>> from cogrun.envs.forest_robots import ROBOTS
+        >>> from cogrun.envs.forest.robots import ROBOTS
         >>> r = ROBOTS["quadruped"]
         >>> control = LowLevelController(r, "acceleration", fast_hz=200.0)
         >>> s = np.zeros(12)

@@ -14,8 +14,8 @@ from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from cogrun.envs.coordinator_fast import _OneRobotPath
-from cogrun.envs.triggers import StallTrigger, Trigger, as_trigger
+from cogrun.envs.transforms.one_robot import _OneRobotPath
+from cogrun.envs.transforms.triggers import StallTrigger, Trigger, as_trigger
 from cogrun.safety import SafetySet
 
 __all__ = ["REWARD_TERM", "SafetyCoordinator"]
@@ -106,7 +106,7 @@ class SafetyCoordinator(_OneRobotPath, Transform):
       writes and which differs from the proposal once blending is on);
     * ``("reward_terms", "rational_activation")``: −1 when the Rational-Agent acted, else 0
       (eq. 18), added to ``reward`` with weight ``activation_weight`` (ξ₄);
-    * with a :class:`~cogrun.envs.triggers.StallTrigger`, ``stall`` (bool ``[1]``) and
+    * with a :class:`~cogrun.envs.StallTrigger`, ``stall`` (bool ``[1]``) and
       ``stall_fraction`` (``[1]``): the Rational-Agent held control for lack of progress alone
       (the safety trigger would have let the Learning-Agent act) in at least one sub-step, and
       in which share of them. ``rational_fraction − stall_fraction`` is the safety hand-over's.
@@ -118,12 +118,12 @@ class SafetyCoordinator(_OneRobotPath, Transform):
         safety_set: S, on ``safety_key``.
 
     Keyword Args:
-        trigger: when the Rational-Agent acts: a :class:`~cogrun.envs.triggers.Trigger` with
+        trigger: when the Rational-Agent acts: a :class:`~cogrun.envs.Trigger` with
             its settings (``SetTrigger(hysteresis=0.1)``, ``EnergyTrigger(envelope, epsilon=,
             dwell=)``, ``ShieldTrigger(model, envelope, horizon=)``, a ``StallTrigger`` over
             one), or the name of one without settings: ``"set"`` (the paper, ``SetTrigger()``)
             or ``"none"`` (the unsafe baseline: the Learning-Agent always acts). The
-            coordinator binds it (:meth:`~cogrun.envs.triggers.Trigger.bind`): S and the
+            coordinator binds it (:meth:`~cogrun.envs.Trigger.bind`): S and the
             shield's backup, where the trigger was built without them, are ``safety_set`` and
             ``rational_policy``.
         safety_key, state_key, action_key: the keys read (and written, for the action).
@@ -149,7 +149,7 @@ class SafetyCoordinator(_OneRobotPath, Transform):
         >>> import torch
         >>> from torchrl.envs import GymEnv, TransformedEnv
         >>> from torchrl.envs.transforms import RenameTransform
-        >>> from cogrun.envs.triggers import SetTrigger
+        >>> from cogrun.envs.transforms.triggers import SetTrigger
         >>> from cogrun.modules import LQRPolicy
         >>> from cogrun.safety import SafetySet
         >>> base = GymEnv("InvertedPendulum-v5")

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from cogrun.envs.forest_world import PRESETS, WorldConfig, generate_world, world_mjcf
+from cogrun.envs.forest.world import PRESETS, WorldConfig, generate_world, world_mjcf
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))
@@ -117,7 +117,7 @@ def test_the_widest_route_agrees_with_a_flood_fill_on_drawn_forests():
 
 def test_draw_world_is_the_forest_a_life_of_that_seed_drives_in():
     from cogrun.envs.forest import ForestNav
-    from cogrun.envs.forest_world import draw_world
+    from cogrun.envs.forest.world import draw_world
 
     for seed in (0, 1):
         env = ForestNav(robot="vehicle", max_steps=5, seed=seed)

@@ -17,9 +17,10 @@ from torchrl.envs.utils import check_env_specs
 
 import cogrun.envs  # noqa: F401  (registers the gymnasium ids)
 from cogrun.envs import EnergyTrigger, SafetyCoordinator, ShieldTrigger
-from cogrun.envs.forest import EVENTS, REWARD_TERMS, ForestNav, _room_kernel, braking_room
-from cogrun.envs.forest_robots import ROBOTS
-from cogrun.envs.forest_world import WorldConfig, generate_world
+from cogrun.envs.forest import EVENTS, REWARD_TERMS, ForestNav, braking_room
+from cogrun.envs.forest.robots import ROBOTS
+from cogrun.envs.forest.shield import _room_kernel
+from cogrun.envs.forest.world import WorldConfig, generate_world
 
 # big enough that the fence around the world is out of the rangefinder's reach from home
 FLAT = WorldConfig(size=(60.0, 40.0), tree_density=0.0, roughness=0.0, swales=0, holes=0,
