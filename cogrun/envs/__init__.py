@@ -2,10 +2,18 @@
 modules → navigation → **envs** → runtime → experiments → cli): :mod:`.transforms` holds the
 :class:`SafetyCoordinator` and its triggers, :mod:`.forest` the forest robot
 (:class:`ForestNav`), :mod:`.cartpole` Real-DRL's cart-pole (:class:`SafeCartPole`); beside
-them the gymnasium face of both, their random state and the per-step scalars.
+them the env contract every robot env keeps (:mod:`.contract`), the gymnasium face of both,
+their random state and the per-step scalars.
 """
 
 from cogrun.envs.cartpole import SafeCartPole
+from cogrun.envs.contract import (
+    FastLoop,
+    Perceiving,
+    RationalAgent,
+    SafeEnv,
+    check_robot_env,
+)
 from cogrun.envs.forest import ForestNav
 from cogrun.envs.transforms import (
     REWARD_TERM,
@@ -29,7 +37,7 @@ def _register() -> None:
         return
     if "cogrun/SafeCartPole-v0" not in gymnasium.registry:
         gymnasium.register("cogrun/SafeCartPole-v0",
-                           entry_point="cogrun.envs.cartpole:SafeCartPoleGym",
+                           entry_point="cogrun.envs.cartpole.env:SafeCartPoleGym",
                            max_episode_steps=None)
     if "cogrun/ForestNav-v0" not in gymnasium.registry:
         gymnasium.register("cogrun/ForestNav-v0", entry_point="cogrun.envs.forest.env:ForestNavGym",
@@ -38,5 +46,6 @@ def _register() -> None:
 
 _register()
 
-__all__ = ["REWARD_TERM", "EnergyTrigger", "ForestNav", "NeverTrigger", "SafeCartPole",
-           "SafetyCoordinator", "SetTrigger", "ShieldTrigger", "StallTrigger", "Trigger"]
+__all__ = ["REWARD_TERM", "EnergyTrigger", "FastLoop", "ForestNav", "NeverTrigger", "Perceiving",
+           "RationalAgent", "SafeCartPole", "SafeEnv", "SafetyCoordinator", "SetTrigger",
+           "ShieldTrigger", "StallTrigger", "Trigger", "check_robot_env"]

@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 from contextlib import nullcontext
+from dataclasses import dataclass, fields, replace
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import TensorDictReplayBuffer
 
 from cogrun.checks import check_integer
 from cogrun.replay.dual import DualReplayBuffer
 from cogrun.safety import SafetyEnvelope
 
-__all__ = ["BlendedActor", "blend", "experience_action"]
+__all__ = ["BlendedActor", "BlendedActorKeys", "blend", "experience_action"]
 
 
 def experience_action(ranks: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -44,16 +45,34 @@ def blend(actor_action: torch.Tensor, experience: torch.Tensor, eta: torch.Tenso
     return (1 - eta) * actor_action + eta * experience
 
 
+@dataclass
+class BlendedActorKeys:
+    """The keys a :class:`BlendedActor` reads and writes, by name (:meth:`BlendedActor.set_keys`
+    renames them): ``safety_state`` (η's input), ``action`` (the actor's output, replaced by the
+    blend), ``action_actor`` (the actor's output, kept), ``action_experience`` and ``eta``."""
+
+    safety_state: NestedKey = "safety_state"
+    action: NestedKey = "action"
+    action_actor: NestedKey = "action_actor"
+    action_experience: NestedKey = "action_experience"
+    eta: NestedKey = "eta"
+
+
 class BlendedActor(TensorDictModuleBase):
     """The collection policy of CogRun: the actor's action blended with an instance-based
     experience action from the rational memory, weighted by a safety-aware ``η(s)``.
 
     ``a_experience`` is the softmax-of-rank average of the actions of the top-``k`` rational
     instances (eq. 11: a ``CognitiveSampler`` draw from ``B_R`` by the rank of eq. 5 against
-    a query instance ``I_t``, eq. 4); ``η = min(sᵀPs, 1)`` on ``safety_key`` from the envelope
-    (eq. 13); ``a_learning = (1 − η) a_actor + η a_experience`` (eq. 12), clipped to the action
-    spec. With ``B_R`` empty, ``η = 0`` and the action is the actor's. Writes ``action``,
-    ``action_actor`` (the network's output), ``action_experience`` and ``eta``.
+    a query instance ``I_t``, eq. 4); ``η = min(sᵀPs, 1)`` on the ``safety_state`` key from the
+    envelope (eq. 13); ``a_learning = (1 − η) a_actor + η a_experience`` (eq. 12), clipped to
+    the action spec. With ``B_R`` empty, ``η = 0`` and the action is the actor's. Writes
+    ``action``, ``action_actor`` (the network's output), ``action_experience`` and ``eta``.
+
+    Keys. :class:`BlendedActorKeys` names the keys read (``safety_state``; ``action``, the
+    actor's output, which the blend replaces) and written (``action_actor``,
+    ``action_experience``, ``eta``); :meth:`set_keys` renames any of them, as TorchRL's losses
+    rename theirs, and ``in_keys``/``out_keys`` follow.
 
     Queries. One robot (input batch size ``[]`` or ``[1]``) is ranked against the memory's
     query: a :class:`~cogrun.replay.DualReplayBuffer`'s ``query`` (the newest transition
@@ -76,7 +95,7 @@ class BlendedActor(TensorDictModuleBase):
     after it (``TensorDictSequential(blended, AdditiveGaussianModule(spec))``).
 
     Args:
-        actor: the deterministic actor (reads its in_keys, writes ``action_key``).
+        actor: the deterministic actor (reads its in_keys, writes the ``action`` key).
         memory: a :class:`~cogrun.replay.DualReplayBuffer` (its rational buffer is used, ranked
             against its ``query``) or a TensorDictReplayBuffer of rational experience.
         envelope: the :class:`~cogrun.safety.SafetyEnvelope` giving ``P``.
@@ -125,8 +144,6 @@ class BlendedActor(TensorDictModuleBase):
         envelope: SafetyEnvelope,
         *,
         k: int = 64,
-        safety_key: NestedKey = "safety_state",
-        action_key: NestedKey = "action",
         action_spec=None,
     ) -> None:
         super().__init__()
@@ -136,14 +153,52 @@ class BlendedActor(TensorDictModuleBase):
                             f"got {type(memory).__name__}")
         self.actor = actor
         self.memory, self.envelope, self.k = memory, envelope, k
-        self.safety_key, self.action_key = safety_key, action_key
-        self.in_keys = [*actor.in_keys, safety_key]
-        self.out_keys = [action_key, "action_actor", "action_experience", "eta"]
+        self._keys = BlendedActorKeys()
+        self._set_in_out_keys()
         low = high = None
         if action_spec is not None:
             low, high = action_spec.space.low, action_spec.space.high
         self._low, self._high = low, high
         self._queries: TensorDictBase | None = None  # one per env (set_query), or the memory's
+
+    @property
+    def tensor_keys(self) -> BlendedActorKeys:
+        """The keys read and written, by name (:meth:`set_keys` renames them)."""
+        return self._keys
+
+    def set_keys(self, **keys: NestedKey) -> BlendedActor:
+        """Renames keys by name (:class:`BlendedActorKeys`): ``set_keys(eta=("blend",
+        "eta"))``. ``action`` must be the key the actor writes. Returns the module.
+
+        Examples:
+            >>> import torch
+            >>> from tensordict.nn import TensorDictModule
+            >>> from cogrun.replay import DualReplayBuffer
+            >>> from cogrun.safety import SafetySet, safety_envelope
+            >>> actor = TensorDictModule(torch.nn.Linear(3, 1), ["observation"], ["action"])
+            >>> envelope = safety_envelope(SafetySet(torch.eye(1), [-1.0], [1.0]))
+            >>> policy = BlendedActor(actor, DualReplayBuffer(10, 4, 4), envelope, k=4)
+            >>> policy.set_keys(eta=("blend", "eta"), safety_state="y").in_keys
+            ['observation', 'y']
+            >>> policy.out_keys
+            ['action', 'action_actor', 'action_experience', ('blend', 'eta')]
+        """
+        known = [f.name for f in fields(self._keys)]
+        for name in keys:
+            if name not in known:
+                raise ValueError(f"BlendedActor has no key {name!r}; its keys: {known}")
+        renamed = replace(self._keys, **{n: unravel_key(k) for n, k in keys.items()})
+        values = [getattr(renamed, n) for n in known]
+        if len(set(values)) != len(values):
+            raise ValueError(f"BlendedActor's keys must differ from each other, got {values}")
+        self._keys = renamed
+        self._set_in_out_keys()
+        return self
+
+    def _set_in_out_keys(self) -> None:
+        k = self._keys
+        self.in_keys = [*self.actor.in_keys, k.safety_state]
+        self.out_keys = [k.action, k.action_actor, k.action_experience, k.eta]
 
     def _rational_memory(self) -> TensorDictReplayBuffer:
         if isinstance(self.memory, DualReplayBuffer):
@@ -259,11 +314,15 @@ class BlendedActor(TensorDictModuleBase):
         return a_exp.reshape(a_actor.shape)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        k = self._keys
         tensordict = self.actor(tensordict)
-        a_actor = tensordict.get(self.action_key)
-        y = tensordict.get(self.safety_key, None)
+        a_actor = tensordict.get(k.action, None)
+        if a_actor is None:
+            raise KeyError(f"BlendedActor's actor wrote no {k.action!r} (its out_keys: "
+                           f"{self.actor.out_keys}; set_keys(action=...) names the key)")
+        y = tensordict.get(k.safety_state, None)
         if y is None:
-            raise KeyError(f"BlendedActor needs the safety state {self.safety_key!r}")
+            raise KeyError(f"BlendedActor needs the safety state {k.safety_state!r}")
         a_exp = self._batched_experience(a_actor, tensordict.batch_size)
         if a_exp is None:
             a_exp = a_actor.detach().clone()
@@ -274,8 +333,8 @@ class BlendedActor(TensorDictModuleBase):
         if self._low is not None:
             action = torch.maximum(torch.minimum(action, self._high.to(action)),
                                    self._low.to(action))
-        tensordict.set("action_actor", a_actor)
-        tensordict.set("action_experience", a_exp)
-        tensordict.set("eta", eta.unsqueeze(-1))
-        tensordict.set(self.action_key, action)
+        tensordict.set(k.action_actor, a_actor)
+        tensordict.set(k.action_experience, a_exp)
+        tensordict.set(k.eta, eta.unsqueeze(-1))
+        tensordict.set(k.action, action)
         return tensordict

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import operator
+from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
@@ -62,11 +63,11 @@ class _LinearFeedback(StatePolicy):
         action_spec=None,
         low=None,
         high=None,
-        state_key: NestedKey = "state",
-        action_key: NestedKey = "action",
+        in_keys: NestedKey | Sequence[NestedKey] = "state",
+        out_keys: NestedKey | Sequence[NestedKey] = "action",
         on_violation: str = "clip",
     ) -> None:
-        super().__init__()
+        super().__init__(in_keys, out_keys)
         if action_spec is not None:
             low, high = _spec_bounds(action_spec)
         K = torch.as_tensor(np.asarray(gain, dtype=np.float64), dtype=torch.float64)
@@ -87,8 +88,6 @@ class _LinearFeedback(StatePolicy):
         self.register_buffer("high", _bound(high, m, torch.inf, "high"))
         if bool((self.low > self.high).any()):
             raise ValueError("action bounds have low > high")
-        self.state_key, self.action_key = state_key, action_key
-        self.in_keys, self.out_keys = [state_key], [action_key]
         self.on_violation = on_violation
         self._np_cache: tuple | None = None  # numpy copies of the buffers, for one state
 
@@ -207,7 +206,7 @@ class LQRPolicy(_LinearFeedback):
         gain: ``[m, n]`` gain ``K``.
         setpoint: ``s₀`` (default 0; the envelope's centre with ``from_envelope``).
         action_spec: a bounded TorchRL spec; actions are kept inside it.
-        state_key, action_key: where the state is read and the action written.
+        in_keys, out_keys: the state's key and the action's (one each, TorchRL's).
         on_violation: ``"clip"`` (saturate, default) or ``"raise"``.
 
     Examples:

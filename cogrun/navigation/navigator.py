@@ -4,6 +4,7 @@ by the exact 2-D CBF-QP of :mod:`cogrun.navigation.cbf`."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
@@ -73,7 +74,7 @@ class CBFNavigator(StatePolicy):
             the spot ahead is avoided.
         headway: with a route, the share of the nominal speed along the route below which a
             barrier that is not the last (the return clearance, the hazards) gives way.
-        state_key, action_key: the 12-d state read (``[x, y, z, roll, pitch, yaw, v (world),
+        in_keys, out_keys: the 12-d state read (``[x, y, z, roll, pitch, yaw, v (world),
             ω (body)]``) and the action written.
 
     Examples:
@@ -110,10 +111,10 @@ class CBFNavigator(StatePolicy):
         block_progress: float = 0.25,
         headway: float = 0.25,
         call_hz: float = 200.0,
-        state_key: NestedKey = "state",
-        action_key: NestedKey = "action",
+        in_keys: NestedKey | Sequence[NestedKey] = "state",
+        out_keys: NestedKey | Sequence[NestedKey] = "action",
     ) -> None:
-        super().__init__()
+        super().__init__(in_keys, out_keys)
         for name, value in (("speed", speed), ("clearance", clearance), ("gamma", gamma),
                             ("block_seconds", block_seconds), ("call_hz", call_hz),
                             ("block_progress", block_progress), ("headway", headway)):
@@ -143,8 +144,6 @@ class CBFNavigator(StatePolicy):
         self.action_mode = action_mode
         self.tracking_gain, self.attitude_gain = tracking_gain, attitude_gain
         self.accel_limit = None if accel_limit is None else np.asarray(accel_limit, np.float64)
-        self.state_key, self.action_key = state_key, action_key
-        self.in_keys, self.out_keys = [state_key], [action_key]
         self._detour = 0  # 0: none, +1: pass obstacles on the left, -1: on the right
         self._blocked_for = 0
         self._block_calls = max(1, round(block_seconds * call_hz))

@@ -178,7 +178,7 @@ def test_the_teacher_gain_is_robust_over_the_friction_range():
     F_paper = cartpole_envelope().F.numpy()
     assert max(abs(np.linalg.eigvals(A18 + B18 @ F_paper))) > 1.0
     with pytest.raises(ValueError, match="2 A matrices but 1 B"):
-        from cogrun.envs.cartpole import ENVELOPE_BOX
+        from cogrun.envs.cartpole.model import ENVELOPE_BOX
         from cogrun.safety import safety_envelope
 
         safety_envelope(ENVELOPE_BOX, A=[A18, A18], B=[B18])

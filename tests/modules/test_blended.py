@@ -313,3 +313,36 @@ def test_each_query_and_its_draw_hold_the_memorys_lock():
     policy(query([3.0, 0.0]))  # one robot, the memory's query
     assert len(free) >= 6 and not any(free)
     assert lock_is_free()  # and it is let go
+
+
+def test_renamed_keys_carry_what_the_default_keys_carry():
+    """The actor writing ``u``, the safety state under ``("robot", "y")``, the outputs nested:
+    every renamed key holds its default's value, and no default key is written."""
+    rb = filled_buffer()
+    plain = BlendedActor(constant_actor(0.7), memory=rb, envelope=ENVELOPE, k=16)
+    actor = TensorDictModule(lambda o: torch.full((*o.shape[:-1], 1), 0.7),
+                             in_keys=["observation"], out_keys=["u"])
+    names = {"safety_state": ("robot", "y"), "action": "u", "action_actor": ("blend", "actor"),
+             "action_experience": ("blend", "experience"), "eta": ("blend", "eta")}
+    moved = BlendedActor(actor, memory=rb, envelope=ENVELOPE, k=16).set_keys(**names)
+    assert moved.in_keys == ["observation", ("robot", "y")]
+    assert moved.out_keys == ["u", ("blend", "actor"), ("blend", "experience"), ("blend", "eta")]
+    for y in ([0.0, 0.0], [math.sqrt(0.5), 0.0], [3.0, 0.0]):
+        a = plain(query(y))
+        b = moved(TensorDict({"observation": torch.zeros(3),
+                              "robot": {"y": torch.as_tensor(y, dtype=torch.float32)}}, []))
+        for name, key in names.items():
+            if name != "safety_state":
+                assert torch.equal(a[name], b[key]), name
+        assert not {"action", "eta", "action_actor", "action_experience"} & set(b.keys())
+
+
+def test_set_keys_names_what_is_wrong():
+    policy = BlendedActor(constant_actor(0.0), memory=filled_buffer(), envelope=ENVELOPE)
+    with pytest.raises(ValueError, match="has no key 'etta'; its keys"):
+        policy.set_keys(etta="e")
+    with pytest.raises(ValueError, match="must differ from each other"):
+        policy.set_keys(eta="action")
+    policy.set_keys(action="u")  # the actor writes "action": named at the first call
+    with pytest.raises(KeyError, match=r"actor wrote no 'u' \(its out_keys: \['action'\]"):
+        policy(query([0.0, 0.0]))

@@ -142,12 +142,22 @@ def test_every_rational_agent_writes_its_action_key_and_names_a_missing_state_ke
     from cogrun.navigation import CBFNavigator
     from tests.navigation.test_cbf import _Scene
 
-    lqr = LQRPolicy([[1.0, 2.0]], state_key="s", action_key="u")
+    lqr = LQRPolicy([[1.0, 2.0]], in_keys=["s"], out_keys=["u"])
     nav = CBFNavigator(_Scene(np.zeros((0, 2)), [10.0, 0.0]), speed=0.5, clearance=0.5,
-                       state_key="s", action_key="u")
+                       in_keys="s", out_keys="u")
     for policy, state in [(lqr, torch.tensor([1.0, -1.0])), (nav, torch.zeros(12))]:
         assert isinstance(policy, StatePolicy)
         out = policy(TensorDict({"s": state}))
         torch.testing.assert_close(out["u"], policy.control(state))
         with pytest.raises(KeyError, match=rf"{type(policy).__name__} needs 's'"):
             policy(TensorDict({"state": state}))
+
+
+def test_a_rational_agent_reads_one_state_and_writes_one_action():
+    with pytest.raises(ValueError, match="LQRPolicy reads one state and writes one action: "
+                                         "in_keys must hold one key"):
+        LQRPolicy([[1.0, 2.0]], in_keys=["s", "t"])
+    nested = LQRPolicy([[1.0, 2.0]], in_keys=("robot", "s"), out_keys=["u"])
+    assert nested.in_keys == [("robot", "s")] and nested.out_keys == ["u"]
+    out = nested(TensorDict({"robot": {"s": torch.tensor([1.0, -1.0])}}))
+    torch.testing.assert_close(out["u"], nested.control(torch.tensor([1.0, -1.0])))

@@ -8,12 +8,12 @@ its own transforms; it imports no robot env: it supervises any env that keeps th
 """
 
 from cogrun.envs.transforms.coordinator import REWARD_TERM, SafetyCoordinator
+from cogrun.envs.transforms.stall import StallTrigger
 from cogrun.envs.transforms.triggers import (
     EnergyTrigger,
     NeverTrigger,
     SetTrigger,
     ShieldTrigger,
-    StallTrigger,
     Trigger,
     as_trigger,
 )

@@ -3,96 +3,46 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any, NamedTuple
+from collections.abc import Callable
 
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.utils import NestedKey, unravel_key
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from tensordict.utils import NestedKey
+from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
-from cogrun.envs.transforms.one_robot import _OneRobotPath
-from cogrun.envs.transforms.triggers import StallTrigger, Trigger, as_trigger
+from cogrun.envs.contract import sub_steps
+from cogrun.envs.transforms.keys import (
+    REWARD_TERM,
+    CoordinatorKeys,
+    Tally,
+    _PolicyCalls,
+    _StepState,
+    add_key_specs,
+    step_values,
+    write_reset_keys,
+)
+from cogrun.envs.transforms.one_robot import OneRobotPath
+from cogrun.envs.transforms.stall import StallTrigger
+from cogrun.envs.transforms.triggers import Trigger, as_trigger
 from cogrun.safety import SafetySet
 
 __all__ = ["REWARD_TERM", "SafetyCoordinator"]
 
 log = logging.getLogger("cogrun")
 
-REWARD_TERM = ("reward_terms", "rational_activation")
-# the trigger settings the coordinator took before triggers held their own
-_MOVED = {"hysteresis": "SetTrigger(hysteresis=...)",
-          "envelope": "EnergyTrigger(envelope, ...) or ShieldTrigger(model, envelope, ...)",
-          "epsilon": "EnergyTrigger(envelope, epsilon=...)",
-          "dwell": "EnergyTrigger(envelope, dwell=...)", "model": "ShieldTrigger(model, ...)",
-          "horizon": "ShieldTrigger(..., horizon=...)",
-          "safety_fn": "ShieldTrigger(..., safety_fn=...)"}
 
-
-class _OutKeys(NamedTuple):
-    """Where the coordinator writes (``out_keys``, in this order)."""
-
-    rational: NestedKey = "rational"
-    rational_fraction: NestedKey = "rational_fraction"
-    fault: NestedKey = "fault"
-    emergency: NestedKey = "emergency"
-    action_learning: NestedKey = "action_learning"
-    action_applied: NestedKey = "action_applied"
-    reward_term: NestedKey = REWARD_TERM
-    stall: NestedKey = "stall"  # these two with a StallTrigger only
-    stall_fraction: NestedKey = "stall_fraction"
-
-
-def _out_keys(out_keys: Sequence[NestedKey] | None, stall: bool) -> list[NestedKey]:
-    """The keys to write: ``out_keys`` checked against the order of :class:`_OutKeys`."""
-    default = list(_OutKeys())[:9 if stall else 7]
-    if out_keys is None:
-        return default
-    if isinstance(out_keys, str | Mapping):
-        raise TypeError(f"out_keys is a sequence of {len(default)} keys, in the order "
-                        f"{default}; got {out_keys!r}")
-    keys = [unravel_key(k) for k in out_keys]
-    if len(keys) != len(default):
-        more = " (a StallTrigger's two included)" if stall else ""
-        raise ValueError(f"out_keys needs {len(default)} keys{more}, in the order {default}; "
-                         f"got {len(keys)}: {keys}")
-    if len(set(keys)) != len(keys) or "reward" in keys:
-        raise ValueError(f"out_keys must differ from each other and from 'reward', got {keys}")
-    return keys
-
-
-class _PolicyCalls(NamedTuple):
-    """A rational policy's fast-loop methods (None where it has none)."""
-
-    policy: Any
-    control: Callable | None
-    activate: Callable | None
-    numpy: bool  # control() takes one numpy state (numpy_control)
-
-
-@dataclass(slots=True)
-class _StepState:
-    """What the coordinator holds through one env step: the learning action, the fast
-    sub-steps' accumulated flags, and one robot's held action with its fault check. Kept in
-    one plain object changed in place: setting an attribute on a transform (an ``nn.Module``)
-    costs microseconds, and the fast loop would pay it at every sub-step."""
-
-    learning_action: torch.Tensor | None = None
-    acc: dict | None = None
-    held: tuple[np.ndarray, bool] | None = None
-
-
-class SafetyCoordinator(_OneRobotPath, Transform):
+class SafetyCoordinator(Transform):
     """Hands control to a Rational-Agent whenever the safety state leaves S (eq. 2).
 
     At every (fast) step it checks ``safety_key`` against the trigger and applies either the
     learning action (the policy's ``action``) or the action of ``rational_policy``; control goes
     back to the learning agent when the trigger lets go (the state re-entered S). Every
     transition carries, under ``next`` like the reward (so ``("next", "rational")`` describes
-    the step just taken), these keys (the defaults: ``out_keys`` renames them, in this order):
+    the step just taken), these keys (their default names: :meth:`set_keys` renames any of them,
+as it renames the keys read, ``safety_state``, ``state`` and ``action``; ``out_keys`` lists
+them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents them):
 
     * ``rational`` (bool ``[1]``): the Rational-Agent acted in at least one fast sub-step;
     * ``rational_fraction`` (``[1]``): the share of fast sub-steps it acted in;
@@ -112,10 +62,10 @@ class SafetyCoordinator(_OneRobotPath, Transform):
       in which share of them. ``rational_fraction − stall_fraction`` is the safety hand-over's.
 
     Args:
-        rational_policy: a non-learning TensorDict module reading ``state_key`` and writing
-            ``action_key`` (e.g. :class:`~cogrun.modules.LQRPolicy`); a ``control(state)``
+        rational_policy: a non-learning TensorDict module reading the ``state`` key and writing
+            the ``action`` key (e.g. :class:`~cogrun.modules.LQRPolicy`); a ``control(state)``
             method, when present, is used directly (no TensorDict round trip per sub-step).
-        safety_set: S, on ``safety_key``.
+        safety_set: S, on the ``safety_state`` key.
 
     Keyword Args:
         trigger: when the Rational-Agent acts: a :class:`~cogrun.envs.Trigger` with
@@ -126,9 +76,6 @@ class SafetyCoordinator(_OneRobotPath, Transform):
             coordinator binds it (:meth:`~cogrun.envs.Trigger.bind`): S and the
             shield's backup, where the trigger was built without them, are ``safety_set`` and
             ``rational_policy``.
-        safety_key, state_key, action_key: the keys read (and written, for the action).
-        out_keys: the keys written, in the order above (``OUT_KEYS``, then ``STALL_OUT_KEYS``
-            with a ``StallTrigger``); the defaults when ``None``. ``reward`` is summed into.
         activation_weight: ξ₄ of the activation reward term (0 disables it).
         emergency_action: the action applied when the Rational-Agent fails; defaults to the
             base env's ``emergency_action`` attribute, else zeros clipped into the action spec.
@@ -159,16 +106,16 @@ class SafetyCoordinator(_OneRobotPath, Transform):
         ...                                            create_copy=True))
         >>> _ = env.append_transform(RenameTransform(["observation"], ["safety_state"],
         ...                                          create_copy=True))
-        >>> keys = [*SafetyCoordinator.OUT_KEYS[:-1], ("coordinator", "activation")]
-        >>> _ = env.append_transform(SafetyCoordinator(
-        ...     rational, S, trigger=SetTrigger(hysteresis=0.01), out_keys=keys))
+        >>> coordinator = SafetyCoordinator(rational, S, trigger=SetTrigger(hysteresis=0.01))
+        >>> _ = env.append_transform(
+        ...     coordinator.set_keys(reward_term=("coordinator", "activation")))
         >>> td = env.rollout(5, break_when_any_done=False)
         >>> td["next", "rational"].shape, td["next", "coordinator", "activation"].shape
         (torch.Size([5, 1]), torch.Size([5, 1]))
     """
 
-    OUT_KEYS: tuple[NestedKey, ...] = tuple(_OutKeys())[:7]
-    STALL_OUT_KEYS: tuple[NestedKey, ...] = tuple(_OutKeys())[7:]
+    OUT_KEYS: tuple[NestedKey, ...] = tuple(CoordinatorKeys().written(stall=False))
+    STALL_OUT_KEYS: tuple[NestedKey, ...] = tuple(CoordinatorKeys().written(stall=True)[7:])
 
     def __init__(
         self,
@@ -176,26 +123,15 @@ class SafetyCoordinator(_OneRobotPath, Transform):
         safety_set: SafetySet,
         *,
         trigger: str | Trigger = "set",
-        safety_key: NestedKey = "safety_state",
-        state_key: NestedKey = "state",
-        action_key: NestedKey = "action",
-        out_keys: Sequence[NestedKey] | None = None,
         activation_weight: float = 1.0,
         emergency_action: torch.Tensor | None = None,
-        **moved: Any,
     ) -> None:
-        for name in moved:
-            if name not in _MOVED:
-                raise TypeError(f"SafetyCoordinator got an unexpected keyword argument {name!r}")
-            raise TypeError(f"SafetyCoordinator({name}=) is a setting of the trigger now: pass "
-                            f"trigger={_MOVED[name]}")
         trigger = as_trigger(trigger)
         stall = isinstance(trigger, StallTrigger)
-        super().__init__(in_keys=[], out_keys=_out_keys(out_keys, stall))
-        self._keys = _OutKeys(*self.out_keys)
+        self._keys = CoordinatorKeys()
+        super().__init__(in_keys=[], out_keys=self._keys.written(stall))
         self.rational_policy = rational_policy
         self.safety_set = safety_set
-        self.safety_key, self.state_key, self.action_key = safety_key, state_key, action_key
         self.activation_weight = float(activation_weight)
         self.trigger = trigger.bind(safety_set, self._rational_control)
         self._records_stall = stall
@@ -204,7 +140,50 @@ class SafetyCoordinator(_OneRobotPath, Transform):
         self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None
         self._now = _StepState()  # what one env step holds, mutated in place
         self._calls: _PolicyCalls | None = None
-        self._np_bounds: tuple[np.ndarray, ...] | None = None  # () once known to be unbounded
+        self._one = OneRobotPath(self.trigger, self._policy_calls, self._rational_control,
+                                 self._emergency_action, self._action_bounds)
+
+    # ------------------------------------------------------------------ keys
+    @property
+    def tensor_keys(self) -> CoordinatorKeys:
+        """The keys read and written, by name (:meth:`set_keys` renames them)."""
+        return self._keys
+
+    def set_keys(self, **keys: NestedKey) -> SafetyCoordinator:
+        """Renames keys by name (:class:`~cogrun.envs.transforms.keys.CoordinatorKeys`), as
+        TorchRL's losses do: ``set_keys(state="observation", rational=("safety",
+        "rational"))``. ``out_keys`` follows. Call it before the env is used (a transform's
+        specs are read once); returns the coordinator.
+
+        Examples:
+            >>> from cogrun.envs import SafeCartPole
+            >>> base = SafeCartPole(seed=0)
+            >>> c = SafetyCoordinator(base.rational_agent(), base.safety_set)
+            >>> c.set_keys(rational="teacher_acted").out_keys[:2]
+            ['teacher_acted', 'rational_fraction']
+            >>> c.set_keys(fault="reward")
+            Traceback (most recent call last):
+            ...
+            ValueError: SafetyCoordinator's keys must differ, got ['reward'] more than once
+        """
+        self._keys = self._keys.renamed(**keys)
+        self.out_keys = self._keys.written(self._records_stall)
+        parent = self.parent
+        if parent is not None and hasattr(parent, "empty_cache"):
+            parent.empty_cache()
+        return self
+
+    @property
+    def safety_key(self) -> NestedKey:
+        return self._keys.safety_state
+
+    @property
+    def state_key(self) -> NestedKey:
+        return self._keys.state
+
+    @property
+    def action_key(self) -> NestedKey:
+        return self._keys.action
 
     # ------------------------------------------------------------------ set-up
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -222,9 +201,7 @@ class SafetyCoordinator(_OneRobotPath, Transform):
         if self._supervised is not None:
             return
         base = self._base_env()
-        # the class must define it: batched envs forward unknown attributes to their workers,
-        # whose sub-steps the coordinator cannot aggregate per robot
-        self._supervised = base is not None and hasattr(type(base), "set_supervisor")
+        self._supervised = sub_steps(base)  # the env keeps the fast-loop contract
         if self._supervised:
             base.set_supervisor(self.supervise)
         parent = self.parent
@@ -317,8 +294,7 @@ class SafetyCoordinator(_OneRobotPath, Transform):
     def _single_path(self, safety_state: torch.Tensor | np.ndarray) -> bool:
         """One robot with a set trigger (or a stall rule over one): the numpy fast path
         applies."""
-        trigger = self.trigger.inner if self._records_stall else self.trigger
-        return safety_state.ndim == 1 and hasattr(trigger, "step_single")
+        return safety_state.ndim == 1 and self.trigger.one_robot
 
     def supervise(self, safety_state: torch.Tensor | np.ndarray,
                   state: torch.Tensor | np.ndarray,
@@ -336,19 +312,12 @@ class SafetyCoordinator(_OneRobotPath, Transform):
                 y = safety_state.detach().cpu().numpy()
                 s = state.detach().cpu().numpy() if isinstance(state, torch.Tensor) else state
                 a = learning_action.detach().cpu().numpy().astype(np.float64)
-            applied, rational, fault, emergency = self.decide_single(y, s, a)
-            acc = self._now.acc
-            if acc is None:
-                self._now.acc = acc = {"n": 0, "rational": 0, "stall": 0, "fault": False,
-                                       "emergency": False, "applied": np.zeros(applied.shape)}
-            acc["n"] += 1
-            if rational:
-                acc["rational"] += 1
-                if self._records_stall and self.trigger.stalled and not fault:
-                    acc["stall"] += 1
-            acc["applied"] += applied
-            acc["fault"] |= fault
-            acc["emergency"] |= emergency
+            applied, rational, fault, emergency = self._one.decide(y, s, a)
+            tally = self._now.acc
+            if tally is None:
+                self._now.acc = tally = Tally.like(rational, applied)
+            stalled = rational and self._records_stall and self.trigger.stalled and not fault
+            tally.add(applied, rational, fault, emergency, stalled)
             if numpy_in:
                 return applied
             return torch.from_numpy(np.asarray(applied, dtype=np.float64)).to(
@@ -359,24 +328,20 @@ class SafetyCoordinator(_OneRobotPath, Transform):
                                      torch.from_numpy(np.asarray(learning_action)))
             return applied.numpy()
         out = self.decide(safety_state, state, learning_action)
-        acc = self._now.acc
-        if acc is None:
-            self._now.acc = acc = {
-                "n": torch.zeros_like(out["rational"], dtype=torch.long),
-                "rational": torch.zeros_like(out["rational"], dtype=torch.long),
-                "applied": torch.zeros_like(out["applied"]),
-                "fault": torch.zeros_like(out["fault"]),
-                "emergency": torch.zeros_like(out["emergency"]),
-                "stall": torch.zeros_like(out["rational"], dtype=torch.long),
-            }
-        acc["n"] += 1
-        acc["rational"] += out["rational"].long()
-        if "stall" in out:
-            acc["stall"] += out["stall"].long()
-        acc["applied"] += out["applied"]
-        acc["fault"] |= out["fault"]
-        acc["emergency"] |= out["emergency"]
+        tally = self._now.acc
+        if tally is None:
+            self._now.acc = tally = Tally.like(out["rational"], out["applied"])
+        tally.add(out["applied"], out["rational"], out["fault"], out["emergency"],
+                  out.get("stall", 0))
         return out["applied"]
+
+    def decide_single(self, safety_state: np.ndarray, state: np.ndarray | torch.Tensor,
+                      learning_action: np.ndarray) -> tuple[np.ndarray, bool, bool, bool]:
+        """:meth:`decide` for one robot (a trigger with ``one_robot``; float64 numpy vectors,
+        ``state`` a vector or a tensor): the same decision without tensor dispatch, for the
+        fast loop (:class:`~cogrun.envs.transforms.one_robot.OneRobotPath`). Returns
+        ``(applied, rational, fault, emergency)``."""
+        return self._one.decide(safety_state, state, learning_action)
 
     # ------------------------------------------------------------------ TorchRL hooks
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -385,7 +350,7 @@ class SafetyCoordinator(_OneRobotPath, Transform):
         if action is None:
             raise KeyError(f"SafetyCoordinator needs the learning action {self.action_key!r}")
         now = self._now
-        now.learning_action, now.acc, now.held = action, None, None
+        now.learning_action, now.acc, self._one.held = action, None, None
         if self._supervised:
             return tensordict  # the base env calls supervise() at each fast sub-step
         for key in (self.safety_key, self.state_key):
@@ -404,30 +369,16 @@ class SafetyCoordinator(_OneRobotPath, Transform):
                 "SafetyCoordinator saw no safety decision for this step: the base env declares "
                 "sub-steps (set_supervisor) but did not call the supervisor"
             )
-        if isinstance(acc["n"], int):  # the single-robot path kept plain numbers
-            return self._step_single(acc, proposed, next_tensordict)
-        n = acc["n"].clamp_min(1)
-        rational = acc["rational"] > 0
-        shape = (*rational.shape, 1)
-        k = self._keys
-        next_tensordict.set(k.rational, rational.reshape(shape))
-        next_tensordict.set(k.rational_fraction,
-                            (acc["rational"].to(torch.float32) / n).reshape(shape))
-        next_tensordict.set(k.fault, acc["fault"].reshape(shape))
-        next_tensordict.set(k.emergency, acc["emergency"].reshape(shape))
-        if self._records_stall:
-            next_tensordict.set(k.stall, (acc["stall"] > 0).reshape(shape))
-            next_tensordict.set(k.stall_fraction,
-                                (acc["stall"].to(torch.float32) / n).reshape(shape))
-        next_tensordict.set(k.action_learning, proposed.clone())
-        applied = acc["applied"] / n.unsqueeze(-1).to(acc["applied"].dtype)
-        next_tensordict.set(k.action_applied,
-                            applied.to(proposed.dtype).reshape(proposed.shape))
-        term = -rational.to(torch.float32).reshape(shape)
-        next_tensordict.set(k.reward_term, term)
-        if self.activation_weight:
-            reward = next_tensordict.get("reward")
-            next_tensordict.set("reward", reward + self.activation_weight * term.to(reward.dtype))
+        values, rational = step_values(self._keys, acc, proposed, self._records_stall)
+        weight, reward_key = self.activation_weight, self._keys.reward
+        if isinstance(acc.n, int):  # one robot: the term is −1 when it acted, else 0
+            if weight and rational:
+                values[reward_key] = next_tensordict.get(reward_key) - weight
+        elif weight:
+            reward = next_tensordict.get(reward_key)
+            values[reward_key] = reward + weight * values[self._keys.reward_term].to(reward.dtype)
+        for key, value in values.items():  # (one set each: cheaper than update's checks)
+            next_tensordict.set(key, value)
         self._now.acc = self._now.learning_action = None
         return next_tensordict
 
@@ -441,40 +392,12 @@ class SafetyCoordinator(_OneRobotPath, Transform):
         deactivate = getattr(self.rational_policy, "deactivate", None)
         if deactivate is not None:
             deactivate(None if reset is None else reset.reshape(-1).bool())
-        batch, device = tensordict_reset.batch_size, tensordict_reset.device
-        k = self._keys
-        for key in (k.rational, k.fault, k.emergency):
-            tensordict_reset.set(key, torch.zeros((*batch, 1), dtype=torch.bool, device=device))
-        tensordict_reset.set(k.rational_fraction, torch.zeros((*batch, 1), device=device))
-        if self._records_stall:
-            tensordict_reset.set(k.stall, torch.zeros((*batch, 1), dtype=torch.bool,
-                                                      device=device))
-            tensordict_reset.set(k.stall_fraction, torch.zeros((*batch, 1), device=device))
-        tensordict_reset.set(k.reward_term, torch.zeros((*batch, 1), device=device))
-        if self.parent is not None:
-            zero = self.parent.full_action_spec[self.action_key].zero()
-            tensordict_reset.set(k.action_learning, zero)
-            tensordict_reset.set(k.action_applied, zero.clone())
+        zero = None if self.parent is None else \
+            self.parent.full_action_spec[self.action_key].zero()
+        write_reset_keys(tensordict_reset, self._keys, self._records_stall, zero)
         return tensordict_reset
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         parent = self.parent
-        batch = observation_spec.shape
-        device = observation_spec.device
         action_spec = parent.full_action_spec[self.action_key] if parent is not None else None
-        flag = Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=device)
-        share = Bounded(0.0, 1.0, shape=(*batch, 1), device=device)
-        k = self._keys
-        specs = {k.rational: flag, k.fault: flag, k.emergency: flag, k.rational_fraction: share}
-        if self._records_stall:
-            specs[k.stall], specs[k.stall_fraction] = flag, share
-        if action_spec is not None:
-            free = Unbounded(shape=action_spec.shape, dtype=action_spec.dtype, device=device)
-            specs[k.action_learning] = specs[k.action_applied] = free
-        specs[k.reward_term] = Unbounded(shape=(*batch, 1), device=device)
-        for key, spec in specs.items():
-            for i in range(1, len(key) if isinstance(key, tuple) else 0):  # its composites
-                if key[:i] not in observation_spec.keys(True):
-                    observation_spec[key[:i]] = Composite(shape=batch, device=device)
-            observation_spec[key] = spec.clone()
-        return observation_spec
+        return add_key_specs(observation_spec, self._keys, self._records_stall, action_spec)

@@ -43,17 +43,20 @@ def cart_env(**kw):
     base = SubstepCart(**{k: kw.pop(k) for k in list(kw) if k in
                           ("substeps", "dt", "u_max", "fail_x", "init_scale", "seed",
                            "numpy")})
+    keys = kw.pop("keys", {})
     coordinator = SafetyCoordinator(kw.pop("rational", cart_rational()), BOX, **kw)
-    return TransformedEnv(base, coordinator), base, coordinator
+    return TransformedEnv(base, coordinator.set_keys(**keys)), base, coordinator
 
 
 def pendulum_env(**kw):
+    keys = kw.pop("keys", {})
+    state, safety = keys.get("state", "state"), keys.get("safety_state", "safety_state")
     env = TransformedEnv(GymEnv("InvertedPendulum-v5"),
-                         RenameTransform(["observation"], ["state"], create_copy=True))
-    env.append_transform(RenameTransform(["observation"], ["safety_state"], create_copy=True))
+                         RenameTransform(["observation"], [state], create_copy=True))
+    env.append_transform(RenameTransform(["observation"], [safety], create_copy=True))
     S = SafetySet([[0.0, 1.0, 0.0, 0.0]], [-0.05], [0.05], names=["theta"])
     rational = LQRPolicy([[0.5, 20.0, 0.5, 3.0]], low=-3.0, high=3.0)
-    env.append_transform(SafetyCoordinator(rational, S, **kw))
+    env.append_transform(SafetyCoordinator(rational, S, **kw).set_keys(**keys))
     return env
 
 
@@ -192,13 +195,6 @@ def test_bad_configuration_is_named():
         SafetyCoordinator(cart_rational(), BOX, trigger="energy")
     with pytest.raises(ValueError, match=r"trigger=ShieldTrigger\(model, envelope"):
         SafetyCoordinator(cart_rational(), BOX, trigger="shield")
-    # the trigger settings the coordinator once took name where they went
-    for stale, where in (("envelope", "EnergyTrigger"), ("epsilon", "EnergyTrigger"),
-                         ("dwell", "EnergyTrigger"), ("hysteresis", "SetTrigger"),
-                         ("model", "ShieldTrigger"), ("horizon", "ShieldTrigger"),
-                         ("safety_fn", "ShieldTrigger")):
-        with pytest.raises(TypeError, match=rf"SafetyCoordinator\({stale}=\).*{where}\("):
-            SafetyCoordinator(cart_rational(), BOX, **{stale: 1})
     with pytest.raises(TypeError, match="unexpected keyword argument 'hysterisis'"):
         SafetyCoordinator(cart_rational(), BOX, hysterisis=0.1)
 
@@ -458,7 +454,8 @@ def _batched(**kw):
     from torchrl.envs import SerialEnv
 
     base = SerialEnv(2, lambda: SubstepCart(substeps=10, init_scale=0.5))
-    return TransformedEnv(base, SafetyCoordinator(cart_rational(), BOX, **kw))
+    keys = kw.pop("keys", {})
+    return TransformedEnv(base, SafetyCoordinator(cart_rational(), BOX, **kw).set_keys(**keys))
 
 
 def _stalled(**kw):
@@ -483,7 +480,9 @@ def test_renamed_out_keys_carry_what_the_default_keys_carry(make, keys):
     for the renamed keys, every renamed key carries its default's values, and no default key
     is written."""
     renamed = _renamed(keys)
-    default_env, env = make(), make(out_keys=renamed)
+    names = ["rational", "rational_fraction", "fault", "emergency", "action_learning",
+             "action_applied", "reward_term", "stall", "stall_fraction"][:len(keys)]
+    default_env, env = make(), make(keys=dict(zip(names, renamed, strict=True)))
     coordinators = [t for e in (default_env, env) for t in ([*e.transform] if isinstance(
         e.transform, Compose) else [e.transform]) if isinstance(t, SafetyCoordinator)]
     assert [list(c.out_keys) for c in coordinators] == [list(keys), renamed]
@@ -506,19 +505,37 @@ def test_renamed_out_keys_carry_what_the_default_keys_carry(make, keys):
         assert bool(plain["next", "stall"].any()), "the stall rule must act at some step"
 
 
-def test_out_keys_are_one_per_output_and_distinct():
-    stall = StallTrigger("set", lambda s: s[..., 0])
-    with pytest.raises(ValueError, match="7 keys, in the order"):
-        SafetyCoordinator(cart_rational(), BOX, out_keys=["a", "b"])
-    with pytest.raises(ValueError, match=r"9 keys \(a StallTrigger's two included\)"):
-        SafetyCoordinator(cart_rational(), BOX, trigger=stall, out_keys=list("abcdefg"))
-    with pytest.raises(ValueError, match="differ from each other"):
-        SafetyCoordinator(cart_rational(), BOX, out_keys=list("abcdefa"))
-    with pytest.raises(ValueError, match="from 'reward'"):
-        SafetyCoordinator(cart_rational(), BOX, out_keys=[*"abcdef", "reward"])
-    for wrong in ("rational", dict(zip("abcdefg", "abcdefg", strict=True))):
-        with pytest.raises(TypeError, match="a sequence of 7 keys"):
-            SafetyCoordinator(cart_rational(), BOX, out_keys=wrong)
+def test_renamed_read_keys_carry_what_the_default_keys_carry():
+    """A gym env (decided once per step from the tensordict) whose state and safety state sit
+    under other keys: the coordinator told so with set_keys decides as with the defaults."""
+    plain = pendulum_env(trigger=SetTrigger(hysteresis=0.01))
+    moved = pendulum_env(trigger=SetTrigger(hysteresis=0.01),
+                         keys={"state": ("robot", "state"), "safety_state": "y"})
+    outs = []
+    for e in (plain, moved):
+        e.set_seed(1)
+        outs.append(e.rollout(15, _constant(torch.full((1,), 2.5)), break_when_any_done=False))
+    assert bool(outs[0]["next", "rational"].any()), "the Rational-Agent must act at some step"
+    for key in ("rational", "action_applied", "reward"):
+        assert torch.equal(outs[0]["next", key], outs[1]["next", key]), key
+    assert "state" not in outs[1] and ("robot", "state") in outs[1].keys(True)
+
+
+def test_set_keys_names_what_is_wrong_and_out_keys_follow():
+    coordinator = SafetyCoordinator(cart_rational(), BOX)
+    with pytest.raises(ValueError, match=r"has no key 'rationale'; its keys: .*'rational'"):
+        coordinator.set_keys(rationale="r")
+    with pytest.raises(ValueError, match=r"must differ, got \['fault'\] more than once"):
+        coordinator.set_keys(emergency="fault")
+    with pytest.raises(ValueError, match=r"got \['reward'\] more than once"):
+        coordinator.set_keys(rational="reward")
+    assert coordinator.out_keys[0] == "rational"  # a refused rename changes nothing
+    coordinator.set_keys(rational=("coordinator", "rational"))
+    assert coordinator.out_keys[0] == ("coordinator", "rational")
+    assert coordinator.tensor_keys.rational == ("coordinator", "rational")
+    stall = SafetyCoordinator(cart_rational(), BOX,
+                              trigger=StallTrigger("set", lambda s: s[..., 0]))
+    assert stall.set_keys(stall="stuck").out_keys[-2:] == ["stuck", "stall_fraction"]
     assert SafetyCoordinator(cart_rational(), BOX).out_keys == [
         "rational", "rational_fraction", "fault", "emergency", "action_learning",
         "action_applied", REWARD_TERM]

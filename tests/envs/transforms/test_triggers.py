@@ -8,7 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cogrun.envs.transforms.triggers import (
+from cogrun.envs.transforms import (
     EnergyTrigger,
     NeverTrigger,
     SetTrigger,

@@ -11,8 +11,10 @@ Keys: ``state`` and ``safety_state`` are ``[x, ẋ, θ, θ̇]`` (θ = 0 upright,
 failure (the episode terminates). ``env.envelope`` is the teacher's invariant envelope and gain
 (LMIs on this model's own linearisation, robust over the friction range); the Coordinator should
 hand over inside it: ``trigger=EnergyTrigger(env.envelope)``, or ``"set"`` on
-``env.switching_set()``. Real-DRL's learning space ``LEARNING_SPACE`` reaches well outside the
-envelope, so handing over only when leaving it does not certify recovery.
+``env.safety_set``, the switching set (``env.switching_set()``, a box inside the envelope's
+level set). The env keeps the contract of :mod:`cogrun.envs.contract`. Real-DRL's learning
+space ``LEARNING_SPACE`` reaches well outside the envelope, so handing over only when leaving
+it does not certify recovery.
 
 Rewards (Phy-DRL's safety-embedded form, under ``("reward_terms", name)``, summed in
 ``reward``): ``lyapunov = sᵀĀᵀPĀs − s′ᵀPs′`` with ``Ā = A + BF`` and an action penalty
@@ -23,7 +25,6 @@ from __future__ import annotations
 
 import itertools
 import math
-from functools import lru_cache
 from typing import ClassVar
 
 import mujoco
@@ -34,107 +35,21 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from cogrun.checks import check_integer
+from cogrun.envs.cartpole.model import (
+    _MJCF,
+    ENVELOPE_BOX,
+    NAMES,
+    SAFETY_SET,
+    UNSAFE_INITIAL_CONDITIONS,
+    linearise,
+)
 from cogrun.envs.gym_adapter import TorchRLGymEnv
 from cogrun.envs.random_state import RandomStateMixin
 from cogrun.envs.scalars import flag, scalar
 from cogrun.modules import LQRPolicy, PHYTeacher
 from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
 
-__all__ = [
-    "A_MATRIX",
-    "B_MATRIX",
-    "LEARNING_SPACE",
-    "SAFETY_SET",
-    "UNSAFE_INITIAL_CONDITIONS",
-    "SafeCartPole",
-    "SafeCartPoleGym",
-    "cartpole_envelope",
-    "linearise",
-]
-
-NAMES = ["x", "x_dot", "theta", "theta_dot"]
-# A failure is the cart leaving the rail or the pole falling (Real-DRL's failure checks x and θ
-# only: the teacher's envelope bounds velocities no tighter than ~2 m/s, so docs/DESIGN.md's
-# velocity bounds of ±2 would call its own recoveries failures).
-SAFETY_SET = SafetySet([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]], [-1.5, -1.0], [1.5, 1.0],
-                       names=["x", "theta"])
-LEARNING_SPACE = SafetySet(torch.eye(4), [-0.6, -0.7, -0.6, -0.7], [0.6, 0.7, 0.6, 0.7],
-                           names=NAMES)
-# Real-DRL's linearisation at T = 1/30 s and its envelope box (docs/DESIGN.md).
-A_MATRIX = [[1, 0.0333, 0, 0], [0, 1, -0.0565, 0], [0, 0, 1, 0.0333], [0, 0, 0.898, 1]]
-B_MATRIX = [0, 0.0334, 0, -0.0783]
-ENVELOPE_BOX = SafetySet(torch.eye(4), [-0.9, -100.0, -0.8, -100.0], [0.9, 100.0, 0.8, 100.0],
-                         names=NAMES)
-# Fixed unsafe initial conditions for comparable experiments: outside the learning space (the
-# learning agent may not start there) but inside the teacher's envelope (energy < 0.7, for the
-# nominal friction and for friction drawn in 10-40), where its recovery is guaranteed.
-UNSAFE_INITIAL_CONDITIONS = [
-    [-0.08, 0.26, 0.08, -0.85],
-    [0.04, 0.49, -0.10, -0.72],
-    [0.02, -0.77, 0.10, 0.53],
-    [-0.06, 0.43, 0.06, -0.84],
-    [0.10, 0.79, -0.37, 0.04],
-    [-0.04, -0.47, 0.42, -0.76],
-    [0.19, -0.60, 0.32, -0.77],
-    [0.13, 0.36, -0.36, 0.89],
-    [-0.05, -0.60, 0.15, 0.92],
-    [-0.24, 0.75, -0.19, -0.10],
-]
-
-_MJCF = """
-<mujoco model="safe_cartpole">
-  <option timestep="{dt}" integrator="implicitfast" gravity="0 0 -9.8"/>
-  <worldbody>
-    <geom name="rail" type="box" size="3 0.02 0.02" pos="0 0 0" rgba="0.3 0.3 0.3 1"
-          contype="0" conaffinity="0"/>
-    <body name="cart" pos="0 0 0">
-      <joint name="slider" type="slide" axis="1 0 0" damping="{friction_cart}"/>
-      <geom name="cart" type="box" size="0.12 0.08 0.05" mass="{mass_cart}"
-            contype="0" conaffinity="0" rgba="0.2 0.4 0.8 1"/>
-      <body name="pole" pos="0 0 0">
-        <joint name="hinge" type="hinge" axis="0 1 0" damping="{friction_pole}"/>
-        <geom name="pole" type="capsule" fromto="0 0 0 0 0 {length}" size="0.01"
-              mass="{mass_pole}" contype="0" conaffinity="0" rgba="0.8 0.6 0.4 1"/>
-      </body>
-    </body>
-  </worldbody>
-  <actuator>
-    <motor name="force" joint="slider" gear="1" ctrllimited="true"
-           ctrlrange="-{force_limit} {force_limit}"/>
-  </actuator>
-</mujoco>
-"""
-
-
-@lru_cache(maxsize=4)
-def cartpole_envelope(alpha: float = 0.849, beta: float = 0.002) -> SafetyEnvelope:
-    """Real-DRL's envelope of the cart-pole (box rows 0.9, 100, 0.8, 100; α, β) and its gain F,
-    from Real-DRL's frictionless linear model ``A_MATRIX, B_MATRIX``."""
-    return safety_envelope(ENVELOPE_BOX, A=A_MATRIX, B=B_MATRIX, alpha=alpha, beta=beta)
-
-
-def linearise(env: SafeCartPole, friction: float, eps: float = 1e-4
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """``(A, B)`` of one learning-rate step of ``env``'s MuJoCo model at the upright
-    equilibrium with cart friction ``friction`` (zero-order hold, finite differences)."""
-    model = mujoco.MjModel.from_xml_string(env.xml)
-    model.dof_damping[0] = friction
-    data = mujoco.MjData(model)
-    steps = env.substeps * env.physics_per_substep
-
-    def step(s: np.ndarray, u: float) -> np.ndarray:
-        mujoco.mj_resetData(model, data)
-        data.qpos[:] = [s[0], s[2]]
-        data.qvel[:] = [s[1], s[3]]
-        data.ctrl[0] = u
-        for _ in range(steps):
-            mujoco.mj_step(model, data)
-        return np.array([data.qpos[0], data.qvel[0], data.qpos[1], data.qvel[1]])
-
-    f0 = step(np.zeros(4), 0.0)
-    A = np.stack([(step(eps * np.eye(4)[i], 0.0) - f0) / eps for i in range(4)], axis=1)
-    B = ((step(np.zeros(4), eps) - f0) / eps).reshape(4, 1)
-    return A, B
+__all__ = ["SafeCartPole", "SafeCartPoleGym"]
 
 
 class SafeCartPole(RandomStateMixin, EnvBase):
@@ -221,6 +136,7 @@ class SafeCartPole(RandomStateMixin, EnvBase):
         self.reset_mode, self.reset_energy = reset_mode, float(reset_energy)
         self.action_weight, self.max_steps = float(action_weight), int(max_steps)
         self.emergency_action = torch.zeros(1)
+        self.activation_weight = 1.0  # ξ₄ of the coordinator's activation term
         self.supervisor = None
         # The teacher's envelope: LMIs on this model's own linearisation, robust over the
         # frictions the episodes may draw (Real-DRL's frictionless A, B do not stabilise the
@@ -234,6 +150,7 @@ class SafeCartPole(RandomStateMixin, EnvBase):
         A = torch.as_tensor(self.linear_model[0])
         B = torch.as_tensor(self.linear_model[1])
         self._a_bar = A + B @ self.envelope.F  # Ā = A + BF
+        self.safety_set = self.switching_set()  # S of the coordinator (the contract's)
         self._episode = -1
         self._steps = 0
         self._make_specs()
@@ -270,6 +187,16 @@ class SafeCartPole(RandomStateMixin, EnvBase):
         worst = float(self.envelope.energy(corners).max())
         h = half * math.sqrt(epsilon / worst)
         return SafetySet(torch.eye(4), -h, h, names=NAMES)
+
+    @property
+    def fast_hz(self) -> float:
+        """The fast loop's rate: ``substeps`` fast steps to a learning step."""
+        return self.frequency * self.substeps
+
+    def blending_envelope(self) -> SafetyEnvelope:
+        """The envelope whose ``η(y) = min(yᵀPy, 1)`` weights the experience action: the
+        teacher's invariant envelope, ``env.envelope``."""
+        return self.envelope
 
     def rational_agent(self, kind: str = "lqr", chi: float = 0.3):
         """The Rational-Agent of this env: the envelope's gain as an ``LQRPolicy`` or a
