@@ -23,7 +23,7 @@ import time
 import numpy as np
 import torch
 
-from cogrun.envs.forest import ForestNav
+from cogrun.envs.forest import ForestNav, Sensing, WorldDraw
 
 parser = argparse.ArgumentParser(description="runtime map + route-planning navigator benchmark")
 parser.add_argument("--robot", default="quadruped", choices=["quadruped", "vehicle"])
@@ -49,7 +49,8 @@ def timed(fn, sink: list[float]):
 def drive(args, route: bool) -> dict[str, np.ndarray]:
     """The trips, with every map update, navigator call and replan timed (ms)."""
     env = ForestNav(robot=args.robot, world="stones", seed=args.seed, action_mode=args.mode,
-                    max_steps=args.max_steps, memory=route, world_per_episode=False)
+                    max_steps=args.max_steps, sensing=Sensing(memory=route),
+                    draw=WorldDraw(per_episode=False))
     nav = env.rational_agent(route=route)
     times: dict[str, list[float]] = {"feel": [], "scan": [], "navigator": [], "replan": []}
     m = env.runtime_map

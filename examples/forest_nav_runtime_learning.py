@@ -23,6 +23,7 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from cogrun.envs import ForestNav, SafetyCoordinator
+from cogrun.envs.forest import WorldDraw
 from cogrun.modules import BlendedActor, make_ddpg_actor_critic
 from cogrun.replay import CognitiveSampler, DualReplayBuffer
 
@@ -45,8 +46,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     # 1. The robot in its forest (one world for the whole life), guarded by the coordinator:
     #    the CBF navigator reads the robot's own rangefinder, the rational-activation reward
     #    term gets the paper's weight ξ₄.
-    base = ForestNav(robot=args.robot, world=args.world, max_steps=args.steps,
-                     world_per_episode=False, seed=args.seed)
+    base = ForestNav(robot=args.robot, world=args.world, max_steps=args.steps, seed=args.seed,
+                     draw=WorldDraw(per_episode=False))
     env = TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.safety_set,
                                                  activation_weight=base.activation_weight))
 

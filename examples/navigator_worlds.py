@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cogrun.envs.forest import ForestNav
+from cogrun.envs.forest import ForestNav, Sensing, WorldDraw
 from cogrun.envs.forest.robots import ROBOTS
 from cogrun.envs.forest.world import PRESETS, draw_world
 from cogrun.experiments.common import crossing_margin
@@ -70,8 +70,9 @@ def run_forest(robot: str, mode: str, preset: str, seed: int, trips: int, max_se
     navigator is activated at each trip's start, as a coordinator activates it on hand-over
     (it keeps its return clearance), unless ``passive``."""
     env = ForestNav(robot=robot, world=preset, seed=seed, action_mode=mode,
-                    max_steps=int(max_seconds * 20), memory=route, world_per_episode=False,
-                    safety_bounds=TILT_RATES if robot == "quadruped" else None)
+                    max_steps=int(max_seconds * 20),
+                    safety_bounds=TILT_RATES if robot == "quadruped" else None,
+                    sensing=Sensing(memory=route), draw=WorldDraw(per_episode=False))
     navigator = env.rational_agent(route=route)
     env.set_supervisor(lambda safety_state, state, action: navigator.control(state))
     out = []

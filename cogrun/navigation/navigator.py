@@ -14,6 +14,8 @@ from tensordict.utils import NestedKey
 from cogrun.modules.errors import RationalPolicyError
 from cogrun.modules.state_policy import StatePolicy
 from cogrun.navigation.cbf import cbf_qp_2d
+from cogrun.navigation.planner import RoutePlanner
+from cogrun.navigation.tracking import RouteRules, Tracking, levelling, rotate, tracking
 
 __all__ = ["CBFNavigator"]
 
@@ -64,16 +66,16 @@ class CBFNavigator(StatePolicy):
             :class:`~cogrun.envs.ForestNav` env.
         speed: cruise speed (m/s); clearance: robot centre to obstacle surface kept (m);
         return_clearance: the clearance restored once activated (None: ``clearance``);
-        gamma: the barrier's class-K gain (1/s); twist_limit: ``|v_x|, |v_y|, |ω_z|``.
+        gamma: the barrier's class-K gain (1/s).
         action_mode: ``"twist"`` (``[v_x, v_y, ω_z]``, body frame) or ``"acceleration"``
-            (``[a_x, a_y, a_z, α_x, α_y, α_z]`` from the low-level tracking law with
-            ``tracking_gain`` and ``attitude_gain``, for the end-to-end task).
+            (``[a_x, a_y, a_z, α_x, α_y, α_z]`` from the low-level tracking law,
+            :mod:`cogrun.navigation.tracking`, for the end-to-end task).
+        tracking: the twist limits, the heading and speed shaping and the law's gains
+            (:class:`~cogrun.navigation.tracking.Tracking`).
         planner: the route's planner (None: straight at the goal, with the detour rule).
-        block_seconds, block_progress: with a route, how long (s, of calls at ``call_hz``) the
-            distance left along it may stay within ``block_progress`` (m) of its best before
-            the spot ahead is avoided.
-        headway: with a route, the share of the nominal speed along the route below which a
-            barrier that is not the last (the return clearance, the hazards) gives way.
+        route: when a robot blocked on its route makes the planner avoid the spot ahead
+            (:class:`~cogrun.navigation.tracking.RouteRules`; ``block_seconds`` counts calls at
+            ``call_hz``).
         in_keys, out_keys: the 12-d state read (``[x, y, z, roll, pitch, yaw, v (world),
             ω (body)]``) and the action written.
 
@@ -98,26 +100,17 @@ class CBFNavigator(StatePolicy):
         clearance: float,
         return_clearance: float | None = None,
         gamma: float = 1.0,
-        twist_limit=(1.0, 1.0, 1.0),
-        heading_gain: float = 1.5,
-        balance_gain: float = 2.0,
-        goal_slowdown: float = 2.0,
         action_mode: str = "twist",
-        tracking_gain=(4.0, 4.0),
-        attitude_gain=(40.0, 10.0),
-        accel_limit=None,
-        planner=None,
-        block_seconds: float = 4.0,
-        block_progress: float = 0.25,
-        headway: float = 0.25,
+        tracking: Tracking | None = None,
+        planner: RoutePlanner | None = None,
+        route: RouteRules | None = None,
         call_hz: float = 200.0,
         in_keys: NestedKey | Sequence[NestedKey] = "state",
         out_keys: NestedKey | Sequence[NestedKey] = "action",
     ) -> None:
         super().__init__(in_keys, out_keys)
         for name, value in (("speed", speed), ("clearance", clearance), ("gamma", gamma),
-                            ("block_seconds", block_seconds), ("call_hz", call_hz),
-                            ("block_progress", block_progress), ("headway", headway)):
+                            ("call_hz", call_hz)):
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {value}")
         if action_mode not in ("twist", "acceleration"):
@@ -134,21 +127,26 @@ class CBFNavigator(StatePolicy):
                              f"{return_clearance}")
         self.return_clearance = None if return_clearance is None else float(return_clearance)
         self._returning = False  # activated by a coordinator: keep return_clearance
-        self.twist_limit = np.asarray(twist_limit, dtype=np.float64)
+        tracking = Tracking() if tracking is None else tracking
+        route = RouteRules() if route is None else route
+        self.tracking, self.route = tracking, route
+        self.twist_limit = np.asarray(tracking.twist_limit, dtype=np.float64)
         self._limits = tuple(float(v) for v in self.twist_limit)
         # beyond r_max no velocity within ``speed`` can violate a barrier (see velocity)
         self._widest = self.clearance if self.return_clearance is None else \
             self.return_clearance
-        self.heading_gain, self.balance_gain = float(heading_gain), float(balance_gain)
-        self.goal_slowdown = float(goal_slowdown)
+        self.heading_gain = float(tracking.heading_gain)
+        self.balance_gain = float(tracking.balance_gain)
+        self.goal_slowdown = float(tracking.goal_slowdown)
         self.action_mode = action_mode
-        self.tracking_gain, self.attitude_gain = tracking_gain, attitude_gain
-        self.accel_limit = None if accel_limit is None else np.asarray(accel_limit, np.float64)
+        self.tracking_gain, self.attitude_gain = tracking.tracking_gain, tracking.attitude_gain
+        limit = tracking.accel_limit
+        self.accel_limit = None if limit is None else np.asarray(limit, np.float64)
         self._detour = 0  # 0: none, +1: pass obstacles on the left, -1: on the right
         self._blocked_for = 0
-        self._block_calls = max(1, round(block_seconds * call_hz))
-        self.block_progress = float(block_progress)
-        self.headway = float(headway)
+        self._block_calls = max(1, round(route.block_seconds * call_hz))
+        self.block_progress = float(route.block_progress)
+        self.headway = float(route.headway)
         self._route_best = math.inf  # the least distance left along the route this spell
         self.distance_to_go: float | None = None  # along the route, at the last call
 
@@ -163,8 +161,10 @@ class CBFNavigator(StatePolicy):
         """A navigator with a :class:`~cogrun.envs.forest.robots.RobotConfig`'s speed,
         clearance, limits and low-level gains."""
         params = {"speed": robot.navigator_speed, "clearance": robot.navigator_clearance,
-                  "twist_limit": robot.twist_limit, "tracking_gain": robot.tracking_gain,
-                  "attitude_gain": robot.attitude_gain, "accel_limit": robot.accel_limit}
+                  "tracking": Tracking(twist_limit=robot.twist_limit,
+                                       tracking_gain=robot.tracking_gain,
+                                       attitude_gain=robot.attitude_gain,
+                                       accel_limit=robot.accel_limit)}
         params.update(kwargs)
         return cls(perception, action_mode=action_mode, **params)
 
@@ -354,12 +354,11 @@ class CBFNavigator(StatePolicy):
         ``"acceleration"`` action mode), roll and pitch held level."""
         yaw = float(state[5])
         c, s = math.cos(yaw), math.sin(yaw)
-        vb = np.array([c * state[6] + s * state[7], -s * state[6] + c * state[7]])
-        kv, kw = self.tracking_gain
-        kp, kd = self.attitude_gain
-        a = np.array([kv * (twist[0] - vb[0]), kv * (twist[1] - vb[1]), 0.0,
-                      -kp * state[3] - kd * state[9], -kp * state[4] - kd * state[10],
-                      kw * (twist[2] - state[11])])
+        vbx, vby = rotate(c, -s, state[6], state[7])  # the velocity in the body frame
+        ax, ay, aw = tracking(twist[0], twist[1], twist[2], vbx, vby, state[11],
+                              *self.tracking_gain)
+        roll, pitch = levelling(state[3], state[4], state[9], state[10], *self.attitude_gain)
+        a = np.array([ax, ay, 0.0, roll, pitch, aw])
         if self.accel_limit is not None:
             a = np.clip(a, -self.accel_limit, self.accel_limit)
         return a

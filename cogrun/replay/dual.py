@@ -10,13 +10,14 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
 from cogrun.checks import check_integer
 from cogrun.replay.checkpointer import CompactStorageCheckpointer
-from cogrun.replay.split import ROUTING_RULES, EnergySplit, SplitRule
+from cogrun.replay.split import ROUTING_RULES, EnergySplit, SplitRule, routing_flags
+from cogrun.replay.storages import storage_factory
 
 __all__ = ["DualReplayBuffer", "EnergySplit"]
 
@@ -152,7 +153,7 @@ class DualReplayBuffer:
         if self.keys is not None and not self.keys:
             raise ValueError("keys must name at least one key to store (or be None: all)")
         make_sampler = sampler if sampler is not None else RandomSampler
-        make_storage = _storage_factory(storage, scratch_dir, device)
+        make_storage = storage_factory(storage, scratch_dir, device)
         buffers = []
         for name, cap in (("learning", capacity), ("rational", rational_capacity)):
             smp = make_sampler()
@@ -181,34 +182,7 @@ class DualReplayBuffer:
             raise TypeError(f"DualReplayBuffer.extend expects a TensorDict, got {type(data)}")
         data = data.reshape(-1)
         n = data.shape[0]
-        if self.routing_key is None:  # one buffer
-            flag = torch.zeros(n, dtype=torch.bool, device=data.device)
-        else:
-            flag = data.get(self.routing_key, None)
-        if flag is None:
-            raise KeyError(
-                f"routing key {self.routing_key!r} is missing: DualReplayBuffer routes each "
-                f"transition by it (SafetyCoordinator writes it); pass routing_key= to change it"
-            )
-        if flag.dtype == torch.bool:
-            if self.routing_rule != "any":
-                raise TypeError(f"routing_rule={self.routing_rule!r} reads a share of "
-                                f"sub-steps, but routing key {self.routing_key!r} is bool "
-                                f"(use ('next', 'rational_fraction'))")
-        elif flag.is_floating_point():
-            if not bool(((flag >= 0) & (flag <= 1)).all()):
-                raise ValueError(f"routing key {self.routing_key!r} must be a share in [0, 1], "
-                                 f"got {flag.reshape(-1).tolist()[:8]}")
-            flag = ROUTING_RULES[self.routing_rule](flag)
-        else:
-            raise TypeError(f"routing key {self.routing_key!r} must be bool or a float share, "
-                            f"got {flag.dtype}")
-        if flag.numel() != n:
-            raise ValueError(
-                f"routing key {self.routing_key!r} must hold one flag per transition, got shape "
-                f"{list(flag.shape)} for {n} transitions"
-            )
-        flag = flag.reshape(n)
+        flag = routing_flags(data, self.routing_key, self.routing_rule)
         data = self.as_stored(data)
         newest = data[-1] if n else None
         if self.keys is not None:  # (keys the data lacks are not stored; the samplers and
@@ -417,20 +391,3 @@ class DualReplayBuffer:
             f" k_learning={self.k_learning}, k_rational={self.k_rational},"
             f" sampler={type(self.learning.sampler).__name__})"
         )
-
-
-def _storage_factory(
-    storage: str | Callable[[int], Storage],
-    scratch_dir: str | Path | None,
-    device: torch.device | str | None,
-) -> Callable[[str, int], Storage]:
-    if callable(storage):
-        return lambda name, cap: storage(cap)
-    if storage == "memory":
-        return lambda name, cap: LazyTensorStorage(cap, device=device or "cpu")
-    if storage == "memmap":
-        def make(name: str, cap: int) -> Storage:
-            folder = None if scratch_dir is None else str(Path(scratch_dir) / name)
-            return LazyMemmapStorage(cap, scratch_dir=folder)
-        return make
-    raise ValueError(f"storage must be 'memory', 'memmap' or a factory, got {storage!r}")

@@ -11,46 +11,36 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.samplers import Sampler
-from torchrl.data.replay_buffers.storages import Storage, TensorStorage
+from torchrl.data.replay_buffers.storages import Storage
 
 from cogrun.checks import check_integer
-from cogrun.replay.activation import ActivationTracker
-from cogrun.replay.anchor import AnchorCache
 from cogrun.replay.instances import (
     as_key,
     check_finite,
     check_widths,
-    contiguous_runs,
-    instance_families,
     instance_widths,
     key_tensors,
-    non_finite_detail,
     query_instance,
     storage_device,
+    stored_items,
+)
+from cogrun.replay.layout import (
+    DEFAULT_INFUSION_KEYS,
+    DEFAULT_INSTANCE_KEYS,
+    InstanceLayout,
+    check_storage,
+    resolve_layout,
 )
 from cogrun.replay.memory import _check_decay, _check_family_args, instance_features
 from cogrun.replay.retrieval import generator_on, pool_topk, softmax_topk
-from cogrun.replay.sampler_state import PENDING, UNWRITTEN, SamplerState, load_state, save_state
+from cogrun.replay.sampler_state import SamplerState, load_state, save_state
+from cogrun.replay.slots import SlotBook
 from cogrun.replay.topk import single_intra_op_thread
 
 __all__ = ["DEFAULT_INFUSION_KEYS", "DEFAULT_INSTANCE_KEYS", "CognitiveSampler"]
 
-DEFAULT_INSTANCE_KEYS: tuple[NestedKey, ...] = (
-    "observation",
-    "action",
-    ("next", "observation"),
-    ("next", "reward"),
-)
-DEFAULT_INFUSION_KEYS: tuple[NestedKey, NestedKey, NestedKey] = (
-    "observation",
-    "action",
-    ("next", "reward"),
-)
 
-_FEATURE_CHUNK = 1 << 14  # rows per chunk when new items are featurised
-
-
-class CognitiveSampler(Sampler):
+class CognitiveSampler(SlotBook, Sampler):
     """Retrieves the top-K stored instances by ``rank = S + (F + R)`` (eq. 5, Algorithm 1).
 
     Each stored transition is an experience instance ``I_i = concat(o_i, a_i, o_{i+1}, r_i)``.
@@ -66,10 +56,13 @@ class CognitiveSampler(Sampler):
         decay: ``λ > 0``, the memory decay.
 
     Keyword Args:
-        instance_keys: the keys concatenated into an instance, in order. Defaults to
-            ``("observation", "action", ("next", "observation"), ("next", "reward"))``.
+        instance_keys: the keys concatenated into an instance, in order. ``None`` (default):
+            ``("observation", "action", ("next", "observation"), ("next", "reward"))`` where
+            the data has them, else every floating-point leaf of the stored data, or a plain
+            tensor itself (see "What it reads" and :mod:`cogrun.replay.layout`).
         infusion_keys: ``(o, a, r)`` keys of the infusion ``(‖o‖ + ‖a‖)·e^r`` (eq. 7).
-            Defaults to ``("observation", "action", ("next", "reward"))``.
+            ``None`` (default): ``("observation", "action", ("next", "reward"))`` where the
+            data has them, else the instance's norm ``‖I_i‖``.
         temperature: ``None`` (default) for the paper's deterministic top-K; a float ``τ > 0``
             draws ``batch_size`` distinct instances with probability ∝ ``softmax(rank / τ)``
             (Gumbel top-k, using the replay buffer's generator when it has one).
@@ -101,14 +94,25 @@ class CognitiveSampler(Sampler):
     restored after): OpenMP's statically split loops wait at a barrier for their slowest
     thread, and on a machine shared with a busy process that is one scheduler slice per op.
 
+    What it reads. Any 1-d TensorStorage (``LazyTensorStorage``, ``LazyMemmapStorage``) of
+    TensorDicts, tensorclasses, plain tensors or pytrees (dicts, lists, tuples of tensors), in
+    a ``ReplayBuffer`` or ``TensorDictReplayBuffer``, with any of TorchRL's writers
+    (``RoundRobinWriter``, ``TensorDictRoundRobinWriter``, ``TensorDictMaxValueWriter``). The
+    instance is fixed by the first data checked or drawn: the keys given, else the RL keys,
+    else every floating-point leaf in sorted key order, else the tensor itself
+    (:attr:`instance_keys` says which). A ``ListStorage`` is refused at the first draw with a
+    ``TypeError``; ``PrioritizedReplayBuffer`` owns a ``PrioritizedSampler`` (with
+    ``sync=False`` it does not tell another sampler of its writes: refused at the first draw).
+
     Contract with the replay buffer. The sampler keeps 12 bytes of state per slot (write step,
-    family id) in step with the storage, ring-buffer overwrite included; new
-    items are featurised lazily, at the next :meth:`sample`. Data that TorchRL writes without
-    telling the sampler (``storage.set``) needs ``rb.mark_update(index)``. Requests for more
-    items than are stored return all of them. Do not use the buffer's ``prefetch``: the batch
-    depends on the query at sampling time. Instances with non-finite values are excluded from
-    sampling and reported by a ``ValueError`` naming their storage indices; validate before
-    writing with :meth:`check_instances` (``DualReplayBuffer`` does).
+    family id) in step with the storage, ring-buffer overwrite included
+    (:class:`~cogrun.replay.slots.SlotBook`; an item a writer did not keep, index -1, is
+    skipped); new items are featurised lazily, at the next :meth:`sample`. Data that TorchRL
+    writes without telling the sampler (``storage.set``) needs ``rb.mark_update(index)``.
+    Requests for more items than are stored return all of them. Do not use the buffer's
+    ``prefetch``: the batch depends on the query at sampling time. Instances with non-finite
+    values are excluded from sampling and reported by a ``ValueError`` naming their storage
+    indices; validate before writing with :meth:`check_instances` (``DualReplayBuffer`` does).
 
     Examples:
         >>> import torch
@@ -129,6 +133,15 @@ class CognitiveSampler(Sampler):
         (torch.Size([8]), True)
         >>> bool(torch.allclose(batch["rank"], batch["similarity"] + batch["activation"]))
         True
+
+        Plain tensors, in a ``ReplayBuffer``: each item is its own instance.
+
+        >>> from torchrl.data import ReplayBuffer
+        >>> rb = ReplayBuffer(storage=LazyTensorStorage(100), sampler=CognitiveSampler())
+        >>> _ = rb.extend(torch.randn(50, 3))
+        >>> items, info = rb.sample(4, return_info=True)
+        >>> items.shape, rb.sampler.instance_keys
+        (torch.Size([4, 3]), ((),))
     """
 
     def __init__(
@@ -137,8 +150,8 @@ class CognitiveSampler(Sampler):
         family_criterion: float = 1.0,
         decay: float = 0.5,
         *,
-        instance_keys: Sequence[NestedKey] = DEFAULT_INSTANCE_KEYS,
-        infusion_keys: Sequence[NestedKey] = DEFAULT_INFUSION_KEYS,
+        instance_keys: Sequence[NestedKey] | None = None,
+        infusion_keys: Sequence[NestedKey] | None = None,
         temperature: float | None = None,
         candidate_pool: int | None = None,
         threads: int | None = None,
@@ -149,136 +162,86 @@ class CognitiveSampler(Sampler):
             raise ValueError(f"temperature (τ) must be a finite number > 0, got {temperature!r}")
         check_integer(candidate_pool, "candidate_pool", 1, optional=True)
         check_integer(threads, "threads", 1, optional=True)
-        self.instance_keys = tuple(as_key(k) for k in instance_keys)
-        if not self.instance_keys:
+        self._given_keys = None if instance_keys is None else tuple(
+            as_key(k) for k in instance_keys)
+        if self._given_keys == ():
             raise ValueError("instance_keys must name at least one key")
-        self.infusion_keys = tuple(as_key(k) for k in infusion_keys)
-        if len(self.infusion_keys) != 3:
+        self._given_infusion = None if infusion_keys is None else tuple(
+            as_key(k) for k in infusion_keys)
+        if self._given_infusion is not None and len(self._given_infusion) != 3:
             raise ValueError(
                 f"infusion_keys must be (observation, action, reward), got {infusion_keys!r}"
             )
-        self.num_families = num_families
-        self.family_criterion = float(family_criterion)
-        self.decay = float(decay)
         self.temperature = temperature
         self.candidate_pool = candidate_pool
         self.threads = threads
-        self._excluded = num_families + 1  # family id of slots kept out of sampling
-        self._keys = tuple(dict.fromkeys(self.instance_keys + self.infusion_keys))
-        self._tracker = ActivationTracker(num_families, self.decay)
-        self._query: TensorDictBase | None = None
-        self._empty()
+        self._query: TensorDictBase | dict[NestedKey, torch.Tensor] | None = None
+        super().__init__(num_families, family_criterion, decay)
 
-    # ------------------------------------------------------------------ bookkeeping
     def _empty(self) -> None:
-        self._write_step = torch.empty(0, dtype=torch.int64)
-        self._family = torch.empty(0, dtype=torch.int32)
-        self._count = 0  # writes so far; the newest write has step count - 1
-        self._high = 0  # one past the largest slot ever written
-        self._last_index = -1
-        self._pending: list[torch.Tensor] = []
-        self._pending_count = 0
-        self.last_candidates = 0  # instances ranked in float64 in the last draw (diagnostics)
-        self.last_pass = ""  # "full": the features were read; "anchored": from the anchor
-        self._anchor = AnchorCache()  # a cache of each slot's distance to a recent query
-        self.last_slack = 0.0  # 0: the last top-K was certified exact; see the class docstring
-        self._n_excluded = 0
-        self._table_cache: tuple[tuple[int, int], torch.Tensor] | None = None
+        super()._empty()
+        self._layout: InstanceLayout | None = None  # fixed by the first data checked or drawn
         self._widths: dict[NestedKey, int] | None = None  # per instance key, seen at a draw
         self._query_checked = False  # the query's widths against self._widths
-        self._tracker.reset()
 
-    def _grow(self, size: int, exact: bool = False) -> None:
-        old = self._write_step.numel()
-        if size <= old and not exact:
-            return
-        new = size if exact else max(size, old + old // 2)
-        if new == old:
-            return
-        dev = self._write_step.device
+    @property
+    def instance_keys(self) -> tuple[NestedKey, ...]:
+        """The keys concatenated into an instance: those given; else the RL keys, until the
+        first data checked or drawn lacks them (then its floating-point leaves, or ``()``: a
+        plain tensor itself)."""
+        if self._layout is not None:
+            return self._layout.keys
+        return self._given_keys if self._given_keys is not None else DEFAULT_INSTANCE_KEYS
 
-        def resized(t: torch.Tensor, fill: float) -> torch.Tensor:
-            out = torch.full((new,), fill, dtype=t.dtype, device=dev)
-            keep = min(old, new)
-            out[:keep] = t[:keep]
-            return out
+    @property
+    def infusion_keys(self) -> tuple[NestedKey, NestedKey, NestedKey] | None:
+        """The ``(o, a, r)`` keys of the infusion, as :attr:`instance_keys`; ``None``: the
+        instance's norm."""
+        if self._layout is not None:
+            return self._layout.infusion
+        return self._given_infusion if self._given_infusion is not None else DEFAULT_INFUSION_KEYS
 
-        self._write_step = resized(self._write_step, -1)
-        self._family = resized(self._family, UNWRITTEN)
-        self._anchor.drop()
-
-    def extend(self, index: torch.Tensor) -> None:
-        index = torch.as_tensor(index).reshape(-1).to(torch.int64)
-        n = index.numel()
-        if n == 0:
-            return
-        index = index.to(self._write_step.device)
-        top = int(index.max()) + 1
-        self._grow(top)
-        if not bool((self._family[index] == PENDING).all()):  # else mark_update queued them
-            self._queue(index)
-        steps = torch.arange(self._count, self._count + n, device=index.device)
-        # "amax" keeps the newest step when one extend wraps around the ring onto a slot twice.
-        self._write_step.scatter_reduce_(0, index, steps, reduce="amax", include_self=False)
-        self._count += n
-        self._high = max(self._high, top)
-        self._last_index = int(index[-1])
-        self._table_cache = None
-
-    def add(self, index: int) -> None:
-        self.extend(torch.tensor([index]))
-
-    def mark_update(self, index: int | torch.Tensor, *, storage: Storage | None = None) -> None:
-        """Re-featurises slots whose content changed (TorchRL's writers call it on every write)."""
-        index = torch.as_tensor(index).reshape(-1).to(torch.int64).to(self._family.device)
-        if index.numel():
-            self._grow(int(index.max()) + 1)
-            if not bool((self._family[index] == PENDING).all()):  # else already queued
-                self._queue(index)
-            self._table_cache = None
-
-    def _queue(self, index: torch.Tensor) -> None:
-        """Queues slots for featurisation; tells the activation tracker what they held."""
-        family = self._family[index]
-        self._tracker.touch(index, self._write_step[index], family)
-        if self._n_excluded:
-            self._n_excluded -= int((family == self._excluded).sum())
-        self._family[index] = PENDING
-        self._pending.append(index)
-        self._pending_count += index.numel()
+    def _layout_of(self, data: Any) -> InstanceLayout:
+        """The fixed layout, else the one ``data`` (stored, checked or a query) has."""
+        if self._layout is not None:
+            return self._layout
+        return resolve_layout(data, self._given_keys, self._given_infusion)
 
     # ------------------------------------------------------------------ public helpers
-    def set_query(self, instance: TensorDictBase | None) -> None:
-        """Ranks against ``instance`` (a single transition) instead of the newest one written.
+    def set_query(self, instance: Any) -> None:
+        """Ranks against ``instance`` (a single item) instead of the newest one written.
 
         The query stays until replaced; ``set_query(None)`` goes back to the newest instance.
-        ``instance`` needs every instance key, with batch size ``[]`` or ``[1]``.
+        ``instance`` is one item as stored: a TensorDict (batch size ``[]`` or ``[1]``) with
+        every instance key, or a tensor or pytree of tensors for a storage of those.
         """
         if instance is None:
             self._query = None
             return
-        inst = query_instance(instance, self.instance_keys)
+        keys = self._layout_of(instance).keys
+        inst = query_instance(instance, keys)
         if self._widths is not None:
-            check_widths(instance_widths(inst, self.instance_keys), self._widths)
-        self._query, self._query_checked = inst.clone(), self._widths is not None
+            check_widths(instance_widths(inst, keys), self._widths)
+        inst = inst.clone() if isinstance(inst, TensorDictBase) else {
+            k: v.clone() for k, v in inst.items()}
+        self._query, self._query_checked = inst, self._widths is not None
 
-    def check_instances(self, data: TensorDictBase) -> None:
+    def check_instances(self, data: Any) -> None:
         """Raises ``KeyError``/``ValueError`` naming what is wrong with ``data`` before writing it.
 
         Checks that every instance and infusion key is present and every value finite, and
-        names the batch indices (and key) of non-finite values.
+        names the batch indices (and key) of non-finite values. The first data checked fixes
+        the instance's keys (:attr:`instance_keys`) when none were given.
         """
-        check_finite(data, self._keys)
+        if self._layout is None:
+            self._layout = self._layout_of(data)
+        check_finite(data, self._layout.read_keys)
 
     def _sampleable_count(self, storage: Storage, batch_size: int) -> int:
         """What a draw can return: the stored instances not excluded for non-finite values
         (TorchRL's ``can_sample`` reads it). Items written since the last draw count; their
         values are checked at the next one."""
         return max(0, len(storage) - self._n_excluded)
-
-    def state_bytes(self) -> int:
-        """Bytes of per-slot state this sampler holds (12 per slot)."""
-        return sum(t.numel() * t.element_size() for t in (self._write_step, self._family))
 
     # ------------------------------------------------------------------ sampling
     def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
@@ -297,12 +260,12 @@ class CognitiveSampler(Sampler):
         k = min(int(batch_size), n_valid)
         if k <= 0:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        parts = [tensors[key] for key in self.instance_keys]
+        keys = self._layout.keys
+        parts = [tensors[key] for key in keys]
         if self._widths is None:
-            self._widths = {key: part.shape[1] for key, part in zip(self.instance_keys, parts,
-                                                                     strict=True)}
+            self._widths = {key: part.shape[1] for key, part in zip(keys, parts, strict=True)}
         if self._query is not None and not self._query_checked:  # set before a first draw
-            check_widths(instance_widths(self._query, self.instance_keys), self._widths)
+            check_widths(instance_widths(self._query, keys), self._widths)
             self._query_checked = True
         q = self._query_features(parts, n)
         fam = self._family[:n]
@@ -336,109 +299,25 @@ class CognitiveSampler(Sampler):
         return idx, info
 
     def _prepare(self, storage: Storage) -> tuple[int, dict[NestedKey, torch.Tensor]]:
-        if not isinstance(storage, TensorStorage):
-            raise TypeError(
-                f"CognitiveSampler needs a TensorStorage (LazyTensorStorage, LazyMemmapStorage), "
-                f"got {type(storage).__name__}"
-            )
-        n = len(storage)
-        if n == 0:
-            raise RuntimeError("CognitiveSampler: cannot sample from an empty replay buffer")
-        if storage.ndim != 1:
-            raise ValueError(f"CognitiveSampler needs a 1-d storage, got ndim={storage.ndim}")
-        if n > self._high:
-            raise RuntimeError(
-                f"CognitiveSampler is out of step with its storage: the storage holds {n} items "
-                f"but the sampler saw writes to {self._high} slots. Attach the sampler before "
-                f"writing, or load its state together with the storage (rb.loads)."
-            )
-        device = storage_device(storage)
-        if self._write_step.device != device:
-            self._write_step = self._write_step.to(device)
-            self._family = self._family.to(device)
-            self._pending = [p.to(device) for p in self._pending]
-            self._table_cache = None
-            self._anchor.drop()
-            self._tracker.reset()
+        n = check_storage(storage, self._high)
+        self._to_device(storage_device(storage))
         if self._write_step.numel() != storage.max_size:
             self._grow(storage.max_size, exact=True)
-        tensors = key_tensors(storage, self._keys, n, self.infusion_keys[2])
-        self._featurise_pending(tensors, n)
+        if self._layout is None:
+            self._layout = self._layout_of(stored_items(storage, n))
+        layout = self._layout
+        tensors = key_tensors(storage, layout.read_keys, n, layout.reward_key)
+        self._featurise_pending(tensors, n, layout)
         return n, tensors
 
-    def _featurise_pending(self, tensors: dict[NestedKey, torch.Tensor], n: int) -> None:
-        """Computes the family id of every slot written since the last draw."""
-        if not self._pending:
-            return
-        if self._pending_count > n // 8:  # many: one scan beats sorting the queue
-            idx = (self._family[:n] == PENDING).nonzero().reshape(-1)
-        else:
-            idx = torch.cat(self._pending) if len(self._pending) > 1 else self._pending[0]
-            if idx.numel() > 1 and not bool((idx[1:] > idx[:-1]).all()):
-                idx = idx.unique()  # sorted, without the repeats of a ring that wrapped
-            idx = idx[idx < n]
-        self._pending, self._pending_count = [], 0
-        if idx.numel() == 0:
-            return
-        base = self._tracker.base_step
-        if base is not None and bool((self._write_step[idx] <= base).any()):
-            self._tracker.reset()  # content changed without a new write (rb.mark_update)
-        bad = torch.cat([self._featurise_rows(rows, sel)
-                         for sel, rows in contiguous_runs(tensors, idx)])
-        if bad.numel():
-            self._family[bad] = self._excluded
-            self._n_excluded += bad.numel()
-            detail = non_finite_detail({k: t.index_select(0, bad) for k, t in tensors.items()},
-                                       bad)
-            raise ValueError(
-                f"CognitiveSampler: non-finite values in stored instances ({detail}). These "
-                f"storage slots are excluded from sampling until overwritten; validate data "
-                f"before writing with CognitiveSampler.check_instances()."
-            )
-
-    def _featurise_rows(self, rows: dict[NestedKey, torch.Tensor], sel: torch.Tensor):
-        """Featurises ``rows`` (``[P, d]`` per key, stored at slots ``sel``); returns the
-        slots that hold non-finite values."""
-        self._anchor.add_rows([rows[key] for key in self.instance_keys], sel)
-        bad = []
-        for start in range(0, sel.numel(), _FEATURE_CHUNK):
-            part = {k: v[start:start + _FEATURE_CHUNK] for k, v in rows.items()}
-            bad.append(self._featurise_chunk(part, sel[start:start + _FEATURE_CHUNK]))
-        return bad[0] if len(bad) == 1 else torch.cat(bad)
-
-    def _featurise_chunk(self, rows: dict[NestedKey, torch.Tensor], sel: torch.Tensor):
-        fam, ok = instance_families(rows, self.instance_keys, self.infusion_keys,
-                                    self.num_families, self.family_criterion)
-        if bool(ok.all()):
-            self._family[sel] = fam
-            return sel[:0]
-        good = sel[ok]
-        if good.numel():
-            self._family[good] = fam[ok]
-        return sel[~ok]
-
-    def _table(self, n: int) -> torch.Tensor:
-        """The per-family activation table (float64), with the excluded family's entry at
-        ``-inf``; cached until the next write."""
-        key = (self._count, n)
-        if self._table_cache is not None and self._table_cache[0] == key:
-            return self._table_cache[1]
-        table = self._tracker.table(self._family[:n], self._write_step[:n], self._count - 1,
-                                    all_valid=not self._n_excluded)
-        table64 = torch.cat([table, table.new_full((1,), -math.inf)])
-        self._table_cache = (key, table64)
-        return table64
-
     def _query_features(self, parts: list[torch.Tensor], n: int) -> torch.Tensor:
-        if self._query is not None:
-            query = self._query.to(parts[0].device)
-            return instance_features(query, self.instance_keys).reshape(-1).double()
-        last = self._last_index
-        if last < 0 or last >= n or int(self._family[last]) == self._excluded:
-            # The newest write is unusable (excluded): fall back on the newest valid instance.
-            ws = self._write_step[:n].clone()
-            ws[self._family[:n] == self._excluded] = -1
-            last = int(ws.argmax())
+        keys = self._layout.keys
+        query = self._query
+        if isinstance(query, TensorDictBase):
+            return instance_features(query.to(parts[0].device), keys).reshape(-1).double()
+        if query is not None:
+            return torch.cat([query[k].to(parts[0].device).reshape(-1).double() for k in keys])
+        last = self._newest_valid(n)
         return torch.cat([p[last] for p in parts]).double()
 
     # ------------------------------------------------------------------ persistence
@@ -462,6 +341,7 @@ class CognitiveSampler(Sampler):
         self._count, self._high = state.count, state.high
         self._last_index, self._n_excluded = state.last_index, state.n_excluded
         self._query, self._query_checked = state.query, False
+        self._layout, self._widths = None, None  # read again from the storage at the next draw
         self._table_cache = None
         self._anchor.drop()
         self._tracker.load_state_dict(state.tracker, device)
@@ -473,12 +353,15 @@ class CognitiveSampler(Sampler):
         self.load_state_dict(load_state(path))
 
     def _config(self) -> dict[str, Any]:
+        """What a saved state must match (the keys as given: ``None`` reads as the RL keys)."""
+        keys = {"instance_keys": self._given_keys or DEFAULT_INSTANCE_KEYS,
+                "infusion_keys": self._given_infusion or DEFAULT_INFUSION_KEYS}
         return {
             "num_families": self.num_families,
             "family_criterion": self.family_criterion,
             "decay": self.decay,
-            "instance_keys": [list(k) if isinstance(k, tuple) else k for k in self.instance_keys],
-            "infusion_keys": [list(k) if isinstance(k, tuple) else k for k in self.infusion_keys],
+            **{name: [list(k) if isinstance(k, tuple) else k for k in value]
+               for name, value in keys.items()},
         }
 
     def __repr__(self) -> str:

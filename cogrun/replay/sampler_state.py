@@ -15,6 +15,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 
 __all__ = [
     "PENDING",
@@ -45,7 +46,8 @@ class SamplerState:
         high: one past the largest slot ever written.
         last_index: the slot of the newest write (``-1``: none).
         n_excluded: slots excluded from sampling (non-finite values).
-        query: the query set by ``set_query``, or ``None``.
+        query: the query set by ``set_query`` (a TensorDict, or ``{key: [1, d]}`` rows for a
+            storage of tensors or pytrees), or ``None``.
         tracker: the :class:`~cogrun.replay.activation.ActivationTracker` state.
 
     Examples:
@@ -69,7 +71,7 @@ class SamplerState:
     high: int
     last_index: int
     n_excluded: int
-    query: TensorDictBase | None
+    query: TensorDictBase | dict[NestedKey, torch.Tensor] | None
     tracker: dict[str, Any]
 
     def to_dict(self) -> dict[str, Any]:
@@ -90,7 +92,7 @@ class SamplerState:
             "high": self.high,
             "last_index": self.last_index,
             "n_excluded": self.n_excluded,
-            "query": None if self.query is None else self.query.cpu().clone(),
+            "query": _copy(self.query, torch.device("cpu")),
             "tracker": {k: _to_cpu(v) for k, v in self.tracker.items()},
         }
 
@@ -130,7 +132,6 @@ class SamplerState:
             saved_rows = rows[name]
             full[name] = torch.full((size,), fill, dtype=saved_rows.dtype, device=device)
             full[name][: saved_rows.numel()] = saved_rows.to(device)
-        query = state_dict["query"]
         return cls(
             config=saved_config,
             write_step=full["write_step"],
@@ -140,7 +141,7 @@ class SamplerState:
             high=high,
             last_index=int(state_dict["last_index"]),
             n_excluded=int(state_dict["n_excluded"]),
-            query=None if query is None else query.clone(),
+            query=_copy(state_dict["query"]),
             tracker=state_dict["tracker"],
         )
 
@@ -166,6 +167,15 @@ def load_state(path: str | Path) -> dict[str, Any]:
     if not file.exists():
         raise FileNotFoundError(f"no CognitiveSampler state at {file}")
     return torch.load(file, weights_only=False)
+
+
+def _copy(query: Any, device: torch.device | None = None) -> Any:
+    """A copy of a query (a TensorDict or a dict of tensors; ``None``), on ``device``."""
+    if query is None:
+        return None
+    if isinstance(query, TensorDictBase):
+        return (query if device is None else query.to(device)).clone()
+    return {k: (v if device is None else v.to(device)).clone() for k, v in query.items()}
 
 
 def _to_cpu(value: Any) -> Any:

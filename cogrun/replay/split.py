@@ -1,7 +1,8 @@
 """How a learning step is routed to B_L or B_R, and how a batch is split between them.
 
-:data:`ROUTING_RULES` read the share of a learning step's fast sub-steps the Rational-Agent
-acted in; a split rule ``(batch_size, newest_transition) -> K_R`` (:data:`SplitRule`) replaces
+:func:`routing_flags` reads each transition's routing key, through :data:`ROUTING_RULES` when
+it holds the share of a learning step's fast sub-steps the Rational-Agent acted in; a split
+rule ``(batch_size, newest_transition) -> K_R`` (:data:`SplitRule`) replaces
 :class:`~cogrun.replay.DualReplayBuffer`'s fixed ``K_R``: :class:`EnergySplit` is Real-DRL's.
 """
 
@@ -16,7 +17,7 @@ from tensordict.utils import NestedKey
 
 from cogrun.safety import SafetyEnvelope
 
-__all__ = ["ROUTING_RULES", "EnergySplit", "SplitRule"]
+__all__ = ["ROUTING_RULES", "EnergySplit", "SplitRule", "routing_flags"]
 
 SplitRule = Callable[[int, TensorDictBase | None], int]
 
@@ -88,3 +89,45 @@ ROUTING_RULES: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
     "majority": lambda share: share > 0.5,
     "all": lambda share: share >= 1.0 - 1e-6,
 }
+
+
+def routing_flags(data: TensorDictBase, routing_key: NestedKey | None, rule: str) -> torch.Tensor:
+    """The ``[n]`` bool flags (``True`` → B_R) of the transitions of ``data`` (batch ``[n]``):
+    ``routing_key`` itself when it is bool, ``ROUTING_RULES[rule]`` of it when it is a share
+    of sub-steps, all ``False`` (one buffer) when it is ``None``; a clear error for a key that
+    is missing, of another dtype, out of ``[0, 1]`` or not one per transition.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> data = TensorDict({"share": torch.tensor([0.0, 0.5, 1.0])}, [3])
+        >>> routing_flags(data, "share", "majority").tolist()
+        [False, False, True]
+    """
+    n = data.shape[0]
+    if routing_key is None:  # one buffer
+        flag = torch.zeros(n, dtype=torch.bool, device=data.device)
+    else:
+        flag = data.get(routing_key, None)
+    if flag is None:
+        raise KeyError(
+            f"routing key {routing_key!r} is missing: DualReplayBuffer routes each "
+            f"transition by it (SafetyCoordinator writes it); pass routing_key= to change it"
+        )
+    if flag.dtype == torch.bool:
+        if rule != "any":
+            raise TypeError(f"routing_rule={rule!r} reads a share of sub-steps, but routing key "
+                            f"{routing_key!r} is bool (use ('next', 'rational_fraction'))")
+    elif flag.is_floating_point():
+        if not bool(((flag >= 0) & (flag <= 1)).all()):
+            raise ValueError(f"routing key {routing_key!r} must be a share in [0, 1], "
+                             f"got {flag.reshape(-1).tolist()[:8]}")
+        flag = ROUTING_RULES[rule](flag)
+    else:
+        raise TypeError(f"routing key {routing_key!r} must be bool or a float share, "
+                        f"got {flag.dtype}")
+    if flag.numel() != n:
+        raise ValueError(
+            f"routing key {routing_key!r} must hold one flag per transition, got shape "
+            f"{list(flag.shape)} for {n} transitions"
+        )
+    return flag.reshape(n)

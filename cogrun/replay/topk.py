@@ -11,7 +11,9 @@ How the top-K is found (:func:`certified_topk`):
    from the direct distance ``Σ (x − q)²`` (never the expansion ``‖x‖² − 2x·q + ‖q‖²``,
    whose cancellation grows with the data's spread). Its error is relative to each distance,
    so the rank error is at most :func:`rank_error` (about ``4·10⁻⁶``) whatever the data's
-   shape: far from the origin, isotropic, or a tight cluster in a wide buffer.
+   shape: far from the origin, isotropic, or a tight cluster in a wide buffer. The error
+   bounds (:func:`rank_error`, :func:`left_out_bound`) are in :mod:`cogrun.replay.topk_bounds`
+   and importable from here.
 2. The leading candidates are ranked again in float64 (:func:`exact_ranks`), and
    :func:`left_out_bound` bounds the exact rank of every instance left out. When the
    ``k``-th float64 rank clears that bound, the top-K is certified exact.
@@ -43,6 +45,7 @@ from dataclasses import dataclass
 import torch
 
 from cogrun.replay.memory import rank, similarity
+from cogrun.replay.topk_bounds import _U32, left_out_bound, rank_error, relative_sqdist_error
 from cogrun.replay.topk_kernels import at_least, pass_ranks, upper_ranks
 
 __all__ = [
@@ -59,7 +62,6 @@ __all__ = [
     "top_candidates",
 ]
 
-_U32 = 2.0**-24  # unit round-off of float32
 _EXACT_CHUNK = 1 << 16  # rows per chunk of the float64 ranks
 
 
@@ -81,63 +83,6 @@ class TopK:
     similarity: torch.Tensor
     candidates: int
     slack: float
-
-
-def relative_sqdist_error(dim: int, parts: int) -> float:
-    """``ρ`` with ``|fl(d²) − d²| ≤ ρ·d²`` for the float32 direct pass over ``dim`` features in
-    ``parts`` parts: each term is one rounded subtraction and one rounded square (or fused
-    multiply-add), and any order of summing ``dim + parts`` non-negative terms errs by at most
-    ``γ_{dim+parts}`` (Higham, Thm 3.1), so ``ρ = γ_{dim+parts+2}``, doubled for safety.
-
-    Examples:
-        >>> round(relative_sqdist_error(76, 4) * 1e6, 2)
-        9.78
-    """
-    g = (dim + parts + 2) * _U32
-    return 2.0 * g / (1.0 - g)
-
-
-def rank_error(dim: int, parts: int, table_max: float = 0.0) -> float:
-    """An upper bound on ``|approx − rank|`` for every row of :func:`approx_ranks` (from a
-    float32 query), whatever the data, and on ``left_out_bound(b) − b``: ``S = 1/(1 + d)``
-    moves by at most ``|Δd|/(1 + d)² ≤ (ρ/2)·d/(1 + d)² ≤ ρ/8``, plus the float32 roundings
-    of the square root, the sum ``1 + d``, the reciprocal, the activation entry
-    (``|FR| ≤ table_max``) and the rank, each allowed twice over.
-
-    Examples:
-        >>> round(rank_error(76, 4, table_max=5.0) * 1e6, 1)
-        4.3
-    """
-    rho = relative_sqdist_error(dim, parts)
-    return rho / 8 * (1 + 8 * _U32) + 4 * _U32 * (2 * table_max + 3) + 1e-12
-
-
-def left_out_bound(boundary: float, table: Sequence[float], rho: float, dq: float = 0.0) -> float:
-    """An upper bound on the exact rank of any row whose :func:`approx_ranks` value is at most
-    ``boundary``. In family ``f`` (activation ``FR_f = table[f]``) such a row's float32
-    distance is at least ``D_f = 1/(boundary − FR_f) − 1`` (or 0); its exact distance is at
-    least ``D_f / √(1 + ρ)``, less the square root's rounding and ``dq`` (the distance between
-    the float64 query and the float32 one the pass used), so its similarity is at most
-    ``1/(1 + that)``. Non-finite entries (empty families) are skipped.
-
-    Examples:
-        >>> b = left_out_bound(0.5, [0.0, -1.0], rho=1e-5)
-        >>> 0.5 < b < 0.5 + 1e-5
-        True
-    """
-    worst = -math.inf
-    for f in table:
-        if not math.isfinite(f):
-            continue
-        slack = 4 * _U32 * (abs(boundary) + abs(f) + 1.0)  # S̃'s, FR's and the sum's roundings
-        gap = boundary - f
-        if gap <= 0:  # only S̃ = 0 fits: an infinitely distant row
-            worst = max(worst, boundary + slack)
-            continue
-        d_approx = 1.0 / gap - 1.0 if gap < 1 else 0.0
-        d_exact = max(0.0, d_approx / math.sqrt(1.0 + rho) * (1.0 - 4 * _U32) - dq)
-        worst = max(worst, f + 1.0 / (1.0 + d_exact) + slack)
-    return worst
 
 
 def top_candidates(x: torch.Tensor, k: int, stride: int = 16) -> tuple[torch.Tensor, torch.Tensor]:

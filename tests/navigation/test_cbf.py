@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from cogrun.navigation import CBFNavigator, cbf_constraints, cbf_qp_2d
 from cogrun.navigation.runtime_map import RuntimeMap
+from cogrun.navigation.tracking import RouteRules, Tracking
 
 
 def _reference_qp(u_nom, A, b):
@@ -87,7 +88,7 @@ def test_navigator_output_satisfies_every_barrier_and_the_limits(seed):
     radii = rng.uniform(0.6, 3.0, 40)
     pts = np.column_stack([radii * np.cos(angles), radii * np.sin(angles)])
     nav = CBFNavigator(_Scene(pts, rng.uniform(-10, 10, 2)), speed=0.8, clearance=0.5,
-                       twist_limit=(1.0, 0.5, 1.0))
+                       tracking=Tracking(twist_limit=(1.0, 0.5, 1.0)))
     s = _state(yaw=rng.uniform(-math.pi, math.pi))
     u = nav.velocity(s, nav.perception.goal(), pts)
     A, b = cbf_constraints(s[:2], pts, 0.5, nav.gamma)
@@ -123,8 +124,8 @@ def test_navigator_stops_short_of_a_tree_dead_ahead():
 
 def test_acceleration_mode_tracks_the_twist_with_the_low_level_law():
     nav = CBFNavigator(_Scene(np.zeros((0, 2)), [10.0, 0.0]), speed=0.5, clearance=0.5,
-                       action_mode="acceleration", tracking_gain=(4.0, 3.0),
-                       attitude_gain=(40.0, 10.0))
+                       action_mode="acceleration",
+                       tracking=Tracking(tracking_gain=(4.0, 3.0), attitude_gain=(40.0, 10.0)))
     s = _state()
     s[3], s[6] = 0.1, 0.2  # rolled, already moving at 0.2 m/s
     a = nav.control(torch.tensor(s)).numpy()
@@ -137,10 +138,12 @@ def test_acceleration_mode_tracks_the_twist_with_the_low_level_law():
     ({"speed": 0.0, "clearance": 0.5}, "speed"),
     ({"speed": 0.5, "clearance": -1.0}, "clearance"),
     ({"speed": 0.5, "clearance": 0.5, "action_mode": "torque"}, "action_mode"),
-    ({"speed": 0.5, "clearance": 0.5, "headway": 0.0}, "headway"),
+    ({"speed": 0.5, "clearance": 0.5, "route": {"headway": 0.0}}, "headway"),
 ])
 def test_bad_navigator_configuration_is_named(kwargs, match):
     with pytest.raises(ValueError, match=match):
+        if isinstance(kwargs.get("route"), dict):  # the settings refuse it as they are built
+            kwargs = {**kwargs, "route": RouteRules(**kwargs["route"])}
         CBFNavigator(_Scene(np.zeros((0, 2)), [1.0, 0.0]), **kwargs)
 
 
@@ -280,7 +283,7 @@ def test_handed_control_the_route_takes_a_gap_narrower_than_the_return_clearance
     scene.runtime_map.add_points(wall)
     planner = RoutePlanner(scene.runtime_map, keep=0.6, hard=0.5)
     nav = CBFNavigator(scene, speed=0.5, clearance=0.5, return_clearance=0.65, planner=planner,
-                       headway=headway)
+                       route=RouteRules(headway=headway))
     nav.activate()
     s, dt, closest = _state(), 0.05, np.inf
     for _ in range(400):  # 20 s, the velocity integrated

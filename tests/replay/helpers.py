@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
+
+import pytest
 import torch
 from tensordict import TensorDict
 
@@ -66,3 +69,21 @@ def reference_ranks(stored: TensorDict, write_steps: dict[int, int], now: int, q
 
 def flat_instance(td: TensorDict) -> list[float]:
     return [v for k in KEYS for v in ref.flat(td.get(k).double().tolist())]
+
+
+def assert_is_topk(batch, ranks, k, sims=None, acts=None, tol=2e-5):
+    """`batch` (index, rank, similarity, activation) is the top-`k` of `ranks` (slot -> rank)."""
+    idx = batch["index"].tolist()
+    assert len(idx) == k
+    assert len(set(idx)) == k, "top-K indices must be distinct"
+    got = batch["rank"].tolist()
+    assert all(a >= b for a, b in itertools.pairwise(got)), "ranks must be decreasing"
+    for i, r in zip(idx, got, strict=True):
+        assert r == pytest.approx(ranks[i], abs=tol)
+    if sims is not None:
+        assert batch["similarity"].tolist() == pytest.approx([sims[i] for i in idx], abs=tol)
+    if acts is not None:
+        assert batch["activation"].tolist() == pytest.approx([acts[i] for i in idx], abs=tol)
+    rest = [r for i, r in ranks.items() if i not in set(idx)]
+    if rest:
+        assert min(ranks[i] for i in idx) >= max(rest) - tol, "a better instance was left out"

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import pytest
@@ -12,7 +11,14 @@ from hypothesis import strategies as st
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 
 from cogrun.replay import CognitiveSampler
-from tests.replay.helpers import flat_instance, reference_ranks, ring_write_steps, transitions
+from tests.replay.helpers import (
+    KEYS,
+    assert_is_topk,
+    flat_instance,
+    reference_ranks,
+    ring_write_steps,
+    transitions,
+)
 
 F, C, DECAY = 10, 1.0, 0.5
 
@@ -23,23 +29,6 @@ def make_rb(capacity=1000, storage=None, **kwargs):
                                decay=kwargs.pop("decay", DECAY), **kwargs)
     storage = storage if storage is not None else LazyTensorStorage(capacity)
     return TensorDictReplayBuffer(storage=storage, sampler=sampler), sampler
-
-
-def assert_is_topk(batch, ranks, k, sims=None, acts=None, tol=2e-5):
-    idx = batch["index"].tolist()
-    assert len(idx) == k
-    assert len(set(idx)) == k, "top-K indices must be distinct"
-    got = batch["rank"].tolist()
-    assert all(a >= b for a, b in itertools.pairwise(got)), "ranks must be decreasing"
-    for i, r in zip(idx, got, strict=True):
-        assert r == pytest.approx(ranks[i], abs=tol)
-    if sims is not None:
-        assert batch["similarity"].tolist() == pytest.approx([sims[i] for i in idx], abs=tol)
-    if acts is not None:
-        assert batch["activation"].tolist() == pytest.approx([acts[i] for i in idx], abs=tol)
-    rest = [r for i, r in ranks.items() if i not in set(idx)]
-    if rest:
-        assert min(ranks[i] for i in idx) >= max(rest) - tol, "a better instance was left out"
 
 
 def check_against_reference(rb, total_writes, capacity, k, query=None, exclude=(), **cfg):
@@ -273,12 +262,19 @@ def test_empty_buffer_is_a_clear_error():
 
 
 def test_missing_instance_key_is_named():
-    rb, _ = make_rb(10)
+    """Keys given are read as given: a missing one is named. Without them the sampler reads
+    what is stored (here the three float leaves left; tests/replay/test_compositions.py)."""
     data = transitions(5, seed=18)
     del data["action"]
+    rb, _ = make_rb(10, instance_keys=KEYS)
     rb.extend(data)
     with pytest.raises(KeyError, match=r"instance key .*action.* is missing"):
         rb.sample(2)
+    rb, sampler = make_rb(10)
+    rb.extend(data)
+    assert rb.sample(2).shape == (2,)
+    assert sampler.instance_keys == (("next", "observation"), ("next", "reward"), "observation")
+    assert sampler.infusion_keys is None  # no action: the infusion is the instance's norm
 
 
 def test_non_finite_reward_is_reported_by_index_and_excluded():

@@ -12,10 +12,11 @@ cameras) and ``env`` (``ForestNav`` composing them, and its gymnasium face ``For
 
 from cogrun.envs.forest.env import ForestNav, ForestNavGym
 from cogrun.envs.forest.robots import ROBOTS, RobotConfig
+from cogrun.envs.forest.settings import Rates, Sensing, WorldDraw
 from cogrun.envs.forest.shield import BLEND_BAND, RETURN_MARGIN, braking_room
 from cogrun.envs.forest.trip import EVENTS, REWARD_TERMS
 from cogrun.envs.forest.world import PRESETS, World, WorldConfig, generate_world
 
 __all__ = ["BLEND_BAND", "EVENTS", "PRESETS", "RETURN_MARGIN", "REWARD_TERMS", "ROBOTS",
-           "ForestNav", "ForestNavGym", "RobotConfig", "World", "WorldConfig", "braking_room",
-           "generate_world"]
+           "ForestNav", "ForestNavGym", "Rates", "RobotConfig", "Sensing", "World", "WorldConfig",
+           "WorldDraw", "braking_room", "generate_world"]

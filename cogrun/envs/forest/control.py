@@ -21,6 +21,7 @@ import mujoco
 import numpy as np
 
 from cogrun.envs.forest.robots import RobotConfig
+from cogrun.navigation.tracking import levelling, rotate, tracking
 
 __all__ = ["LowLevelController"]
 
@@ -103,7 +104,7 @@ class LowLevelController:
             kv, kw = r.tracking_gain
             kp, kd = r.attitude_gain
             vx, vy, wz = action
-            vcx, vcy = c * vx - sn * vy, sn * vx + c * vy
+            vcx, vcy = rotate(c, sn, vx, vy)  # the commanded velocity, world frame
             # PI tracking: the integral takes what the slope compensation leaves (up to 1 m/s²);
             # it is bounded and leaks (5 s), so a blocked robot does not wind it up
             e = (vcx - s[6], vcy - s[7], wz - s[11])
@@ -111,15 +112,15 @@ class LowLevelController:
             dt, cap = 1.0 / self.fast_hz, 1.0 / kv
             for k in range(3):
                 integral[k] = min(max(0.999 * integral[k] + e[k] * dt, -cap), cap)
-            ax = kv * e[0] + kv * integral[0]  # world frame
-            ay = kv * e[1] + kv * integral[1]
+            px, py, pw = tracking(vcx, vcy, wz, s[6], s[7], s[11], kv, kw)  # the P part
+            ax = px + kv * integral[0]  # world frame
+            ay = py + kv * integral[1]
             az = 0.0
-            alpha = (-kp * roll - kd * s[9], -kp * pitch - kd * s[10],
-                     kw * e[2] + kw * integral[2])
+            alpha = (*levelling(roll, pitch, s[9], s[10], kp, kd), pw + kw * integral[2])
         else:  # the commanded body acceleration, on top of the balance reflex
             kp, kd = r.attitude_gain
             bx, by, az = action[0], action[1], action[2]
-            ax, ay = c * bx - sn * by, sn * bx + c * by
+            ax, ay = rotate(c, sn, bx, by)
             alpha = (action[3] - kp * roll - kd * s[9], action[4] - kp * pitch - kd * s[10],
                      action[5])
         self.demand = (ax, ay)  # the horizontal acceleration asked for (world frame)

@@ -70,26 +70,20 @@ class ForestNav(ForestSim):
             between episodes with :meth:`set_world`.
         action_mode: ``"twist"`` (``[v_x, v_y, ω_z]`` for the low-level controller) or
             ``"acceleration"`` (a 6-DoF body acceleration; adds the jerk term, ξ₆ = 0.0002).
-        perception: ``"rangefinder"`` (default) or ``"depth"`` (the learning feature z from
-            the forward depth camera; the safety state and the navigator keep the rangefinder).
-        physics_hz, fast_hz, learning_hz, perception_hz: the rates (integer ratios).
-        rays, ray_range, features: the rangefinder fan (360°) and the size of z.
-        world_per_episode: draw a new world (and tree density, ±``density_jitter``) each
-            episode; ``False`` keeps the first one.
-        goal: override the goal (xy, world frame); a goal inside or touching a tree is refused.
+        rates: the rates (:class:`~cogrun.envs.forest.settings.Rates`: physics, fast step,
+            learning step, rangefinder; integer ratios).
+        sensing: what the robot senses and keeps
+            (:class:`~cogrun.envs.forest.settings.Sensing`: rangefinder or depth feature, the
+            fan, the runtime map, which ``d_min`` and the Rational-Agent's route read).
+        draw: how each trip's world is drawn (:class:`~cogrun.envs.forest.settings.WorldDraw`:
+            a new world each episode or the first kept, the density jitter, a goal override).
         reward_weights: override the preset's ξ (keys of ``REWARD_TERMS``).
         max_steps: learning steps before truncation.
-        depth_size: the depth camera's image (rows, columns).
         safety_bounds: rows over the robot's safety set, ``{name: (lower, upper)}`` on the
             safety state ``[d_min, h, pitch_rate, roll_rate]`` (see
             :meth:`RobotConfig.with_safety_bounds`): e.g. ``{"roll_rate": (-1, 1),
             "pitch_rate": (-1, 1)}`` on the quadruped, whose paper set (d_min, h) does not see
             a tilt.
-        memory: keep a :class:`~cogrun.navigation.runtime_map.RuntimeMap` (``runtime_map``) of
-            what the robot senses and feels, for the trips of one forest, which ``d_min`` and
-            the Rational-Agent's route read (:class:`ForestPerception`, "Memory"); ``False``:
-            a memoryless robot (no remembered hazards, no route).
-        map_options: keyword arguments of the map (``cell``, ``zone_radius``, ...).
         seed: seeds the worlds (and nothing else: the physics is deterministic).
 
     Examples:

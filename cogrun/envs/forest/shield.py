@@ -27,6 +27,7 @@ import torch
 from cogrun.envs.forest.control import LowLevelController
 from cogrun.envs.forest.robots import RobotConfig
 from cogrun.navigation import CBFNavigator, RoutePlanner
+from cogrun.navigation.tracking import rotate, tracking
 from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
 
 __all__ = ["BLEND_BAND", "RETURN_MARGIN", "BrakingRoom", "braking_room", "forest_navigator",
@@ -205,13 +206,11 @@ def shield_model(controller: LowLevelController, safety_state: Callable[[np.ndar
         a = np.clip(action.detach().cpu().numpy().astype(np.float64).reshape(-1), low, high)
         yaw = s[5]
         c, sn = math.cos(yaw), math.sin(yaw)
-        if twist:
-            vx, vy, wz = a
-            ax = kv * (c * vx - sn * vy - s[6])
-            ay = kv * (sn * vx + c * vy - s[7])
-            alpha = kw * (wz - s[11])
+        if twist:  # the tracking law on the commanded velocity, world frame
+            ax, ay, alpha = tracking(*rotate(c, sn, a[0], a[1]), a[2], s[6], s[7], s[11], kv, kw)
         else:
-            ax, ay, alpha = c * a[0] - sn * a[1], sn * a[0] + c * a[1], a[5]
+            ax, ay = rotate(c, sn, a[0], a[1])
+            alpha = a[5]
         limit = controller.friction * 9.81
         norm = math.hypot(ax, ay)
         if norm > limit:

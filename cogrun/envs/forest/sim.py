@@ -25,32 +25,12 @@ from cogrun.envs.forest.render import ForestCameras, depth_feature
 from cogrun.envs.forest.robots import RobotConfig, robot_for
 from cogrun.envs.forest.scene import ForestScene, check_goal, preset_name, resolve_world, trip_world
 from cogrun.envs.forest.sensing import ForestPerception
+from cogrun.envs.forest.settings import Rates, Sensing, WorldDraw
 from cogrun.envs.forest.trip import ForestReward, Trip, trip_specs
 from cogrun.envs.forest.world import World, WorldConfig
 from cogrun.envs.random_state import RandomStateMixin
 
 __all__ = ["ForestSim"]
-
-
-def _ratio(high: float, low: float, names: str) -> int:
-    r = high / low
-    if r < 1 or abs(r - round(r)) > 1e-9:
-        raise ValueError(f"{names} must be an integer multiple, got {high} and {low}")
-    return round(r)
-
-
-def _check_options(action_mode: str, perception: str, rays: int, features: int,
-                   max_steps: int, ray_range: float, density_jitter: float) -> None:
-    if action_mode not in ("twist", "acceleration"):
-        raise ValueError(f"action_mode must be 'twist' or 'acceleration', got {action_mode!r}")
-    if perception not in ("rangefinder", "depth"):
-        raise ValueError(f"perception must be 'rangefinder' or 'depth', got {perception!r}")
-    for name, value in (("rays", rays), ("features", features), ("max_steps", max_steps)):
-        check_integer(value, name, 1)
-    if rays % features:
-        raise ValueError(f"rays ({rays}) must be a multiple of features ({features})")
-    if not ray_range > 0 or not 0 <= density_jitter < 1:
-        raise ValueError("ray_range must be > 0 and density_jitter in [0, 1)")
 
 
 class ForestSim(RandomStateMixin, EnvBase):
@@ -63,40 +43,36 @@ class ForestSim(RandomStateMixin, EnvBase):
         robot: str | RobotConfig = "vehicle",
         world: str | WorldConfig | World = "stones",
         action_mode: str = "twist",
-        perception: str = "rangefinder",
-        physics_hz: float = 400.0,
-        fast_hz: float = 200.0,
-        learning_hz: float = 20.0,
-        perception_hz: float | None = None,
-        rays: int = 192,
-        ray_range: float = 8.0,
-        features: int = 24,
-        world_per_episode: bool = True,
-        density_jitter: float = 0.25,
-        goal: tuple[float, float] | None = None,
+        rates: Rates | None = None,
+        sensing: Sensing | None = None,
+        draw: WorldDraw | None = None,
         reward_weights: dict[str, float] | None = None,
         max_steps: int = 2400,
-        depth_size: tuple[int, int] = (32, 96),
         safety_bounds: dict[str, tuple[float, float]] | None = None,
-        memory: bool = True,
-        map_options: dict[str, float] | None = None,
         seed: int | None = None,
     ) -> None:
         super().__init__(batch_size=torch.Size([]))
         robot = robot_for(robot, safety_bounds)
-        _check_options(action_mode, perception, rays, features, max_steps, ray_range,
-                       density_jitter)
-        perception_hz = learning_hz if perception_hz is None else perception_hz
-        self.physics_per_fast = _ratio(physics_hz, fast_hz, "physics_hz / fast_hz")
-        self.substeps = _ratio(fast_hz, learning_hz, "fast_hz / learning_hz")
-        self.fast_per_scan = _ratio(fast_hz, perception_hz, "fast_hz / perception_hz")
-        _ratio(perception_hz, learning_hz, "perception_hz / learning_hz")
-        self.robot, self.action_mode, self.perception_mode = robot, action_mode, perception
-        self.physics_hz, self.fast_hz = float(physics_hz), float(fast_hz)
-        self.frequency = float(learning_hz)
-        self.rays, self.ray_range, self.features = rays, float(ray_range), features
-        self.world_per_episode, self.density_jitter = world_per_episode, float(density_jitter)
-        self.max_steps, self.depth_size = max_steps, depth_size
+        if action_mode not in ("twist", "acceleration"):
+            raise ValueError(f"action_mode must be 'twist' or 'acceleration', got "
+                             f"{action_mode!r}")
+        check_integer(max_steps, "max_steps", 1)
+        rates = Rates() if rates is None else rates
+        sensing = Sensing() if sensing is None else sensing
+        draw = WorldDraw() if draw is None else draw
+        self.rates, self.sensing, self.draw = rates, sensing, draw
+        self.physics_per_fast, self.substeps = rates.physics_per_fast, rates.substeps
+        self.fast_per_scan = rates.fast_per_scan
+        self.robot, self.action_mode = robot, action_mode
+        self.perception_mode = sensing.perception
+        self.physics_hz, self.fast_hz = float(rates.physics_hz), float(rates.fast_hz)
+        self.frequency = float(rates.learning_hz)
+        rays, features = sensing.rays, sensing.features
+        self.rays, self.ray_range, self.features = rays, float(sensing.ray_range), features
+        self.world_per_episode = draw.per_episode
+        self.density_jitter = float(draw.density_jitter)
+        self.max_steps, self.depth_size = max_steps, sensing.depth_size
+        goal = draw.goal
         self._goal_override = None if goal is None else np.asarray(goal, dtype=np.float64)
         self.reward = ForestReward.for_robot(robot, action_mode, max_steps, reward_weights)
         self.reward_weights = self.reward.weights
@@ -110,9 +86,10 @@ class ForestSim(RandomStateMixin, EnvBase):
         self._low = self.action_spec.space.low.numpy().astype(np.float64)
         self._high = self.action_spec.space.high.numpy().astype(np.float64)
         self.controller = LowLevelController(robot, action_mode, self.fast_hz)
-        self.memory = bool(memory)
+        self.memory = bool(sensing.memory)
         self.perception = ForestPerception.of_robot(robot, rays, self.ray_range, features,
-                                                    self.memory, self.fast_hz, map_options)
+                                                    self.memory, self.fast_hz,
+                                                    sensing.map_options)
         self.runtime_map = self.perception.runtime_map
         self._use_world(world)
         if self._fixed_world is not None and self._goal_override is not None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -97,13 +99,9 @@ class StallTrigger(Trigger):
         self.setback = math.inf if setback is None else float(setback)
         self.escalate = float(escalate)
         self.finish = None if finish is None else float(finish)
-        self._spells: torch.Tensor | None = None  # hand-overs so far this episode
-        self.stalled: torch.Tensor | None = None
-        self._best: torch.Tensor | None = None  # distance at the last progress
-        self._since: torch.Tensor | None = None  # steps since then
-        self._holding: torch.Tensor | None = None
-        self._target: torch.Tensor | None = None  # the distance that hands back
-        self._single: dict | None = None  # step_single's state, plain numbers
+        self.stalled: torch.Tensor | bool | None = None
+        self._batch: _Progress | None = None  # the rule's state for a batch, tensors
+        self._single: _Progress | None = None  # step_single's, plain numbers
 
     @property
     def reads_state(self) -> bool:  # what the wrapped rule reads first
@@ -122,41 +120,16 @@ class StallTrigger(Trigger):
         super().reset(mask)
         if mask is None or bool(mask.all()):
             self._single = None
-        if mask is None or self._best is None:
-            self._best = self._since = self._holding = self._target = self.stalled = None
-            self._spells = None
+        batch = self._batch
+        if mask is None or batch is None:
+            self._batch = self.stalled = None
             return
-        m = mask.reshape(self._best.shape)
-        self._best = torch.where(m, torch.full_like(self._best, math.inf), self._best)
-        self._since = torch.where(m, torch.zeros_like(self._since), self._since)
-        self._spells = torch.where(m, torch.zeros_like(self._spells), self._spells)
-        self._holding = self._holding & ~m
+        m = mask.reshape(batch.best.shape)
+        batch.best = torch.where(m, torch.full_like(batch.best, math.inf), batch.best)
+        batch.since = torch.where(m, torch.zeros_like(batch.since), batch.since)
+        batch.spells = torch.where(m, torch.zeros_like(batch.spells), batch.spells)
+        batch.holding = batch.holding & ~m
         self.stalled = None if self.stalled is None else self.stalled & ~m
-
-    def _progress(self, d: torch.Tensor) -> torch.Tensor:
-        """One step of the stall rule on the distances ``d``: whether it holds control."""
-        if self._best is None or self._best.shape != d.shape:
-            self._best = torch.full_like(d, math.inf)
-            self._since = torch.zeros(d.shape, dtype=torch.long, device=d.device)
-            self._holding = torch.zeros(d.shape, dtype=torch.bool, device=d.device)
-            self._target = torch.zeros_like(d)
-            self._spells = torch.zeros(d.shape, dtype=torch.long, device=d.device)
-        released = self._holding & (d <= self._target)
-        gained = ~self._holding & (d < self._best - self.progress)
-        fresh = released | gained | torch.isinf(self._best)
-        self._best = torch.where(fresh, d, self._best)
-        self._since = torch.where(fresh, torch.zeros_like(self._since), self._since + 1)
-        self._holding = self._holding & ~released
-        start = ~self._holding & ((self._since >= self.patience_steps)
-                                  | (d > self._best + self.setback))
-        resume = self.resume * self.escalate ** self._spells.to(d.dtype)
-        target = self._best - resume
-        if self.finish is not None:  # a hand-over begun within finish: kept to the end
-            target = torch.where(d <= self.finish, torch.full_like(d, -math.inf), target)
-        self._target = torch.where(start, target, self._target)
-        self._spells = self._spells + start.long()
-        self._holding = self._holding | start
-        return self._holding
 
     def step(self, y: torch.Tensor, *, state: torch.Tensor | None = None,
              action: torch.Tensor | None = None, **_: object) -> torch.Tensor:
@@ -164,7 +137,10 @@ class StallTrigger(Trigger):
             raise ValueError("StallTrigger needs the robot's state (state=) for its distance")
         inner = self.inner.step(y, action=action, state=state)
         d = torch.as_tensor(self.distance(state), dtype=torch.float64).reshape(inner.shape)
-        holding = self._progress(d.to(inner.device))
+        d = d.to(inner.device)
+        if self._batch is None or self._batch.best.shape != d.shape:
+            self._batch = _Progress.zeros_like(d)
+        holding = _stall_rule(self, self._batch, d, _TENSOR)
         self.stalled = holding & ~inner
         self.active = inner | holding
         return self.active
@@ -176,23 +152,71 @@ class StallTrigger(Trigger):
         inner = bool(self.inner.step_single(y))
         s = state.detach().cpu().numpy() if isinstance(state, torch.Tensor) else state
         d = float(np.asarray(self.distance(s)).reshape(-1)[0])
-        one = self._single
-        if one is None:
-            one = self._single = {"best": math.inf, "since": 0, "holding": False,
-                                  "target": 0.0, "spells": 0}
-        if one["holding"] and d <= one["target"]:
-            one.update(holding=False, best=d, since=0)
-        elif not one["holding"] and (d < one["best"] - self.progress
-                                     or math.isinf(one["best"])):
-            one.update(best=d, since=0)
-        else:
-            one["since"] += 1
-        if not one["holding"] and (one["since"] >= self.patience_steps
-                                   or d > one["best"] + self.setback):
-            resume = self.resume * self.escalate ** one["spells"]
-            kept = self.finish is not None and d <= self.finish
-            target = -math.inf if kept else one["best"] - resume
-            one.update(holding=True, target=target, spells=one["spells"] + 1)
-        holding = one["holding"]
+        if self._single is None:
+            self._single = _Progress(math.inf, 0, False, 0.0, 0)
+        holding = _stall_rule(self, self._single, d, _PLAIN)
         self.stalled = holding and not inner
         return self._set_single(inner or holding)
+
+
+@dataclass(slots=True)
+class _Progress:
+    """The stall rule's state: the distance at the last progress (``best``), the steps since
+    (``since``), whether it holds control (``holding``) and until which distance
+    (``target``), and the hand-overs so far this episode (``spells``). Plain numbers for one
+    robot, tensors for a batch."""
+
+    best: Any
+    since: Any
+    holding: Any
+    target: Any
+    spells: Any
+
+    @classmethod
+    def zeros_like(cls, d: torch.Tensor) -> _Progress:
+        def count() -> torch.Tensor:
+            return torch.zeros(d.shape, dtype=torch.long, device=d.device)
+        return cls(torch.full_like(d, math.inf), count(),
+                   torch.zeros(d.shape, dtype=torch.bool, device=d.device), torch.zeros_like(d),
+                   count())
+
+
+class _Ops(NamedTuple):
+    """What the rule needs of its numbers: tensors' or plain Python's."""
+
+    where: Callable[[Any, Any, Any], Any]
+    not_: Callable[[Any], Any]
+    isinf: Callable[[Any], Any]
+    power: Callable[[float, Any, Any], Any]  # escalate ** spells, in d's precision
+    any: Callable[[Any], bool]
+
+
+_TENSOR = _Ops(torch.where, torch.logical_not, torch.isinf,
+               lambda base, k, d: base ** k.to(d.dtype), lambda x: bool(x.any()))
+_PLAIN = _Ops(lambda c, a, b: a if c else b, lambda x: not x, math.isinf,
+              lambda base, k, d: base ** k, bool)
+
+
+def _stall_rule(rule: StallTrigger, m: _Progress, d: Any, ops: _Ops) -> Any:
+    """One step of the stall rule on the distances to go ``d`` (updating ``m``): whether it
+    holds control. Released once ``d`` reaches the target; progress is ``progress`` nearer
+    than the best; a hand-over starts after ``patience`` without progress or ``setback``
+    farther than the best, with the target ``resume · escalate^spells`` nearer than the best
+    (none, −∞, when it starts within ``finish`` of the goal). One rule for a batch's tensors
+    and one robot's numbers (``ops``)."""
+    released = m.holding & (d <= m.target)
+    gained = ops.not_(m.holding) & (d < m.best - rule.progress)
+    fresh = released | gained | ops.isinf(m.best)
+    m.best = ops.where(fresh, d, m.best)
+    m.since = ops.where(fresh, 0, m.since + 1)
+    m.holding = m.holding & ops.not_(released)
+    start = ops.not_(m.holding) & ((m.since >= rule.patience_steps)
+                                   | (d > m.best + rule.setback))
+    if ops.any(start):
+        target = m.best - rule.resume * ops.power(rule.escalate, m.spells, d)
+        if rule.finish is not None:  # a hand-over begun within finish: kept to the end
+            target = ops.where(d <= rule.finish, -math.inf, target)
+        m.target = ops.where(start, target, m.target)
+        m.spells = m.spells + start
+        m.holding = m.holding | start
+    return m.holding

@@ -17,7 +17,15 @@ from torchrl.envs.utils import check_env_specs
 
 import cogrun.envs  # noqa: F401  (registers the gymnasium ids)
 from cogrun.envs import EnergyTrigger, SafetyCoordinator, ShieldTrigger
-from cogrun.envs.forest import EVENTS, REWARD_TERMS, ForestNav, braking_room
+from cogrun.envs.forest import (
+    EVENTS,
+    REWARD_TERMS,
+    ForestNav,
+    Rates,
+    Sensing,
+    WorldDraw,
+    braking_room,
+)
 from cogrun.envs.forest.robots import ROBOTS
 from cogrun.envs.forest.shield import _room_kernel
 from cogrun.envs.forest.world import WorldConfig, generate_world
@@ -65,7 +73,7 @@ def test_depth_perception_specs_and_what_it_sees():
     w = _flat_world()
     tree_x = w.home[0] + 3.0
     w.trees = np.array([[tree_x, w.home[1], 0.3]])
-    env = ForestNav(robot="vehicle", world=w, perception="depth")
+    env = ForestNav(robot="vehicle", world=w, sensing=Sensing(perception="depth"))
     check_env_specs(env)
     z = env.reset()["perception"].numpy()
     assert ((z >= 0) & (z <= 1)).all()
@@ -106,7 +114,7 @@ def test_each_trips_world_is_a_function_of_seed_and_trip():
     b.set_random_state({"episode": 1})  # a life resumed before its third trip redraws it
     b.reset()
     assert np.array_equal(b.world.trees, worlds[2])
-    fixed = ForestNav(robot="vehicle", seed=5, world_per_episode=False)
+    fixed = ForestNav(robot="vehicle", seed=5, draw=WorldDraw(per_episode=False))
     fixed.reset()
     first = fixed.world.trees.copy()
     fixed.reset()
@@ -187,7 +195,8 @@ def test_a_deep_hole_is_a_loss_of_balance_that_ends_the_episode():
     pit = np.hypot(xs[None, :] - w.holes[0, 0], ys[:, None] - w.holes[0, 1]) < 0.4
     w.heights = w.heights + 0.5
     w.heights[pit] -= 0.5
-    env = ForestNav(robot="vehicle", world=w, memory=False)  # (no remembered tilt in d_min)
+    # (no remembered tilt in d_min)
+    env = ForestNav(robot="vehicle", world=w, sensing=Sensing(memory=False))
     steps = _drive(env, [1.0, 0.0, 0.0], 100)
     last = steps[-1]
     assert bool(last["events", "loss_of_balance"]) and bool(last["terminated"])
@@ -237,7 +246,8 @@ def test_dead_zone_slows_the_robot_and_is_counted_once_per_trip():
 
 def test_goal_reached_ends_the_episode_with_its_time():
     w = _flat_world()
-    env = ForestNav(robot="vehicle", world=w, goal=tuple(w.home + np.array([3.0, 0.0])))
+    env = ForestNav(robot="vehicle", world=w,
+                    draw=WorldDraw(goal=tuple(w.home + np.array([3.0, 0.0]))))
     steps = _drive(env, [1.0, 0.0, 0.0], 200)
     assert bool(steps[-1]["events", "goal_reached"]) and bool(steps[-1]["terminated"])
     summary = env.summary()
@@ -331,13 +341,19 @@ def test_terrain_height_matches_mujocos_heightfield():
     ({"robot": "hexapod"}, "unknown robot"),
     ({"world": "swamp"}, "unknown world preset"),
     ({"action_mode": "torque"}, "action_mode"),
-    ({"perception": "lidar3d"}, "perception"),
-    ({"fast_hz": 300.0}, "integer multiple"),
-    ({"rays": 100}, "multiple of features"),
+    ({"max_steps": 0}, "max_steps"),
+    ({"sensing": {"perception": "lidar3d"}}, "perception must be 'rangefinder' or 'depth'"),
+    ({"rates": {"physics_hz": 300.0, "fast_hz": 150.0}}, "fast_hz / learning_hz must be an integ"),
+    ({"rates": {"fast_hz": 300.0}}, "physics_hz / fast_hz must be an integer multiple"),
+    ({"rates": {"perception_hz": 10.0}}, "perception_hz / learning_hz must be an integer"),
+    ({"sensing": {"rays": 100}}, r"rays \(100\) must be a multiple of features \(24\)"),
+    ({"sensing": {"ray_range": 0.0}}, "ray_range must be > 0"),
+    ({"draw": {"density_jitter": 1.0}}, r"density_jitter must be in \[0, 1\)"),
 ])
 def test_bad_configuration_is_named(kwargs, match):
-    with pytest.raises(ValueError, match=match):
-        ForestNav(**kwargs)
+    settings = {"rates": Rates, "sensing": Sensing, "draw": WorldDraw}
+    with pytest.raises(ValueError, match=match):  # the settings refuse it as they are built
+        ForestNav(**{k: settings[k](**v) if k in settings else v for k, v in kwargs.items()})
 
 
 def test_bad_world_and_goal_inside_a_tree_are_named():
@@ -345,11 +361,11 @@ def test_bad_world_and_goal_inside_a_tree_are_named():
         ForestNav(world=WorldConfig(tree_density=-1.0))
     w = _flat_world(trees=[[10.0, 8.0, 0.3]])
     with pytest.raises(ValueError, match="inside a tree"):
-        ForestNav(world=w, goal=(10.1, 8.0))
+        ForestNav(world=w, draw=WorldDraw(goal=(10.1, 8.0)))
     with pytest.raises(ValueError, match="outside the world"):
-        ForestNav(world=w, goal=(70.0, 8.0))
+        ForestNav(world=w, draw=WorldDraw(goal=(70.0, 8.0)))
     # a goal override on drawn worlds is checked against each world as it is drawn
-    env = ForestNav(world=WorldConfig(tree_density=0.0), goal=(10.1, 8.0))
+    env = ForestNav(world=WorldConfig(tree_density=0.0), draw=WorldDraw(goal=(10.1, 8.0)))
     env.reset()
     assert env.goal().tolist() == pytest.approx([10.1 - env.world.home[0], 0.0])
 
@@ -605,13 +621,13 @@ def test_the_map_lasts_the_life_in_one_forest_and_is_cleared_for_another():
     env.set_world("leaves")  # another forest: nothing of this one applies
     env.reset()
     assert len(m.hazards) == 0 and env.runtime_map is m
-    every = ForestNav(robot="vehicle", world="stones", world_per_episode=True, seed=1,
-                      max_steps=5)
+    every = ForestNav(robot="vehicle", world="stones", seed=1, max_steps=5,
+                      draw=WorldDraw(per_episode=True))
     every.reset()
     every.runtime_map.add_hazard((1.0, 0.0), 0.5)
     every.reset()  # a new forest each trip
     assert len(every.runtime_map.hazards) == 0
-    assert ForestNav(robot="vehicle", memory=False).runtime_map is None
+    assert ForestNav(robot="vehicle", sensing=Sensing(memory=False)).runtime_map is None
 
 
 @pytest.mark.parametrize("robot, mode", [("vehicle", "twist"), ("quadruped", "acceleration")])
@@ -620,8 +636,8 @@ def test_a_dead_zone_met_once_is_not_met_again(robot, mode):
     # shows it), the second routes around the hazard the first felt
     w = _flat_world(dead_zones=[[0.0, 0.0, 1.0]])
     w.dead_zones[0, :2] = w.home + np.array([5.0, 0.3])
-    env = ForestNav(robot=robot, world=w, goal=tuple(w.home + np.array([10.0, 0.0])),
-                    action_mode=mode, max_steps=1600)
+    env = ForestNav(robot=robot, world=w, action_mode=mode, max_steps=1600,
+                    draw=WorldDraw(goal=tuple(w.home + np.array([10.0, 0.0]))))
     nav = env.rational_agent()
     _alone(env, nav, 1600)
     first = env.summary()
@@ -645,8 +661,9 @@ def _closed_gap_world():
 @pytest.mark.parametrize("route", [True, False])
 def test_handed_control_at_a_gap_the_set_closes_the_route_goes_around(route):
     w = _closed_gap_world()
-    env = ForestNav(robot="vehicle", world=w, goal=tuple(w.home + np.array([9.0, 0.0])),
-                    max_steps=1200, memory=route)
+    env = ForestNav(robot="vehicle", world=w, max_steps=1200,
+                    draw=WorldDraw(goal=tuple(w.home + np.array([9.0, 0.0]))),
+                    sensing=Sensing(memory=route))
     nav = env.rational_agent(route=route)
     env.set_supervisor(lambda safety_state, state, action: nav.control(state))
     td = env.reset()
