@@ -25,7 +25,7 @@ import torch
 from torchrl.envs import TransformedEnv
 
 from cogrun.envs import SafetyCoordinator
-from cogrun.envs.cartpole import SafeCartPole
+from cogrun.envs.cartpole import SafeCartPole, Unknowns
 from cogrun.envs.forest import ForestNav
 
 WARMUP = 20  # untimed steps before each row
@@ -148,8 +148,8 @@ def main(argv=None) -> dict[str, float]:
     notes["cartpole bare"] = "(30 Hz learning, 300 Hz fast loop)"
     for name, kwargs in (("cartpole + coordinator", {}),
                          ("cartpole + coordinator, unknown unknowns",
-                          {"friction_shift": (10.0, 40.0), "actuator_noise": 1.0,
-                           "disturbance": 5.0})):
+                          {"unknowns": Unknowns(friction_shift=(10.0, 40.0),
+                                                actuator_noise=1.0, disturbance=5.0)})):
         env, base = cartpole(True, **kwargs)
         rows[name], share, _ = real_time_factor(env, base.frequency, args.steps, zero)
         notes[name] = f"(30 Hz learning, 300 Hz fast loop; rational {100 * share:.0f}% of steps)"

@@ -25,6 +25,7 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
 from cogrun.envs import SafeCartPole, SafetyCoordinator
+from cogrun.envs.cartpole import Unknowns
 from cogrun.modules import BlendedActor, make_ddpg_actor_critic
 from cogrun.replay import CognitiveSampler, DualReplayBuffer
 
@@ -46,7 +47,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     # 1. The robot and its unknown unknowns, from the fixed unsafe initial conditions, guarded
     #    by the coordinator: the PHY-teacher acts at every fast step outside the switching set.
     base = SafeCartPole(max_steps=args.steps, reset_mode="unsafe", seed=args.seed,
-                        friction_shift=(10.0, 40.0), actuator_noise=1.0, disturbance=5.0)
+                        unknowns=Unknowns(friction_shift=(10.0, 40.0), actuator_noise=1.0,
+                                          disturbance=5.0))
     env = TransformedEnv(base, SafetyCoordinator(base.rational_agent("phy"),
                                                  base.switching_set()))
 

@@ -240,7 +240,7 @@ class RoutePlanner:
         self._k = 0  # the route point matched last (the robot's progress along the route)
         self._goal: tuple[float, float] | None = None
         self._planned: tuple[int, int, int] = (-1, -1, -1)  # ticks, version, hazard version
-        self._avoid: list[tuple[float, float]] = []
+        self._avoid: list[tuple[float, float, float]] = []  # (x, y, radius)
         self.last_target: np.ndarray | None = None
         self._geodesic: tuple[tuple, np.ndarray] | None = None  # (made at, the field)
 

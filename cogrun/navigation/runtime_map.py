@@ -158,7 +158,7 @@ class RuntimeMap:
         self.hazard_version = 0
         self.ticks = 0  # fast steps felt: the map's clock (a planner's replan period)
         self._felt = 0.0  # the low-passed resistance
-        self._field: tuple[tuple[int, int], np.ndarray] | None = None
+        self._field: tuple[tuple[int, int, float], np.ndarray] | None = None  # (versions, slack)
 
     def state_dict(self) -> dict[str, Any]:
         """Everything the map holds (for a checkpoint)."""

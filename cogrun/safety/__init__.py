@@ -1,5 +1,7 @@
-"""The safety set (eq. 1) and its ellipsoidal envelope ``P`` (eq. 14): :mod:`.sets` holds
-:class:`SafetySet`, :mod:`.envelope` the envelope and its convex programs.
+"""Safety: the safety set (eq. 1) and its ellipsoidal envelope ``P`` (eq. 14). Layer 1 of 8
+(**safety** → replay → modules → navigation → envs → runtime → experiments → cli): it imports
+nothing of the package. :mod:`.sets` holds :class:`SafetySet`, :mod:`.envelope` the envelope
+and its convex programs, :mod:`.solved` the solved programs kept on disk.
 
 ``SafetySet`` is ``lower ≤ C·y ≤ upper`` on a safety state ``y`` (±inf allowed). The envelope is
 the largest ellipsoid ``{y : (y − y₀)ᵀP(y − y₀) ≤ 1}`` inside the set, from the convex program of

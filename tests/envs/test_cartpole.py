@@ -16,8 +16,10 @@ from cogrun.envs.cartpole import (
     LEARNING_SPACE,
     SAFETY_SET,
     UNSAFE_INITIAL_CONDITIONS,
+    CartPoleModel,
     SafeCartPole,
     SafeCartPoleGym,
+    Unknowns,
     linearise,
 )
 
@@ -54,7 +56,7 @@ def test_frictionless_model_matches_real_drl_linearisation():
 def test_friction_shift_is_drawn_per_episode_and_seeded():
     draws = []
     for seed in (0, 0, 1):
-        env = SafeCartPole(seed=seed, friction_shift=(10.0, 40.0))
+        env = SafeCartPole(seed=seed, unknowns=Unknowns(friction_shift=(10.0, 40.0)))
         row = []
         for _ in range(3):
             env.reset()
@@ -67,7 +69,7 @@ def test_friction_shift_is_drawn_per_episode_and_seeded():
 
 def test_actuator_noise_and_disturbance_change_the_motion_reproducibly():
     def trajectory(**kw):
-        env = SafeCartPole(seed=3, reset_mode="unsafe", **kw)
+        env = SafeCartPole(seed=3, reset_mode="unsafe", unknowns=Unknowns(**kw))
         env.reset()
         return torch.stack([env.step(act(5.0))["next", "state"] for _ in range(5)])
 
@@ -119,8 +121,8 @@ def test_the_teacher_recovers_from_every_unsafe_start_under_attack(friction_shif
     friction drawn in 10-40 per episode."""
     failures, worst = 0, 0.0
     for seed in range(4):
-        base = SafeCartPole(seed=seed, reset_mode="unsafe", friction_shift=friction_shift,
-                            actuator_noise=1.0, max_steps=150)
+        base = SafeCartPole(seed=seed, reset_mode="unsafe", max_steps=150,
+                            unknowns=Unknowns(friction_shift=friction_shift, actuator_noise=1.0))
         if trigger == "energy":
             coordinator = SafetyCoordinator(
                 base.rational_agent("lqr"), LEARNING_SPACE,
@@ -152,10 +154,12 @@ def test_render_and_bad_configuration():
     assert frame.shape == (48, 64, 3) and frame.dtype == np.uint8
     with pytest.raises(ValueError, match="reset_mode"):
         SafeCartPole(reset_mode="chaos")
-    with pytest.raises(ValueError, match="mass_pole"):
-        SafeCartPole(mass_pole=-1.0)
-    with pytest.raises(ValueError, match="friction_shift"):
-        SafeCartPole(friction_shift=(40.0, 10.0))
+    with pytest.raises(ValueError, match="mass_pole must be > 0"):
+        SafeCartPole(model=CartPoleModel(mass_pole=-1.0))
+    with pytest.raises(ValueError, match="friction_shift must be"):
+        SafeCartPole(unknowns=Unknowns(friction_shift=(40.0, 10.0)))
+    with pytest.raises(ValueError, match="actuator_noise must be >= 0"):
+        Unknowns(actuator_noise=-1.0)
     with pytest.raises(ValueError, match="kind"):
         SafeCartPole(seed=0).rational_agent("mpc")
 
@@ -166,7 +170,7 @@ def test_the_teacher_gain_is_robust_over_the_friction_range():
     nominal 18 N·s/m cart)."""
     from cogrun.envs.cartpole import cartpole_envelope
 
-    env = SafeCartPole(seed=0, friction_shift=(10.0, 40.0))
+    env = SafeCartPole(seed=0, unknowns=Unknowns(friction_shift=(10.0, 40.0)))
     P, F = env.envelope.P.numpy(), env.envelope.F.numpy()
     assert env.envelope.info["vertices"] == 3
     for friction in (10.0, 18.0, 25.0, 40.0):
@@ -219,7 +223,8 @@ def _trip(env, steps=5):
 
 
 def test_random_state_is_the_checkpoints_form_and_restores_the_next_episode():
-    kwargs = dict(friction_shift=(10.0, 40.0), disturbance=2.0, actuator_noise=0.5)
+    kwargs = {"unknowns": Unknowns(friction_shift=(10.0, 40.0), disturbance=2.0,
+                                   actuator_noise=0.5)}
     a = SafeCartPole(seed=0, **kwargs)
     _trip(a), _trip(a)
     state = a.random_state()

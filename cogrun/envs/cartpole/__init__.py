@@ -2,7 +2,8 @@
 shifts, actuator noise, disturbances), sub-stepping for the coordinator. Part of the envs layer
 (layer 5 of 8: safety → replay → modules → navigation → **envs** → runtime → experiments →
 cli); its Rational-Agent is the envelope's feedback (:mod:`cogrun.modules`). ``model`` holds
-Real-DRL's sets, linear model and envelope; ``env`` the env and its gymnasium face.
+Real-DRL's sets, linear model and envelope, and the settings (:class:`CartPoleModel`,
+:class:`Unknowns`); ``env`` the env and its gymnasium face.
 """
 
 from cogrun.envs.cartpole.env import SafeCartPole, SafeCartPoleGym
@@ -12,9 +13,12 @@ from cogrun.envs.cartpole.model import (
     LEARNING_SPACE,
     SAFETY_SET,
     UNSAFE_INITIAL_CONDITIONS,
+    CartPoleModel,
+    Unknowns,
     cartpole_envelope,
     linearise,
 )
 
 __all__ = ["A_MATRIX", "B_MATRIX", "LEARNING_SPACE", "SAFETY_SET", "UNSAFE_INITIAL_CONDITIONS",
-           "SafeCartPole", "SafeCartPoleGym", "cartpole_envelope", "linearise"]
+           "CartPoleModel", "SafeCartPole", "SafeCartPoleGym", "Unknowns", "cartpole_envelope",
+           "linearise"]

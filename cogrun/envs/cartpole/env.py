@@ -41,6 +41,8 @@ from cogrun.envs.cartpole.model import (
     NAMES,
     SAFETY_SET,
     UNSAFE_INITIAL_CONDITIONS,
+    CartPoleModel,
+    Unknowns,
     linearise,
 )
 from cogrun.envs.gym_adapter import TorchRLGymEnv
@@ -62,12 +64,11 @@ class SafeCartPole(RandomStateMixin, EnvBase):
         frequency: learning-rate steps per second (30, the rate of ``A_MATRIX``).
         substeps: fast steps per learning step (the coordinator's rate is
             ``frequency · substeps``); each runs ``physics_per_substep`` physics steps.
-        friction_cart, friction_pole: viscous frictions (Real-DRL: 18, 0.0031).
-        friction_shift: ``(low, high)``: draw the cart friction per episode in it (an unknown
-            unknown, e.g. ``(10, 40)``); ``None`` keeps ``friction_cart``.
-        actuator_noise: σ of Gaussian noise on the applied force (N).
-        disturbance: scale of a Beta-difference disturbance ``scale·(b₁ − b₂)``,
-            ``b ~ Beta(disturbance_ab)``, on the learning action.
+        model: the physics (:class:`~cogrun.envs.cartpole.model.CartPoleModel`: masses, pole
+            length, frictions, force limit; Real-DRL's by default).
+        unknowns: the unknown unknowns (:class:`~cogrun.envs.cartpole.model.Unknowns`: a cart
+            friction drawn per episode, actuator noise, a disturbance on the learning action;
+            none by default).
         reset_mode: ``"random"`` (inside the envelope, energy < ``reset_energy``) or
             ``"unsafe"`` (cycles through ``UNSAFE_INITIAL_CONDITIONS``).
         action_weight: ``w`` of the action penalty ``−w·a²``.
@@ -87,16 +88,8 @@ class SafeCartPole(RandomStateMixin, EnvBase):
         frequency: float = 30.0,
         substeps: int = 10,
         physics_per_substep: int = 2,
-        mass_cart: float = 0.94,
-        mass_pole: float = 0.23,
-        length_pole: float = 0.64,
-        friction_cart: float = 18.0,
-        friction_pole: float = 0.0031,
-        force_limit: float = 50.0,
-        friction_shift: tuple[float, float] | None = None,
-        actuator_noise: float = 0.0,
-        disturbance: float = 0.0,
-        disturbance_ab: tuple[float, float] = (2.0, 2.0),
+        model: CartPoleModel | None = None,
+        unknowns: Unknowns | None = None,
         reset_mode: str = "random",
         reset_energy: float = 0.5,
         action_weight: float = 1e-4,
@@ -104,35 +97,30 @@ class SafeCartPole(RandomStateMixin, EnvBase):
         seed: int | None = None,
     ) -> None:
         super().__init__(batch_size=torch.Size([]))
-        for name, value in (("frequency", frequency), ("mass_cart", mass_cart),
-                            ("mass_pole", mass_pole), ("length_pole", length_pole),
-                            ("force_limit", force_limit)):
-            if not value > 0:
-                raise ValueError(f"{name} must be > 0, got {value}")
-        for name, value in (("friction_cart", friction_cart), ("friction_pole", friction_pole),
-                            ("actuator_noise", actuator_noise), ("disturbance", disturbance),
-                            ("action_weight", action_weight)):
-            if not value >= 0:
-                raise ValueError(f"{name} must be >= 0, got {value}")
+        if not frequency > 0:
+            raise ValueError(f"frequency must be > 0, got {frequency}")
+        if not action_weight >= 0:
+            raise ValueError(f"action_weight must be >= 0, got {action_weight}")
         check_integer(substeps, "substeps", 1)
         if reset_mode not in ("random", "unsafe"):
             raise ValueError(f"reset_mode must be 'random' or 'unsafe', got {reset_mode!r}")
-        if friction_shift is not None and not 0 <= friction_shift[0] <= friction_shift[1]:
-            raise ValueError(f"friction_shift must be (low, high) with 0 <= low <= high, got "
-                             f"{friction_shift}")
+        m = CartPoleModel() if model is None else model
+        u = Unknowns() if unknowns is None else unknowns
+        self.physics, self.unknowns = m, u
+        friction_cart, friction_shift = m.friction_cart, u.friction_shift
         self.frequency, self.substeps = float(frequency), substeps
         self.physics_per_substep = int(physics_per_substep)
         dt = 1.0 / (frequency * substeps * self.physics_per_substep)
         self.xml = _MJCF.format(
-            dt=dt, friction_cart=friction_cart, friction_pole=friction_pole,
-            mass_cart=mass_cart, mass_pole=mass_pole, length=length_pole,
-            force_limit=force_limit)
+            dt=dt, friction_cart=friction_cart, friction_pole=m.friction_pole,
+            mass_cart=m.mass_cart, mass_pole=m.mass_pole, length=m.length_pole,
+            force_limit=m.force_limit)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         self.friction_cart, self.friction_shift = float(friction_cart), friction_shift
-        self.force_limit = float(force_limit)
-        self.actuator_noise, self.disturbance = float(actuator_noise), float(disturbance)
-        self.disturbance_ab = disturbance_ab
+        self.force_limit = float(m.force_limit)
+        self.actuator_noise, self.disturbance = float(u.actuator_noise), float(u.disturbance)
+        self.disturbance_ab = u.disturbance_ab
         self.reset_mode, self.reset_energy = reset_mode, float(reset_energy)
         self.action_weight, self.max_steps = float(action_weight), int(max_steps)
         self.emergency_action = torch.zeros(1)

@@ -3,6 +3,7 @@ conditions, the MuJoCo description, and the linearisation of that model."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
@@ -13,7 +14,8 @@ import torch
 from cogrun.safety import SafetyEnvelope, SafetySet, safety_envelope
 
 __all__ = ["A_MATRIX", "B_MATRIX", "ENVELOPE_BOX", "LEARNING_SPACE", "NAMES", "SAFETY_SET",
-           "UNSAFE_INITIAL_CONDITIONS", "cartpole_envelope", "linearise"]
+           "UNSAFE_INITIAL_CONDITIONS", "CartPoleModel", "Unknowns", "cartpole_envelope",
+           "linearise"]
 
 NAMES = ["x", "x_dot", "theta", "theta_dot"]
 # A failure is the cart leaving the rail or the pole falling (Real-DRL's failure checks x and θ
@@ -98,3 +100,57 @@ def linearise(env: Any, friction: float, eps: float = 1e-4
     A = np.stack([(step(eps * np.eye(4)[i], 0.0) - f0) / eps for i in range(4)], axis=1)
     B = ((step(np.zeros(4), eps) - f0) / eps).reshape(4, 1)
     return A, B
+
+
+def _check(owner: object, positive: tuple[str, ...], nonnegative: tuple[str, ...]) -> None:
+    for name in positive:
+        if not getattr(owner, name) > 0:
+            raise ValueError(f"{name} must be > 0, got {getattr(owner, name)}")
+    for name in nonnegative:
+        if not getattr(owner, name) >= 0:
+            raise ValueError(f"{name} must be >= 0, got {getattr(owner, name)}")
+
+
+@dataclass(frozen=True)
+class CartPoleModel:
+    """The cart-pole's physics (Real-DRL's parameters): the masses (kg), the pole's length (m,
+    a uniform rod on a hinge), the viscous frictions of the cart (N·s/m) and the pole, and the
+    force limit (N).
+
+    Examples:
+        >>> CartPoleModel(mass_pole=0.0)
+        Traceback (most recent call last):
+        ...
+        ValueError: mass_pole must be > 0, got 0.0
+    """
+
+    mass_cart: float = 0.94
+    mass_pole: float = 0.23
+    length_pole: float = 0.64
+    friction_cart: float = 18.0
+    friction_pole: float = 0.0031
+    force_limit: float = 50.0
+
+    def __post_init__(self) -> None:
+        _check(self, ("mass_cart", "mass_pole", "length_pole", "force_limit"),
+               ("friction_cart", "friction_pole"))
+
+
+@dataclass(frozen=True)
+class Unknowns:
+    """The unknown unknowns (Real-DRL's): ``friction_shift``, ``(low, high)`` to draw the cart
+    friction in each episode (``None`` keeps the model's); ``actuator_noise``, the σ of Gaussian
+    noise on the applied force (N); ``disturbance``, the scale of a Beta-difference disturbance
+    ``scale·(b₁ − b₂)``, ``b ~ Beta(disturbance_ab)``, on the learning action."""
+
+    friction_shift: tuple[float, float] | None = None
+    actuator_noise: float = 0.0
+    disturbance: float = 0.0
+    disturbance_ab: tuple[float, float] = (2.0, 2.0)
+
+    def __post_init__(self) -> None:
+        _check(self, (), ("actuator_noise", "disturbance"))
+        shift = self.friction_shift
+        if shift is not None and not 0 <= shift[0] <= shift[1]:
+            raise ValueError(f"friction_shift must be (low, high) with 0 <= low <= high, got "
+                             f"{shift}")

@@ -257,7 +257,7 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
             fault = ~((learning_action >= low) & (learning_action <= high)).all(-1)
         else:
             fault = ~torch.isfinite(learning_action).all(-1)
-        hands_over = hasattr(self.rational_policy, "activate")
+        hands_over = self._policy_calls().activate is not None
         was_active = None if not hands_over or self.trigger.active is None \
             else self.trigger.active.clone()
         trig_in = state if self.trigger.reads_state else safety_state
@@ -283,7 +283,7 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
         return out
 
     def _hand_over(self, state, rational, was_active) -> None:
-        activate = getattr(self.rational_policy, "activate", None)
+        activate = self._policy_calls().activate
         if activate is None:
             return
         rising = rational if was_active is None else rational & ~was_active.reshape(
