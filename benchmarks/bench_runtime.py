@@ -205,7 +205,7 @@ def main(argv=None) -> dict[str, dict]:
         torch.set_num_threads(threads)  # (the process learner's acting side takes one)
         life = learner(args, mode, ups, scratch.name)
         if mode == "process":
-            life.updater.process()  # its start-up (a spawned interpreter) is not the trip's
+            life.update_place.process()  # its start-up (a spawned interpreter) is not the trip's
         row = life.trip()
         row["torch_threads"] = torch.get_num_threads()
         life.close()
@@ -218,10 +218,10 @@ def main(argv=None) -> dict[str, dict]:
                 t1 = time.perf_counter()
                 out = life.loss(batch)
                 (out["loss_actor"] + out["loss_value"]).backward()
-                life.learning.optim_actor.step()
-                life.learning.optim_critic.step()
-                life.learning.optim_actor.zero_grad()
-                life.learning.optim_critic.zero_grad()
+                life.learner.optim_actor.step()
+                life.learner.optim_critic.step()
+                life.learner.optim_actor.zero_grad()
+                life.learner.optim_critic.zero_grad()
                 sample_ms.append(1e3 * (t1 - t0))
                 step_ms.append(1e3 * (time.perf_counter() - t1))
             rows["update split"] = {"sample_ms": statistics.median(sample_ms),

@@ -15,25 +15,22 @@ paper's experiments (``cogrun ablate``, ``compare``, ``transfer``, ``cartpole``,
 
 from __future__ import annotations
 
+# headless rendering (MUJOCO_GL) follows the package's one rule, cogrun/__init__.py: it ran as
+# the package was imported, before this module and before anything imports MuJoCo
 import argparse
 import json
 import logging
-import os
 import sys
 import time
 from pathlib import Path
 
 import yaml
 
-# headless by default (depth perception renders offscreen): before anything imports mujoco
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 from cogrun.experiments import EXPERIMENTS
 from cogrun.experiments.ray_backend import RESULTS
 from cogrun.experiments.runner import BACKENDS
-from cogrun.runtime.checkpoint import CheckpointError
 from cogrun.runtime.config import ENVS, RunConfig
-from cogrun.runtime.lock import RunDirBusyError
+from cogrun.runtime.errors import ConfigError, MissingError, UserError
 from cogrun.runtime.presets import PRESETS, apply_preset
 from cogrun.runtime.report import report, seconds, trip_line
 
@@ -112,11 +109,11 @@ def _parser() -> argparse.ArgumentParser:
 def _config(args) -> RunConfig:
     if args.resume:
         if args.run_dir is None:
-            raise SystemExit("cogrun train --resume needs --run-dir (the life to continue)")
+            raise ConfigError("cogrun train --resume needs --run-dir (the life to continue)")
         if args.config or args.set or any(getattr(args, f) is not None for f in (
                 "env", "robot", "world", "seed", "preset")):
-            raise SystemExit("cogrun train --resume continues a life with its own config: "
-                             "only --trips may change")
+            raise ConfigError("cogrun train --resume continues a life with its own config: "
+                              "only --trips may change")
         config = RunConfig.load(args.run_dir / "config.yaml")
         if args.trips is not None:
             config.loop.trips = args.trips
@@ -136,7 +133,7 @@ def _config(args) -> RunConfig:
         flags["seed"] = args.seed
     for item in args.set:
         if "=" not in item or "." not in item.split("=", 1)[0]:
-            raise SystemExit(f"--set expects SECTION.KEY=VALUE, got {item!r}")
+            raise ConfigError(f"--set expects SECTION.KEY=VALUE, got {item!r}")
         path, value = item.split("=", 1)
         section, key = path.split(".", 1)
         flags.setdefault(section, {})[key] = _yaml(value, f"--set {item}")
@@ -145,8 +142,10 @@ def _config(args) -> RunConfig:
 
 def _config_text(path: Path) -> str:
     if path.is_dir():
-        raise ValueError(f"--config {path} is a folder; it takes a YAML file (a run folder's "
-                         f"config.yaml, for example)")
+        raise ConfigError(f"--config {path} is a folder; it takes a YAML file (a run folder's "
+                          f"config.yaml, for example)")
+    if not path.is_file():
+        raise MissingError(f"--config {path} does not exist")
     return path.read_text()
 
 
@@ -158,7 +157,7 @@ def _yaml(text: str, where: str):
         mark = getattr(err, "problem_mark", None)
         at = "" if mark is None else f" at line {mark.line + 1}, column {mark.column + 1}"
         problem = getattr(err, "problem", None) or type(err).__name__
-        raise ValueError(f"{where}: not valid YAML ({problem}{at})") from None
+        raise ConfigError(f"{where}: not valid YAML ({problem}{at})") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -166,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     from cogrun.runtime.loop import RuntimeLife
 
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # (after torchrl set its own)
-
+    notes = _print_notes()
     try:
         if args.command == "train":
             config = _config(args)
@@ -190,8 +189,8 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.backend == "local" and (args.address or args.results != "shared"
                                             or args.gpus_per_life):
-                raise SystemExit("--address, --results and --gpus-per-life are for "
-                                 "--backend ray")
+                raise ConfigError("--address, --results and --gpus-per-life are for "
+                                  "--backend ray")
             print(run_experiment(COMMANDS[args.command], args.out, quick=args.quick,
                                  jobs=args.jobs, seeds=args.seeds, trips=args.trips,
                                  backend=args.backend, address=args.address,
@@ -204,7 +203,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             config = RunConfig.load(args.run / "config.yaml")
             life = RuntimeLife(config, args.run, resume=True, record=False)
-            rows = [life.trip(learn=False) for _ in range(args.trips)]
+            try:
+                rows = [life.trip(learn=False) for _ in range(args.trips)]
+            finally:
+                life.close()
             for i, row in enumerate(rows, 1):
                 print(f"eval trip {i}: return {row['return']:.2f}, rational "
                       f"{100 * row['rational_fraction']:.1f}%, collisions {row['collisions']}, "
@@ -214,16 +216,30 @@ def main(argv: list[str] | None = None) -> int:
         if _interrupt(err):
             print(f"cogrun: interrupted: {_where(args)}", file=sys.stderr)
             return 130
-        if isinstance(err, USER_ERRORS):
+        if isinstance(err, UserError):  # a mistake in the input; anything else: a bug
             print(f"cogrun: error: {' '.join(str(err).splitlines())}", file=sys.stderr)
             return 2
         raise
+    finally:
+        logging.getLogger("cogrun").removeHandler(notes)
     return 0
 
 
-#: What a user's input can cause: one line and exit 2, never a traceback.
-USER_ERRORS = (ValueError, FileExistsError, FileNotFoundError, IsADirectoryError,
-               CheckpointError, RunDirBusyError, yaml.YAMLError)
+class _Notes(logging.Handler):
+    """The library's notes to the user (the ``cogrun`` logger: records moved aside, a resume
+    under another thread count) as the command's other lines: printed, one line each."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        kind = "warning: " if record.levelno >= logging.WARNING else ""
+        print(kind + " ".join(self.format(record).splitlines()), flush=True)
+
+
+def _print_notes() -> logging.Handler:
+    """Prints the ``cogrun`` logger's notes while the command runs (with no handler of its
+    own, a note would go to logging's last resort: stderr, unmarked)."""
+    notes = _Notes()
+    logging.getLogger("cogrun").addHandler(notes)
+    return notes
 
 
 def _interrupt(err: BaseException) -> bool:

@@ -1,14 +1,15 @@
 """The ``cogrun`` command: help, a tiny life with the learner process, its resume, eval, a
-life killed with SIGKILL, presets, bad input (in a subprocess where the entry point matters)."""
+life killed with SIGKILL, presets, bad input (one line, exit 2) against a bug (a traceback,
+exit 1), the notes it prints, MUJOCO_GL (in a subprocess where the entry point matters)."""
 
 from __future__ import annotations
 
 import csv
+import os
 import re
 import subprocess
 import sys
 
-import pytest
 import torch
 import yaml
 
@@ -62,6 +63,7 @@ def test_train_with_the_learner_process_resume_and_eval(tmp_path, capsys):
     assert "Rational-Agent alone: time to goal" in first.stdout and "totals: 0 collisions" \
         in first.stdout and "meanreward.png" in first.stdout
     assert "trip 1/1" in first.stderr  # the progress bar
+    assert "leaked semaphore" not in first.stderr  # (the life's buffers freed by close())
     # the worker stored every transition sent (its buffers are in the checkpoint)
     latest = run / (run / "LATEST").read_text().strip()
     assert (latest / "replay-learner").is_dir() and (latest / "replay").is_dir()
@@ -86,12 +88,15 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
     code, _, err = cli(capsys, "train", "--env", "cartpole", "--set", "agent.gamma=2",
                        "--run-dir", str(tmp_path / "x"))
     assert code == 2 and "AgentConfig.gamma" in err
-    with pytest.raises(SystemExit, match=r"SECTION\.KEY=VALUE"):
-        cli(capsys, "train", "--set", "nodot=1")
     code, _, err = cli(capsys, "eval", "--run", str(tmp_path / "missing"))
     assert code == 2 and "config.yaml" in err
-    with pytest.raises(SystemExit, match="only --trips may change"):
-        cli(capsys, "train", "--run-dir", str(tmp_path / "x"), "--resume", "--seed", "3")
+    file = tmp_path / "a-file"
+    file.write_text("")
+    code, _, err = cli(capsys, "train", "--env", "cartpole", "--run-dir", str(file))
+    assert code == 2 and err == f"cogrun: error: {file} is a file: a run folder is a folder " \
+                                "(pick another)\n"
+    code, _, err = cli(capsys, "cartpole", "--quick", "--out", str(file))
+    assert code == 2 and err.count("\n") == 1 and "is a file: an experiment's output" in err
 
 
 def test_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
@@ -103,6 +108,12 @@ def test_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
         (["--config", str(bad)], r"--config .*bad.yaml: not valid YAML \(.* at line \d+"),
         (["--set", "agent.hidden=[32, 32"], r"--set agent.hidden=\[32, 32: not valid YAML"),
         (["--config", str(tmp_path)], "is a folder; it takes a YAML file"),
+        (["--config", str(tmp_path / "none.yaml")], r"--config .*none\.yaml does not exist"),
+        (["--set", "nodot=1"], r"--set expects SECTION\.KEY=VALUE, got 'nodot=1'"),
+        (["--set", "agent.gamma=abc"], r"AgentConfig\.gamma must be a number, got 'abc'"),
+        (["--set", "agent.hidden=5"], r"AgentConfig\.hidden must be a list"),
+        (["--resume", "--seed", "3"], "only --trips may change"),
+        (["--preset", str(tmp_path / "none.yaml")], r"preset file .*none\.yaml does not exist"),
     ]
     if not torch.cuda.is_available():
         cases.append((["--set", "agent.device=cuda"], r"is_available\(\) is False"))
@@ -126,6 +137,62 @@ def test_user_errors_are_one_line_and_exit_2(tmp_path, capsys):
         holder.communicate("")
     lines = err.strip().splitlines()
     assert code == 2 and len(lines) == 1 and "is in use by another process (pid" in lines[0]
+    code, _, err = cli(capsys, "train", "--resume")
+    assert code == 2 and err.strip() == ("cogrun: error: cogrun train --resume needs --run-dir "
+                                         "(the life to continue)")
+
+
+def test_a_bug_inside_is_a_traceback_and_exit_1_not_a_user_error(tmp_path):
+    """A ValueError raised deep inside the library (here: the learner's update) is no mistake
+    of the user's: the traceback stays, the exit is 1, and no "cogrun: error" line hides it."""
+    broken = ("import sys\n"
+              "from cogrun.runtime.learner import DDPGLearner\n"
+              "def update(self, replay):\n"
+              "    raise ValueError('a bug deep inside')\n"
+              "DDPGLearner.update = update\n"
+              "from cogrun.cli import main\n"
+              "sys.exit(main(sys.argv[1:]))\n")
+    out = subprocess.run([sys.executable, "-c", broken, "train", *TINY, "--trips", "1",
+                          "--set", "loop.learner=sync", "--set", "loop.record=false",
+                          "--run-dir", str(tmp_path / "run"), "--no-progress"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 1, out.stderr
+    assert "Traceback (most recent call last)" in out.stderr
+    assert "ValueError: a bug deep inside" in out.stderr
+    assert "cogrun: error" not in out.stderr
+
+
+def test_records_moved_aside_are_one_plain_line(tmp_path, capsys):
+    """Another life's records in a run folder without a checkpoint: one line among the
+    command's own, no Python warning with its source line."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.csv").write_text("trip,return\n1,-5\n")
+    code, out, err = cli(capsys, "train", *TINY, "--trips", "1", "--set", "loop.learner=sync",
+                         "--set", "loop.record=false", "--run-dir", str(run), "--no-progress")
+    assert code == 0, err
+    (aside,) = run.glob("replaced-*")
+    notes = [line for line in out.splitlines() if "held the records" in line]
+    assert notes == [f"warning: {run} held the records of a life with no checkpoint "
+                     f"(metrics.csv); they are moved to {aside} and a new life starts"], out
+    assert "Warning" not in err and "warnings.warn" not in err, err
+
+
+def test_the_cli_leaves_mujoco_gl_alone_where_there_is_a_display():
+    """The command follows the package's one rule (cogrun/__init__.py): EGL only on a
+    headless Linux, never over a display or over the user's choice."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
+    probe = "import os, cogrun.cli; print(os.environ.get('MUJOCO_GL'))"
+
+    def mujoco_gl(**extra: str) -> str:
+        out = subprocess.run([sys.executable, "-c", probe], env={**env, **extra},
+                             capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        return out.stdout.strip()
+
+    assert mujoco_gl(DISPLAY=":0") == "None"
+    assert mujoco_gl(DISPLAY=":0", MUJOCO_GL="glfw") == "glfw"
 
 
 def test_ctrl_c_stops_a_life_with_one_line_and_exit_130_and_it_resumes(tmp_path, capsys):

@@ -1,5 +1,8 @@
-"""The paper's experiments, reproducible: the ablation, the comparison with Real-DRL / RLM / MPS,
-the non-stationary transfer and the cart-pole study.
+"""Experiments: the paper's, reproducible: the ablation, the comparison with Real-DRL / RLM /
+MPS, the non-stationary transfer and the cart-pole study. Layer 7 of 8 (safety → replay →
+modules → navigation → envs → runtime → **experiments** → cli): an experiment is a list of
+lives (:class:`Life`, a folder and a :class:`~cogrun.runtime.RunConfig`), each driven by
+``RuntimeLife.iter_trips()``.
 
 Each experiment module (:mod:`~cogrun.experiments.ablation`,
 :mod:`~cogrun.experiments.comparison`, :mod:`~cogrun.experiments.transfer`,
@@ -24,10 +27,10 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from cogrun.checks import check_integer
 from cogrun.experiments import ablation, cartpole, comparison, transfer
 from cogrun.experiments.common import machine, version_drift, write_record
-from cogrun.experiments.runner import Life, run_lives
+from cogrun.experiments.runner import Life, check_backend, run_lives
+from cogrun.runtime.errors import ConfigError, check_count
 
 __all__ = ["EXPERIMENTS", "Life", "run_experiment", "run_lives"]
 
@@ -41,13 +44,17 @@ def run_experiment(name: str, out: str | Path, *, quick: bool = False, jobs: int
                    results: str = "shared", gpus: float = 0.0, log: Any = print) -> str:
     """Runs (or continues) experiment ``name`` in ``out``; returns its report (markdown),
     also written to ``out/report.md``. ``jobs``, ``backend``, ``address``, ``results`` and
-    ``gpus`` say where the lives run (:func:`~cogrun.experiments.runner.run_lives`)."""
+    ``gpus`` say where the lives run (:func:`~cogrun.experiments.runner.run_lives`): checked
+    before anything is written, so a Ray address where no cluster answers fails at once."""
     if name not in EXPERIMENTS:
-        raise ValueError(f"unknown experiment {name!r}; experiments: {sorted(EXPERIMENTS)}")
+        raise ConfigError(f"unknown experiment {name!r}; experiments: {sorted(EXPERIMENTS)}")
     for label, value in (("seeds", seeds), ("trips", trips)):
-        check_integer(value, label, 1, optional=True)
-    module = EXPERIMENTS[name]
+        check_count(value, label, 1, optional=True)
+    check_backend(backend, jobs, address, results, gpus)
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out} is a file: an experiment's output is a folder (pick another)")
+    module = EXPERIMENTS[name]
     lives = module.lives(quick=quick, seeds=seeds, trips=trips)
     size = module.QUICK_SIZE if quick else module.FULL_SIZE
     sizes = {"quick": quick, "seeds": seeds or size["seeds"], "trips": trips or size["trips"],

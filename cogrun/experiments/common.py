@@ -15,7 +15,9 @@ from typing import Any
 import numpy as np
 
 from cogrun.experiments.runner import Life
-from cogrun.runtime.config import RunConfig, merge
+from cogrun.runtime.config import RunConfig
+from cogrun.runtime.errors import ConfigError
+from cogrun.runtime.overrides import merge
 from cogrun.runtime.plots import read_metrics
 from cogrun.runtime.presets import preset
 
@@ -93,8 +95,8 @@ def crossable_seeds(count: int, robot: str, worlds: list[str], margin: float | N
             seeds.append(seed)
             if len(seeds) == count:
                 return seeds
-    raise ValueError(f"only {len(seeds)} of the first {max_seed} forests of {worlds} can be "
-                     f"crossed with d_min >= {bound:g} m; {count} were asked for")
+    raise ConfigError(f"only {len(seeds)} of the first {max_seed} forests of {worlds} can be "
+                      f"crossed with d_min >= {bound:g} m; {count} were asked for")
 
 
 def lives_of(methods: list[str], base: RunConfig, seeds: int | list[int],

@@ -14,6 +14,7 @@ from typing import Any
 
 from cogrun.runtime.checkpoint import latest_checkpoint
 from cogrun.runtime.config import RunConfig
+from cogrun.runtime.errors import ConfigError
 from cogrun.runtime.lock import LOCK_FILE, RunDirBusyError, RunDirLock
 
 __all__ = ["Life", "life_events", "life_state"]
@@ -34,8 +35,8 @@ def life_state(folder: Path, config: RunConfig) -> str:
     if saved.exists():
         other = RunConfig.load(saved)
         if other.identity() != config.identity():
-            raise ValueError(f"{folder} holds a life of another config: move it away or pick "
-                             f"another output folder")
+            raise ConfigError(f"{folder} holds a life of another config: move it away or pick "
+                              f"another output folder")
     summary = folder / "summary.json"
     if summary.exists() and json.loads(summary.read_text()).get("trips", 0) >= \
             config.loop.trips:

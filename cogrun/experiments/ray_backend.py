@@ -23,6 +23,11 @@ a resumed life, not a lost or a repeated one: the driver submits the life again,
 ``retries`` times, and it resumes from its last checkpoint, so the trips done before are not run
 again. An error raised by the life itself is raised here.
 
+An ``address`` of the form ``host:port`` (or ``ray://host[:port]``) is tried first, a TCP
+connection of at most :data:`PROBE_SECONDS`: where nothing answers, :func:`run_on_ray` raises
+:class:`ClusterUnreachableError` at once, naming the address and how to start a cluster,
+instead of ``ray.init`` waiting for minutes.
+
 Examples:
     >>> import tempfile
     >>> import ray
@@ -51,25 +56,88 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from cogrun.checks import check_integer
 from cogrun.runtime.config import RunConfig
+from cogrun.runtime.errors import ConfigError, MissingError, UserError, check_count
 from cogrun.runtime.lock import LOCK_FILE, RunDirBusyError, RunDirLock
 from cogrun.runtime.report import trip_line
 
-__all__ = ["RESULTS", "pack_folder", "run_on_ray", "unpack_folder"]
+__all__ = ["PROBE_SECONDS", "RESULTS", "ClusterUnreachableError", "check_address",
+           "check_ray_arguments", "pack_folder", "run_on_ray", "unpack_folder"]
 
 RESULTS = ("shared", "driver")
+PROBE_SECONDS = 5.0  # how long an address has to answer (a cluster answers in milliseconds)
+_CLIENT_PORT = 10001  # the Ray Client server's default port (ray://host)
 _LATEST = "LATEST"  # the checkpoint pointer (cogrun.runtime.checkpoint): written last
 _INCOMING = ".incoming"
+
+
+class ClusterUnreachableError(UserError, ConnectionError):
+    """No Ray cluster answers at the address asked for."""
 
 
 def _ray() -> Any:
     try:
         import ray
     except ImportError as err:
-        raise ValueError("backend 'ray' needs Ray, which is not installed here: "
-                         "pip install 'cogrun[ray]'") from err
+        raise ConfigError("backend 'ray' needs Ray, which is not installed here: "
+                          "pip install 'cogrun[ray]'") from err
     return ray
+
+
+def _endpoint(address: str) -> tuple[str, int] | None:
+    """The host and port that answer for ``address`` (a cluster's ``host:port``, or the Ray
+    Client server of ``ray://host[:port]``); ``None`` for what Ray resolves itself
+    (``"auto"``, ``"local"``) or a form this does not read (left to ``ray.init``)."""
+    client = address.startswith("ray://")
+    rest = address.removeprefix("ray://").split("/", 1)[0]
+    host, colon, port = rest.rpartition(":")
+    if not colon and client:
+        host, port = rest, str(_CLIENT_PORT)
+    if not host or not port.isdigit():
+        return None
+    return host.strip("[]"), int(port)
+
+
+def check_address(address: str | None, timeout: float = PROBE_SECONDS) -> None:
+    """Raises :class:`ClusterUnreachableError` unless something answers at ``address`` (a TCP
+    connection, opened and closed, within ``timeout`` seconds); ``None`` (a Ray instance
+    started here), ``"auto"`` and the forms Ray resolves itself pass unchecked. Ray is not
+    imported.
+
+    Examples:
+        >>> import socket
+        >>> with socket.socket() as s:  # a port where nothing listens
+        ...     _ = s.bind(("127.0.0.1", 0))
+        ...     port = s.getsockname()[1]
+        >>> try:
+        ...     check_address(f"127.0.0.1:{port}")
+        ... except ClusterUnreachableError as err:
+        ...     print("ray start --head" in str(err))
+        True
+    """
+    endpoint = None if address is None else _endpoint(address)
+    if endpoint is None:
+        return
+    try:
+        socket.create_connection(endpoint, timeout=timeout).close()
+    except OSError as err:
+        why = err.strerror or str(err) or type(err).__name__
+        raise ClusterUnreachableError(
+            f"no Ray cluster answers at {address} ({why}, tried for at most {timeout:g} s): "
+            f"start one with `ray start --head` on that machine (it prints the address to "
+            f"pass), or leave the address out for a Ray instance started here") from None
+
+
+def check_ray_arguments(address: str | None = None, results: str = "shared",
+                        gpus: float = 0.0) -> None:
+    """The Ray backend's arguments, checked before anything runs: ``results`` one of
+    :data:`RESULTS`, ``gpus`` a number ``>= 0`` (:class:`~cogrun.runtime.errors.ConfigError`),
+    and a cluster at ``address`` (:func:`check_address`)."""
+    if results not in RESULTS:
+        raise ConfigError(f"results must be one of {RESULTS}, got {results!r}")
+    if isinstance(gpus, bool) or not isinstance(gpus, int | float) or gpus < 0:
+        raise ConfigError(f"gpus must be a number >= 0, got {gpus!r}")
+    check_address(address)
 
 
 def pack_folder(folder: str | Path) -> bytes:
@@ -166,20 +234,18 @@ def run_on_ray(tasks: dict[str, tuple[str, dict[str, Any]]], root: str | Path, *
     Connects to ``address`` (``"auto"``, ``"host:port"``, ``"ray://..."``), or uses the Ray
     already initialized in this process, or starts a local instance (with ``jobs`` CPUs) and
     shuts it down at the end. ``jobs`` caps the lives in flight (``None``:
-    as many as the cluster schedules); ``gpus`` is each life's GPU share."""
-    if results not in RESULTS:
-        raise ValueError(f"results must be one of {RESULTS}, got {results!r}")
-    check_integer(retries, "retries", 0)
-    if isinstance(gpus, bool) or not isinstance(gpus, int | float) or gpus < 0:
-        raise ValueError(f"gpus must be a number >= 0, got {gpus!r}")
+    as many as the cluster schedules); ``gpus`` is each life's GPU share. An address where no
+    cluster answers fails at once (:func:`check_address`)."""
+    check_ray_arguments(address, results, gpus)
+    check_count(retries, "retries", 0)
     ray = _ray()
     started = not ray.is_initialized()
     if started:
         ray.init(address=address, num_cpus=jobs if address is None else None,
                  include_dashboard=False, logging_level="WARNING")
     elif address is not None:
-        raise ValueError(f"Ray is already initialized in this process; address {address!r} "
-                         f"cannot be used (call ray.shutdown() first, or pass no address)")
+        raise ConfigError(f"Ray is already initialized in this process; address {address!r} "
+                          f"cannot be used (call ray.shutdown() first, or pass no address)")
     remote = ray.remote(_life_task).options(num_cpus=1, num_gpus=gpus, max_retries=0)
     lost = _lost_worker_errors(ray)
     summaries: dict[str, dict[str, Any]] = {}
@@ -248,7 +314,7 @@ def run_on_ray(tasks: dict[str, tuple[str, dict[str, Any]]], root: str | Path, *
                 unpack_folder(event["files"], folder)
             place = f"on {event.get('host')} (pid {event.get('pid')})"
             if "unshared" in event:
-                raise FileNotFoundError(event["unshared"])
+                raise MissingError(event["unshared"])
             if "start" in event:
                 say(name, f"started {place}")
             elif "trip" in event:

@@ -36,12 +36,13 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
-from cogrun.checks import check_integer
 from cogrun.experiments.life import Life, life_events, life_state
+from cogrun.experiments.ray_backend import check_ray_arguments, run_on_ray
 from cogrun.runtime.config import RunConfig
+from cogrun.runtime.errors import ConfigError, check_count
 from cogrun.runtime.report import trip_line
 
-__all__ = ["BACKENDS", "Life", "life_events", "life_state", "run_lives"]
+__all__ = ["BACKENDS", "Life", "check_backend", "life_events", "life_state", "run_lives"]
 
 BACKENDS = ("local", "ray")
 
@@ -59,6 +60,21 @@ def _live(folder: str, config: dict[str, Any], label: str, echo: bool) -> dict[s
     return summary
 
 
+def check_backend(backend: str = "local", jobs: int | None = None, address: str | None = None,
+                  results: str = "shared", gpus: float = 0.0) -> None:
+    """Where the lives are to run (:func:`run_lives`' arguments), checked before anything runs
+    or is written: a :class:`~cogrun.runtime.errors.ConfigError` naming the first bad one, or
+    a :class:`~cogrun.experiments.ray_backend.ClusterUnreachableError` for a Ray address where
+    no cluster answers."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    check_count(jobs, "jobs", 1, optional=True)
+    if backend == "local" and (address is not None or results != "shared" or gpus):
+        raise ConfigError("address, results and gpus are the Ray backend's: use backend='ray'")
+    if backend == "ray":
+        check_ray_arguments(address, results, gpus)
+
+
 def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int | None = None,
               backend: str = "local", address: str | None = None, results: str = "shared",
               gpus: float = 0.0, log: Callable[[str], None] | None = print
@@ -74,11 +90,7 @@ def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int | None = None
     names = [life.name for life in lives]
     if len(set(names)) != len(names):
         raise ValueError(f"life names must be unique, got {names}")
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    check_integer(jobs, "jobs", 1, optional=True)
-    if backend == "local" and (address is not None or results != "shared" or gpus):
-        raise ValueError("address, results and gpus are the Ray backend's: use backend='ray'")
+    check_backend(backend, jobs, address, results, gpus)
     states = {life.name: life_state(out / life.name, life.config.validate()) for life in lives}
     if log is not None:
         todo = [n for n in names if states[n] != "done"]
@@ -105,8 +117,6 @@ def run_lives(lives: list[Life], out_dir: str | Path, *, jobs: int | None = None
     args = {life.name: (str(out / life.name), life.config.to_dict(), life.name,
                         log is not None) for life in lives}
     if backend == "ray":
-        from cogrun.experiments.ray_backend import run_on_ray
-
         todo = [n for n in names if states[n] != "done"]
         for name in names:
             if states[name] == "done":

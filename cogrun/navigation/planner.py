@@ -43,99 +43,11 @@ import math
 
 import numpy as np
 
+from cogrun.navigation.grid import RouteCosts, _open_cell, cell_costs, geodesic_field, plan_route
 from cogrun.navigation.runtime_map import RuntimeMap
 
-__all__ = ["RoutePlanner", "cell_costs", "geodesic_field", "nearest_ahead", "plan_route",
-           "pursuit_target"]
-
-
-def cell_costs(clearance: np.ndarray, closed: np.ndarray | None = None,
-               unknown: np.ndarray | None = None, *, keep: float, hard: float,
-               prefer: float = 1.0, narrow: float = 30.0, blocked: float = 300.0,
-               unseen: float = 2.0) -> np.ndarray:
-    """The cost of driving one metre through each cell, from its ``clearance`` (m, to the
-    nearest obstacle or hazard rim; negative inside a hazard): 1 in the open, rising linearly
-    to 2 at ``keep``, plus up to ``narrow`` below ``keep`` (in proportion to the shortfall,
-    reached at ``hard``: a gap a little too narrow on the grid's resolution costs little, one
-    the safety set closes costs much), plus ``blocked`` below ``hard``, plus
-    ``unseen`` on the ``unknown`` cells (never in the sensor's reach: it may hide trees), and
-    ``inf`` on the ``closed`` cells (sensed obstacles). A hazard is never closed: a robot that
-    has just felt one must be able to leave it.
-
-    Examples:
-        >>> c = np.array([5.0, 1.5, 1.0, 0.8, 0.5, 0.0, -0.3])
-        >>> cell_costs(c, c == 0.0, keep=1.0, hard=0.6).round(6).tolist()
-        [1.0, 1.5, 2.0, 17.0, 332.0, inf, 332.0]
-        >>> cell_costs(np.array([5.0, 5.0]), unknown=np.array([False, True]), keep=1.0,
-        ...            hard=0.6).tolist()
-        [1.0, 3.0]
-    """
-    if not keep >= hard > 0 or not prefer > 0:
-        raise ValueError(f"need keep >= hard > 0 and prefer > 0, got keep={keep}, hard={hard}, "
-                         f"prefer={prefer}")
-    c = np.asarray(clearance, dtype=np.float64)
-    cost = 1.0 + np.clip((keep + prefer - c) / prefer, 0.0, 1.0)
-    short = np.clip((keep - c) / max(keep - hard, 1e-9), 0.0, 1.0)
-    cost = cost + narrow * short + np.where(c < hard, blocked, 0.0)
-    if unknown is not None:
-        cost = cost + np.where(unknown, unseen, 0.0)
-    return cost if closed is None else np.where(closed, np.inf, cost)
-
-
-def plan_route(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]
-               ) -> list[tuple[int, int]] | None:
-    """The cells of the least-cost 8-connected route from ``start`` to ``goal`` (both
-    included), or ``None`` when the goal cannot be reached (scikit-image's ``MCP_Geometric``:
-    an edge costs the mean of its two cells' costs times its length in cells).
-
-    Examples:
-        >>> cost = np.ones((3, 5)); cost[:2, 2] = np.inf    # a wall with a gap at the bottom
-        >>> plan_route(cost, (0, 0), (0, 4))
-        [(0, 0), (1, 1), (2, 2), (1, 3), (0, 4)]
-    """
-    from skimage.graph import MCP_Geometric
-
-    if not np.isfinite(cost[start]):  # (a robot on an obstacle cell: leave it first)
-        cost = cost.copy()
-        cost[start] = float(np.nanmax(np.where(np.isfinite(cost), cost, np.nan)))
-    mcp = MCP_Geometric(cost, fully_connected=True)
-    cumulative, _ = mcp.find_costs([start], [goal])
-    if not np.isfinite(cumulative[goal]):
-        return None
-    return [tuple(int(v) for v in c) for c in mcp.traceback(goal)]
-
-
-def geodesic_field(closed: np.ndarray, goal: tuple[int, int], cell: float) -> np.ndarray:
-    """The length (m) of the shortest 8-connected way from every cell to ``goal`` through the
-    open cells (``inf`` where there is none; scikit-image's ``MCP_Geometric`` on unit costs):
-    the distance still to drive, which a detour around a closed gap shortens and a dead end
-    does not.
-
-    Examples:
-        >>> closed = np.zeros((3, 5), bool); closed[:2, 2] = True   # a wall, a gap below
-        >>> geodesic_field(closed, (0, 4), 1.0)[0, 0].round(3)   # 4 diagonals through (2, 2)
-        np.float64(5.657)
-    """
-    from skimage.graph import MCP_Geometric
-
-    cost = np.where(closed, np.inf, 1.0)
-    cost[goal] = 1.0
-    field, _ = MCP_Geometric(cost, fully_connected=True).find_costs([goal])
-    return field * cell
-
-
-def _open_cell(cost: np.ndarray, cell: tuple[int, int]) -> tuple[int, int]:
-    """``cell`` if it is open (a finite cost), else the nearest open cell (scipy's distance
-    transform with indices); ``cell`` itself when every cell is closed."""
-    if np.isfinite(cost[cell]):
-        return cell
-    from scipy.ndimage import distance_transform_edt
-
-    closed = ~np.isfinite(cost)
-    if closed.all():
-        return cell
-    _, (rows, cols) = distance_transform_edt(closed, return_indices=True)
-    return int(rows[cell]), int(cols[cell])
+__all__ = ["RouteCosts", "RoutePlanner", "cell_costs", "geodesic_field", "nearest_ahead",
+           "plan_route", "pursuit_target"]
 
 
 def nearest_ahead(route: np.ndarray, arc: np.ndarray, position, start: int = 0,
@@ -197,7 +109,8 @@ class RoutePlanner:
         replan_period: seconds of the map's clock between replans while the map grows.
         off_route: replan at once when the robot is this far off the route (m).
         lookahead: the pure-pursuit distance (m).
-        prefer, narrow, blocked, unseen: the cost shape (:func:`cell_costs`).
+        costs: the cost shape beyond ``keep`` and ``hard`` (:class:`RouteCosts`,
+            :func:`cell_costs`).
         max_avoided: how many spots :meth:`avoid` keeps in a trip (the oldest go first).
         escape: how far (m) from a robot inside ``hard`` the band it stands in is opened.
         window: how far along the route (m) past the point matched last the robot's nearest
@@ -207,10 +120,12 @@ class RoutePlanner:
     """
 
     def __init__(self, runtime_map: RuntimeMap, *, keep: float, hard: float,
-                 replan_period: float = 0.5, off_route: float = 1.0, lookahead: float = 1.0,
-                 prefer: float = 1.0, narrow: float = 30.0, blocked: float = 300.0,
-                 unseen: float = 2.0, max_avoided: int = 8, escape: float = 3.0,
-                 window: float | None = None, dt: float = 1.0 / 200.0) -> None:
+                 costs: RouteCosts | None = None, replan_period: float = 0.5,
+                 off_route: float = 1.0, lookahead: float = 1.0, max_avoided: int = 8,
+                 escape: float = 3.0, window: float | None = None,
+                 dt: float = 1.0 / 200.0) -> None:
+        costs = RouteCosts() if costs is None else costs
+        prefer = costs.prefer
         window = lookahead + off_route if window is None else window
         for name, value in (("replan_period", replan_period), ("off_route", off_route),
                             ("lookahead", lookahead), ("dt", dt), ("escape", escape),
@@ -223,7 +138,9 @@ class RoutePlanner:
         # a sensed point lies anywhere in its cell and a route cell's centre is up to half a
         # cell's diagonal off the path it stands for: the clearance a cell may have
         self.slack = runtime_map.cell * math.sqrt(2.0)
-        self.narrow, self.blocked, self.unseen = float(narrow), float(blocked), float(unseen)
+        self.cost_shape = costs
+        self.narrow, self.blocked = float(costs.narrow), float(costs.blocked)
+        self.unseen = float(costs.unseen)
         self.period_ticks = max(1, round(replan_period / dt))
         self.max_avoided = int(max_avoided)
         self.escape = float(escape)

@@ -23,15 +23,17 @@ from tensordict import TensorDictBase
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import step_mdp
 
-from cogrun.envs import SafetyCoordinator
-from cogrun.envs.transforms.triggers import (
+from cogrun.envs import (
     EnergyTrigger,
+    SafetyCoordinator,
     SetTrigger,
     ShieldTrigger,
     StallTrigger,
     Trigger,
+    check_robot_env,
 )
 from cogrun.runtime.config import RunConfig
+from cogrun.runtime.errors import ConfigError
 from cogrun.runtime.trip_log import TripStats
 
 # called after every step of an evaluation or reference trip: (base env, the step's tensordict)
@@ -47,9 +49,30 @@ def resolve_device(name: str) -> torch.device:
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     device = torch.device(name)
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"agent.device is {name!r} but this machine has no CUDA device "
-                         f"(torch.cuda.is_available() is False); use 'auto' or 'cpu'")
+        raise ConfigError(f"agent.device is {name!r} but this machine has no CUDA device "
+                          f"(torch.cuda.is_available() is False); use 'auto' or 'cpu'")
     return device
+
+
+def _robot_env(config: RunConfig) -> tuple[Any, dict[str, Any]]:
+    """The robot env ``config.env`` names, and the options of its blending envelope: the one
+    place that knows which env it builds; the rest keeps to the env contract."""
+    e = config.env
+    if e.name == "forest-nav":
+        from cogrun.envs.forest import ForestNav, Sensing, WorldDraw
+
+        world = e.world_schedule[0][0] if e.world_schedule else e.world
+        base = ForestNav(robot=e.robot, world=world, action_mode=e.action_mode,
+                         sensing=Sensing(perception=e.perception),
+                         draw=WorldDraw(per_episode=e.world_per_episode), max_steps=e.max_steps,
+                         safety_bounds=e.safety_bounds or None, seed=config.seed)
+        return base, {"band": config.agent.blend_band}
+    from cogrun.envs.cartpole import SafeCartPole, Unknowns
+
+    unknowns = Unknowns(friction_shift=(10.0, 40.0), actuator_noise=1.0, disturbance=5.0) \
+        if e.unknown_unknowns else None
+    return SafeCartPole(max_steps=e.max_steps, seed=config.seed, reset_mode=e.reset_mode,
+                        unknowns=unknowns), {}
 
 
 def make_env(config: RunConfig):
@@ -59,26 +82,10 @@ def make_env(config: RunConfig):
     ``stall``, inside a :class:`~cogrun.envs.StallTrigger` on the Rational-Agent's
     :meth:`~cogrun.navigation.CBFNavigator.distance_to_goal`: the way still to drive on the
     robot's map)."""
-    e = config.env
-    if e.name == "forest-nav":
-        from cogrun.envs.forest import ForestNav
-
-        world = e.world_schedule[0][0] if e.world_schedule else e.world
-        base = ForestNav(robot=e.robot, world=world, action_mode=e.action_mode,
-                         perception=e.perception, max_steps=e.max_steps,
-                         world_per_episode=e.world_per_episode,
-                         safety_bounds=e.safety_bounds or None, seed=config.seed)
-        rational, safety_set = base.rational_agent(), base.safety_set
-        envelope = base.blending_envelope(band=config.agent.blend_band)
-    else:
-        from cogrun.envs.cartpole import SafeCartPole
-
-        extra = {"friction_shift": (10.0, 40.0), "actuator_noise": 1.0, "disturbance": 5.0} \
-            if e.unknown_unknowns else {}
-        base = SafeCartPole(max_steps=e.max_steps, seed=config.seed, reset_mode=e.reset_mode,
-                            **extra)
-        rational, safety_set = base.rational_agent(), base.switching_set()
-        envelope = base.envelope
+    base, envelope_options = _robot_env(config)
+    check_robot_env(base)  # the contract every part below relies on (cogrun.envs.contract)
+    rational, safety_set = base.rational_agent(), base.safety_set
+    envelope = base.blending_envelope(**envelope_options)
     c = config.coordinator
     trigger: str | Trigger = c.trigger  # "none" is named
     if c.trigger == "set":
@@ -89,13 +96,12 @@ def make_env(config: RunConfig):
         trigger = ShieldTrigger(horizon=c.horizon, **base.shield_model())
     if c.stall:  # progress: along the Rational-Agent's map when it has one
         distance = getattr(rational, "distance_to_goal", None) or base.goal_distance
-        trigger = StallTrigger(trigger, distance, patience=c.stall_patience,
-                               progress=c.stall_progress, resume=c.stall_resume,
-                               setback=c.stall_setback, escalate=c.stall_escalate,
-                               finish=c.stall_finish, dt=1.0 / base.fast_hz)
-    weight = getattr(base, "activation_weight", 1.0)
+        st = config.stall
+        trigger = StallTrigger(trigger, distance, patience=st.patience, progress=st.progress,
+                               resume=st.resume, setback=st.setback, escalate=st.escalate,
+                               finish=st.finish, dt=1.0 / base.fast_hz)
     coordinator = SafetyCoordinator(rational, safety_set, trigger=trigger,
-                                    activation_weight=weight)
+                                    activation_weight=base.activation_weight)
     return base, TransformedEnv(base, coordinator), envelope
 
 

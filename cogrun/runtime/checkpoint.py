@@ -29,6 +29,7 @@ from typing import Any
 import torch
 
 import cogrun
+from cogrun.runtime.errors import UserError
 
 __all__ = ["CheckpointError", "latest_checkpoint", "read_checkpoint", "write_checkpoint"]
 
@@ -37,8 +38,9 @@ _MANIFEST = "MANIFEST.json"
 _STATE = "state.pt"
 
 
-class CheckpointError(RuntimeError):
-    """A checkpoint that cannot be used: missing, corrupt, or from another version/config."""
+class CheckpointError(UserError, RuntimeError):
+    """A checkpoint that cannot be used: missing, corrupt, or from another version/config (a
+    :class:`~cogrun.runtime.errors.UserError`: the run folder is not one to resume)."""
 
 
 def _digest(path: Path) -> str:

@@ -11,9 +11,13 @@ Examples:
     ('quadruped', [512, 256, 128], 256)
     >>> try:
     ...     RunConfig.from_dict({"agent": {"hiden": [64]}})
-    ... except ValueError as err:
+    ... except ConfigError as err:  # (a ValueError too)
     ...     print(str(err).split(';')[0])
     unknown config key 'agent.hiden'
+
+Every mistake is a :class:`~cogrun.runtime.errors.ConfigError` (``cogrun``: one line, exit 2).
+Overrides as nested dicts, and the older key names still read (``loop.episodes``):
+:mod:`cogrun.runtime.overrides`.
 """
 
 from __future__ import annotations
@@ -25,7 +29,8 @@ from typing import Any
 
 import yaml
 
-from cogrun.checks import check_integer
+from cogrun.runtime.errors import ConfigError, MissingError, check_count
+from cogrun.runtime.overrides import merge, renamed
 
 __all__ = ["AgentConfig", "CoordinatorConfig", "EnvConfig", "LoopConfig", "ReplayConfig",
            "RunConfig"]
@@ -37,18 +42,25 @@ def _positive(obj, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-            raise ValueError(f"{type(obj).__name__}.{name} must be > 0, got {value!r}")
+            raise ConfigError(f"{type(obj).__name__}.{name} must be > 0, got {value!r}")
 
 
 def _integer(obj, name: str, low: int) -> None:
-    check_integer(getattr(obj, name), f"{type(obj).__name__}.{name}", low)
+    check_count(getattr(obj, name), f"{type(obj).__name__}.{name}", low)
+
+
+def _numbers(obj, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{type(obj).__name__}.{name} must be a number, got {value!r}")
 
 
 def _choice(obj, name: str, choices) -> None:
     value = getattr(obj, name)
     if value not in choices:
-        raise ValueError(f"{type(obj).__name__}.{name} must be one of {list(choices)}, got "
-                         f"{value!r}")
+        raise ConfigError(f"{type(obj).__name__}.{name} must be one of {list(choices)}, got "
+                          f"{value!r}")
 
 
 @dataclass
@@ -76,16 +88,16 @@ class EnvConfig:
         _integer(self, "max_steps", 1)
         _choice(self, "reset_mode", ("random", "unsafe"))
         if not isinstance(self.world_schedule, list):
-            raise ValueError(f"EnvConfig.world_schedule must be a list of [world, trips], got "
-                             f"{self.world_schedule!r}")
+            raise ConfigError(f"EnvConfig.world_schedule must be a list of [world, trips], got "
+                              f"{self.world_schedule!r}")
         for item in self.world_schedule:
             if (not isinstance(item, (list, tuple)) or len(item) != 2
                     or isinstance(item[1], bool) or not isinstance(item[1], int)
                     or item[1] < 1):
-                raise ValueError(f"EnvConfig.world_schedule entries must be [world, trips >= "
-                                 f"1], got {item!r}")
+                raise ConfigError(f"EnvConfig.world_schedule entries must be [world, trips >= "
+                                  f"1], got {item!r}")
         if self.world_schedule and self.name != "forest-nav":
-            raise ValueError("EnvConfig.world_schedule needs env.name 'forest-nav'")
+            raise ConfigError("EnvConfig.world_schedule needs env.name 'forest-nav'")
         if self.name == "forest-nav":
             from cogrun.envs.forest.robots import ROBOTS
             from cogrun.envs.forest.world import PRESETS
@@ -94,20 +106,20 @@ class EnvConfig:
             _choice(self, "world", sorted(PRESETS))
             for world, _ in self.world_schedule:
                 if world not in PRESETS:
-                    raise ValueError(f"EnvConfig.world_schedule: unknown world {world!r}; "
-                                     f"worlds: {sorted(PRESETS)}")
+                    raise ConfigError(f"EnvConfig.world_schedule: unknown world {world!r}; "
+                                      f"worlds: {sorted(PRESETS)}")
             _choice(self, "action_mode", ("twist", "acceleration"))
             _choice(self, "perception", ("rangefinder", "depth"))
             if not isinstance(self.safety_bounds, dict):
-                raise ValueError(f"EnvConfig.safety_bounds must be a mapping {{name: [lower, "
-                                 f"upper]}}, got {self.safety_bounds!r}")
+                raise ConfigError(f"EnvConfig.safety_bounds must be a mapping {{name: [lower, "
+                                  f"upper]}}, got {self.safety_bounds!r}")
             try:
                 ROBOTS[self.robot].with_safety_bounds(self.safety_bounds)
-            except ValueError as err:
-                raise ValueError(f"EnvConfig.safety_bounds: {err}") from None
+            except (TypeError, ValueError) as err:
+                raise ConfigError(f"EnvConfig.safety_bounds: {err}") from None
         elif self.safety_bounds:
-            raise ValueError("EnvConfig.safety_bounds needs env.name 'forest-nav' (the "
-                             "cart-pole's sets are Real-DRL's)")
+            raise ConfigError("EnvConfig.safety_bounds needs env.name 'forest-nav' (the "
+                              "cart-pole's sets are Real-DRL's)")
 
 
 @dataclass
@@ -128,22 +140,24 @@ class AgentConfig:
     device: str = "auto"  # the learner's: "auto" (CUDA when present), "cpu", "cuda", "cuda:1"
 
     def validate(self) -> None:
-        if not self.hidden or not all(isinstance(h, int) and h > 0 for h in self.hidden):
-            raise ValueError(f"AgentConfig.hidden must be a list of positive integers, got "
-                             f"{self.hidden!r}")
+        if not isinstance(self.hidden, (list, tuple)) or not self.hidden or not all(
+                isinstance(h, int) and h > 0 for h in self.hidden):
+            raise ConfigError(f"AgentConfig.hidden must be a list of positive integers, got "
+                              f"{self.hidden!r}")
         _positive(self, "actor_lr", "critic_lr", "tau")
+        _numbers(self, "gamma", "noise_sigma")
         if not 0 < self.gamma < 1:
-            raise ValueError(f"AgentConfig.gamma must be in (0, 1), got {self.gamma!r}")
+            raise ConfigError(f"AgentConfig.gamma must be in (0, 1), got {self.gamma!r}")
         if not 0 < self.tau <= 1:
-            raise ValueError(f"AgentConfig.tau must be in (0, 1], got {self.tau!r}")
+            raise ConfigError(f"AgentConfig.tau must be in (0, 1], got {self.tau!r}")
         if not self.noise_sigma >= 0:
-            raise ValueError(f"AgentConfig.noise_sigma must be >= 0, got {self.noise_sigma!r}")
+            raise ConfigError(f"AgentConfig.noise_sigma must be >= 0, got {self.noise_sigma!r}")
         _integer(self, "blend_k", 1)
         _positive(self, "blend_band")
         if not isinstance(self.device, str) or not (
                 self.device in ("auto", "cpu") or self.device.split(":")[0] == "cuda"):
-            raise ValueError(f"AgentConfig.device must be 'auto', 'cpu' or 'cuda[:N]', got "
-                             f"{self.device!r}")
+            raise ConfigError(f"AgentConfig.device must be 'auto', 'cpu' or 'cuda[:N]', got "
+                              f"{self.device!r}")
 
 
 @dataclass
@@ -170,9 +184,10 @@ class ReplayConfig:
     def validate(self) -> None:
         _integer(self, "capacity", 1)
         _integer(self, "batch_size", 1)
+        _numbers(self, "rational_share", "rho2")
         if not 0 <= self.rational_share <= 1:
-            raise ValueError(f"ReplayConfig.rational_share must be in [0, 1], got "
-                             f"{self.rational_share!r}")
+            raise ConfigError(f"ReplayConfig.rational_share must be in [0, 1], got "
+                              f"{self.rational_share!r}")
         _choice(self, "sampler", ("cognitive", "random"))
         _integer(self, "num_families", 1)
         _positive(self, "family_criterion", "decay")
@@ -182,18 +197,18 @@ class ReplayConfig:
         _choice(self, "rational_rule", ("any", "majority", "all"))
         _positive(self, "rho1")
         if not self.rho2 >= 0:
-            raise ValueError(f"ReplayConfig.rho2 must be >= 0, got {self.rho2!r}")
+            raise ConfigError(f"ReplayConfig.rho2 must be >= 0, got {self.rho2!r}")
         if not isinstance(self.learn_rational, bool):
-            raise ValueError(f"ReplayConfig.learn_rational must be true or false, got "
-                             f"{self.learn_rational!r}")
+            raise ConfigError(f"ReplayConfig.learn_rational must be true or false, got "
+                              f"{self.learn_rational!r}")
         if self.buffers == "single" and (self.split_rule != "fixed"
                                          or not self.learn_rational):
-            raise ValueError("ReplayConfig: one buffer (buffers='single') holds every "
-                             "transition: split_rule='energy' and learn_rational=false need "
-                             "buffers='dual'")
+            raise ConfigError("ReplayConfig: one buffer (buffers='single') holds every "
+                              "transition: split_rule='energy' and learn_rational=false need "
+                              "buffers='dual'")
         if not self.learn_rational and self.split_rule != "fixed":
-            raise ValueError("ReplayConfig: learn_rational=false draws no rational items, "
-                             "split_rule='energy' would draw them")
+            raise ConfigError("ReplayConfig: learn_rational=false draws no rational items, "
+                              "split_rule='energy' would draw them")
 
     def split(self) -> tuple[int, int]:
         """``(K_L, K_R)`` (``K_R = 0`` with one buffer or when rational transitions are not
@@ -213,45 +228,51 @@ class CoordinatorConfig:
     dwell: int = 10  # energy: for at least this many fast steps
     horizon: int = 20  # shield: model steps the backup has to reach the invariant set
     hysteresis: float = 0.0  # set: margin S is re-entered by before control is handed back
-    # progress-aware hand-over (StallTrigger over the trigger): rational when the robot has not
-    # come stall_progress m nearer the goal for stall_patience s, until it is stall_resume m
-    # nearer than the best it had reached; also at once when it is stall_setback m farther than
-    # that best (null: never). Settled on development forests (docs/results-notes/
-    # finishing-the-task.md): with 10 s and no setback the learner kept control while it
-    # crawled or lost ground, and 4 trips of 20 reached the goal in one forest
-    stall: bool = False
-    stall_patience: float = 5.0
-    stall_progress: float = 0.5
-    stall_resume: float = 1.0
-    stall_setback: float | None = 0.5
-    # the k+1-th stall hand-over of a trip hands back at stall_resume · stall_escalate^k (1: off)
-    stall_escalate: float = 1.0
-    # a stall hand-over that begins within stall_finish m of the goal is kept to the trip's end
-    # (the Rational-Agent finishes it; null: handed back at stall_resume like any other). 4 m:
-    # settled on development forests (docs/results-notes/finishing-the-task.md), where the
-    # learner, handed back the last metres, drove past the goal again and again
-    stall_finish: float | None = 4.0
+    stall: bool = False  # the progress-aware hand-over around the trigger (the stall section)
 
     def validate(self) -> None:
         _choice(self, "trigger", ("set", "energy", "shield", "none"))
         _positive(self, "epsilon")
         _integer(self, "dwell", 1)
         _integer(self, "horizon", 1)
+        _numbers(self, "hysteresis")
         if not self.hysteresis >= 0:
-            raise ValueError(f"CoordinatorConfig.hysteresis must be >= 0, got "
-                             f"{self.hysteresis!r}")
+            raise ConfigError(f"CoordinatorConfig.hysteresis must be >= 0, got "
+                              f"{self.hysteresis!r}")
         if not isinstance(self.stall, bool):
-            raise ValueError(f"CoordinatorConfig.stall must be true or false, got "
-                             f"{self.stall!r}")
-        _positive(self, "stall_patience", "stall_progress", "stall_resume")
-        if self.stall_setback is not None:
-            _positive(self, "stall_setback")
-        if self.stall_finish is not None:
-            _positive(self, "stall_finish")
-        if isinstance(self.stall_escalate, bool) or not isinstance(
-                self.stall_escalate, (int, float)) or not self.stall_escalate >= 1:
-            raise ValueError(f"CoordinatorConfig.stall_escalate must be >= 1, got "
-                             f"{self.stall_escalate!r}")
+            raise ConfigError(f"CoordinatorConfig.stall must be true or false, got "
+                              f"{self.stall!r}")
+
+
+@dataclass
+class StallConfig:
+    """The stall rule's settings (``StallTrigger``, on with ``coordinator.stall``): rational
+    when the robot has not come ``progress`` m nearer the goal for ``patience`` s, until it is
+    ``resume`` m nearer than the best it had reached; also at once when it is ``setback`` m
+    farther than that best (null: never). The k+1-th stall hand-over of a trip hands back at
+    ``resume · escalate^k`` (1: off); one that begins within ``finish`` m of the goal is kept to
+    the trip's end (the Rational-Agent finishes it; null: handed back at ``resume`` like any
+    other). Settled on development forests (docs/results-notes/finishing-the-task.md): with
+    10 s and no setback the learner kept control while it crawled or lost ground; handed back
+    the last metres, it drove past the goal again and again. (Stored configs name these
+    ``coordinator.stall_patience``, ...: still read.)"""
+
+    patience: float = 5.0
+    progress: float = 0.5
+    resume: float = 1.0
+    setback: float | None = 0.5
+    escalate: float = 1.0
+    finish: float | None = 4.0
+
+    def validate(self) -> None:
+        _positive(self, "patience", "progress", "resume")
+        if self.setback is not None:
+            _positive(self, "setback")
+        if self.finish is not None:
+            _positive(self, "finish")
+        if isinstance(self.escalate, bool) or not isinstance(
+                self.escalate, (int, float)) or not self.escalate >= 1:
+            raise ConfigError(f"StallConfig.escalate must be >= 1, got {self.escalate!r}")
 
 
 @dataclass
@@ -284,29 +305,31 @@ class RunConfig:
 
     env: EnvConfig = field(default_factory=EnvConfig)
     coordinator: CoordinatorConfig = field(default_factory=CoordinatorConfig)
+    stall: StallConfig = field(default_factory=StallConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     seed: int = 0
 
     def validate(self) -> RunConfig:
-        """Raises ``ValueError`` naming the first bad field; returns ``self``."""
-        for part in (self.env, self.coordinator, self.agent, self.replay, self.loop):
+        """Raises :class:`~cogrun.runtime.errors.ConfigError` naming the first bad field;
+        returns ``self``."""
+        for part in (self.env, self.coordinator, self.stall, self.agent, self.replay, self.loop):
             part.validate()
         _integer(self, "seed", 0)
         if self.agent.blend and self.replay.buffers != "dual":
-            raise ValueError("agent.blend needs replay.buffers='dual': the experience action "
-                             "is drawn from the rational buffer")
+            raise ConfigError("agent.blend needs replay.buffers='dual': the experience action "
+                              "is drawn from the rational buffer")
         if self.agent.blend_band != AgentConfig.blend_band and self.env.name != "forest-nav":
-            raise ValueError("agent.blend_band is the forest's (η rises within it of the d_min "
-                             "bound); the cart-pole's envelope is its own: leave it at "
-                             f"{AgentConfig.blend_band}")
+            raise ConfigError("agent.blend_band is the forest's (η rises within it of the d_min "
+                              "bound); the cart-pole's envelope is its own: leave it at "
+                              f"{AgentConfig.blend_band}")
         if self.coordinator.stall and self.env.name != "forest-nav":
-            raise ValueError("coordinator.stall needs a goal to make progress towards: "
-                             "env.name 'forest-nav'")
+            raise ConfigError("coordinator.stall needs a goal to make progress towards: "
+                              "env.name 'forest-nav'")
         if self.coordinator.trigger == "shield" and self.env.name != "forest-nav":
-            raise ValueError("coordinator.trigger='shield' needs a model of the env: "
-                             "forest-nav has one (ForestNav.shield_model), cartpole not yet")
+            raise ConfigError("coordinator.trigger='shield' needs a model of the env: "
+                              "forest-nav has one (ForestNav.shield_model), cartpole not yet")
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -323,8 +346,8 @@ class RunConfig:
     def from_dict(cls, data: dict[str, Any]) -> RunConfig:
         """A validated config from nested dicts (missing keys keep their defaults)."""
         if not isinstance(data, dict):
-            raise ValueError(f"a config must be a mapping, got {type(data).__name__}")
-        data = _renamed(data)
+            raise ConfigError(f"a config must be a mapping, got {type(data).__name__}")
+        data = renamed(data)
         kwargs: dict[str, Any] = {}
         for f in dataclasses.fields(cls):
             if f.name not in data:
@@ -335,17 +358,17 @@ class RunConfig:
                 kwargs[f.name] = value
                 continue
             if not isinstance(value, dict):
-                raise ValueError(f"config section {f.name!r} must be a mapping, got {value!r}")
+                raise ConfigError(f"config section {f.name!r} must be a mapping, got {value!r}")
             known = {g.name for g in dataclasses.fields(sub)}
             for key in value:
                 if key not in known:
-                    raise ValueError(f"unknown config key '{f.name}.{key}'; {f.name} keys: "
-                                     f"{', '.join(sorted(known))}")
+                    raise ConfigError(f"unknown config key '{f.name}.{key}'; {f.name} keys: "
+                                      f"{', '.join(sorted(known))}")
             kwargs[f.name] = sub(**value)
         unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
-            raise ValueError(f"unknown config section(s) {sorted(unknown)}; sections: "
-                             f"{', '.join(SECTIONS)}, seed")
+            raise ConfigError(f"unknown config section(s) {sorted(unknown)}; sections: "
+                              f"{', '.join(SECTIONS)}, seed")
         return cls(**kwargs).validate()
 
     def merged(self, overrides: dict[str, Any]) -> RunConfig:
@@ -360,47 +383,15 @@ class RunConfig:
     @classmethod
     def load(cls, path: str | Path) -> RunConfig:
         """Reads a YAML config (see :meth:`from_dict`)."""
+        if not Path(path).is_file():
+            raise MissingError(f"{path} does not exist (a config is a YAML file)")
         try:
             data = yaml.safe_load(Path(path).read_text()) or {}
         except yaml.YAMLError as err:
-            raise ValueError(f"{path} is not valid YAML: {err}") from err
+            raise ConfigError(f"{path} is not valid YAML: {err}") from err
         return cls.from_dict(data)
 
 
-SECTIONS = {"env": EnvConfig, "coordinator": CoordinatorConfig, "agent": AgentConfig,
-            "replay": ReplayConfig, "loop": LoopConfig}
+SECTIONS = {"env": EnvConfig, "coordinator": CoordinatorConfig, "stall": StallConfig,
+            "agent": AgentConfig, "replay": ReplayConfig, "loop": LoopConfig}
 
-
-def merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
-    """``base`` with ``overrides`` written over it, section by section (a copy)."""
-    if not isinstance(overrides, dict):
-        raise ValueError(f"config overrides must be a mapping, got {overrides!r}")
-    base, overrides = _renamed(base), _renamed(overrides)
-    out = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
-    for key, value in overrides.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = {**out[key], **value}
-        else:
-            out[key] = value
-    return out
-
-
-#: keys a config may still use under their older name: (section, old) -> new
-RENAMED = {("loop", "episodes"): "trips"}
-
-
-def _renamed(data: dict[str, Any]) -> dict[str, Any]:
-    """``data`` (a config or overrides, nested dicts) with the older key names of
-    :data:`RENAMED` under their new ones (a copy where anything changed); both names in one
-    section is an error."""
-    out = data
-    for (section, old), new in RENAMED.items():
-        part = data.get(section)
-        if not isinstance(part, dict) or old not in part:
-            continue
-        if new in part:
-            raise ValueError(f"config section {section!r} has both '{old}' and '{new}' "
-                             f"(the same setting: '{old}' is its older name); keep '{new}'")
-        part = {(new if k == old else k): v for k, v in part.items()}
-        out = {**out, section: part}
-    return out

@@ -4,7 +4,8 @@
 :class:`~cogrun.runtime.ReplayConfig` describes; :class:`DDPGLearner` holds stock TorchRL's
 ``DDPGLoss`` (TD(0) estimator), ``SoftUpdate`` target networks and the two Adam optimisers, and
 makes one update per call. The acting loop (:mod:`cogrun.runtime.loop`) and the learner
-process (:mod:`cogrun.runtime.worker`) both build theirs from these.
+process (:mod:`cogrun.runtime.worker`) both build theirs from these, and both free the buffers'
+semaphores as they end (:func:`release_semaphores`).
 
 Examples:
     >>> from cogrun.envs import SafeCartPole
@@ -25,6 +26,10 @@ Examples:
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import threading
+from multiprocessing.sharedctypes import SynchronizedBase
+from multiprocessing.synchronize import SemLock
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +40,7 @@ from cogrun.replay import CognitiveSampler, DualReplayBuffer, EnergySplit
 from cogrun.runtime.config import AgentConfig, RunConfig
 from cogrun.safety import SafetyEnvelope
 
-__all__ = ["DDPGLearner", "make_replay"]
+__all__ = ["DDPGLearner", "make_replay", "release_semaphores"]
 
 
 #: what a life stores of each transition: what DDPGLoss and the samplers read, the routing
@@ -75,6 +80,35 @@ def make_replay(config: RunConfig, scratch_dir: str | Path | None = None,
                             routing_key=routing, routing_rule=r.rational_rule,
                             draw_rational=r.learn_rational, split=split, keys=STORED_KEYS,
                             **kwargs)
+
+
+def release_semaphores(replay: DualReplayBuffer) -> int:
+    """Frees the named semaphores of ``replay``'s two buffers, which stay usable in this
+    process; returns how many it freed.
+
+    TorchRL's storages and writers count (length, cursor, writes, revisions) in
+    ``multiprocessing.Value``s, each locked by a named semaphore that the resource tracker
+    follows (TorchRL makes ``spawn`` the start method). Left to the interpreter's exit, an exit
+    that skips multiprocessing's finalizers reports them as leaked (10 for the two buffers). A
+    life's buffers never leave its process (the learner process fills its own replica from a
+    queue), so each counter moves, with its value, to one locked by a thread lock: the same
+    numbers and the same locking between the acting and learner threads, no semaphore.
+
+    Examples:
+        >>> from cogrun.runtime import RunConfig
+        >>> replay = make_replay(RunConfig.from_dict({"replay": {"capacity": 100}}))
+        >>> release_semaphores(replay), release_semaphores(replay), len(replay)
+        (10, 0, 0)
+    """
+    freed = 0
+    for buffer in (replay.learning, replay.rational):
+        for part in (buffer.storage, buffer.writer):
+            for name, value in list(vars(part).items()):
+                if isinstance(value, SynchronizedBase) and isinstance(value.get_lock(), SemLock):
+                    setattr(part, name, mp.Value(type(value.get_obj()), value.value,
+                                                 lock=threading.RLock()))
+                    freed += 1
+    return freed
 
 
 class DDPGLearner:

@@ -21,13 +21,15 @@ import fcntl
 import os
 from pathlib import Path
 
+from cogrun.runtime.errors import ConfigError, UserError
+
 __all__ = ["LOCK_FILE", "RunDirBusyError", "RunDirLock"]
 
 LOCK_FILE = ".lock"
 _HELD: dict[Path, list[int]] = {}  # lock file -> [descriptor, holders in this process]
 
 
-class RunDirBusyError(RuntimeError):
+class RunDirBusyError(UserError, RuntimeError):
     """The run folder is in use by another process."""
 
     def __init__(self, run_dir: Path, holder: str) -> None:
@@ -42,6 +44,8 @@ class RunDirLock:
 
     def __init__(self, run_dir: str | Path) -> None:
         folder = Path(run_dir)
+        if folder.exists() and not folder.is_dir():
+            raise ConfigError(f"{folder} is a file: a run folder is a folder (pick another)")
         folder.mkdir(parents=True, exist_ok=True)
         self.path = (folder / LOCK_FILE).resolve()
         self._held = False

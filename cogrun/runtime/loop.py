@@ -8,15 +8,17 @@ exploration) as the collection policy, a :class:`~cogrun.replay.DualReplayBuffer
 :class:`~cogrun.replay.CognitiveSampler` in each buffer, and ``DDPGLoss`` with a TD(0)
 estimator, ``SoftUpdate`` and Adam on the pure actor and the critic.
 
-Learning runs where ``loop.learner`` says (:mod:`cogrun.runtime.updates`): in a learner
+The life's :class:`~cogrun.runtime.learner.DDPGLearner` is ``life.learner``; its updates run
+where ``loop.learner`` says (``life.update_place``, :mod:`cogrun.runtime.updates`): in a learner
 thread beside the acting loop (``"thread"``, the paper's decoupled execution: the robot never
 waits for a gradient step), in a worker process (``"process"``), or after each step in the
 acting thread (``"sync"``, deterministic). Each trip's books (:mod:`cogrun.runtime.trip_log`)
 record the achieved control rate, the 99th-percentile step time and the control-deadline
 misses. :meth:`RuntimeLife.run` drives a life to its end (``on_trip`` sees each trip's
 row); :meth:`RuntimeLife.iter_trips` is the same loop as an iterator. It checkpoints at the
-end of every ``checkpoint_every`` trips (:mod:`cogrun.runtime.checkpoint`): a killed process resumes
-from the last checkpointed trip and loses the experience since.
+end of every ``checkpoint_every`` trips (:mod:`cogrun.runtime.life_checkpoint`): a killed process
+resumes from the last checkpointed trip and loses the experience since. :meth:`RuntimeLife.close`
+ends it: the learner process, the recording, the folder's lock, the buffers' semaphores.
 
 The learner's networks live on ``agent.device`` (CUDA when present with ``"auto"``); the robot
 acts with a CPU copy of the actor, refreshed after every update (the paper's decoupled CPU-GPU
@@ -27,7 +29,8 @@ per learning step: reward, rational and stall shares, η, the obstacle distance 
 forest, where the robot is), ``reference.json`` (the same trip driven by the Rational-Agent
 alone: the reference line), ``summary.json``, ``meanreward.png`` (:mod:`cogrun.runtime.plots`),
 ``recordings/trip001.rrd``, ... (each trip, its metrics and the learner's losses, for the
-rerun viewer: ``rerun recordings/*.rrd``) and the checkpoints.
+rerun viewer: ``rerun recordings/*.rrd``) and the checkpoints
+(:mod:`cogrun.runtime.run_folder`: another life's records found there are moved aside).
 
 Examples:
     >>> import tempfile
@@ -37,10 +40,11 @@ Examples:
     ...                            "replay": {"batch_size": 16, "capacity": 1000},
     ...                            "loop": {"trips": 1, "warmup_steps": 8,
     ...                                     "learner": "sync"}})
-    >>> learner = RuntimeLife(cfg, tempfile.mkdtemp())
-    >>> trip = learner.trip()
-    >>> trip["steps"] == 20 or trip["terminated"], learner.updates > 0
+    >>> life = RuntimeLife(cfg, tempfile.mkdtemp())
+    >>> trip = life.trip()
+    >>> trip["steps"] == 20 or trip["terminated"], life.updates > 0
     (True, True)
+    >>> life.close()
 """
 
 from __future__ import annotations
@@ -52,7 +56,6 @@ import shutil
 import threading
 import time
 import uuid
-import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -72,17 +75,18 @@ from cogrun.runtime.build import (
     resolve_device,
     world_for_trip,
 )
-from cogrun.runtime.checkpoint import latest_checkpoint, read_checkpoint, write_checkpoint
 from cogrun.runtime.config import RunConfig
-from cogrun.runtime.learner import DDPGLearner, make_replay
+from cogrun.runtime.evaluation import evaluation_trip
+from cogrun.runtime.learner import DDPGLearner, make_replay, release_semaphores
+from cogrun.runtime.life_checkpoint import life_state_dict, resume_life, write_life_checkpoint
 from cogrun.runtime.lock import LOCK_FILE, RunDirLock
-from cogrun.runtime.recording import EpisodeRecorder, RerunLogger, drop_trips_after
+from cogrun.runtime.recording import EpisodeRecorder, RerunLogger, life_recording
+from cogrun.runtime.run_folder import open_run_folder, reference_record, set_aside_records
 from cogrun.runtime.trip_log import (
     STEP_FIELDS,
     TripLog,
     TripStats,
     append_csv,
-    rewrite_records,
     summarize,
     trip_fields,
 )
@@ -126,6 +130,19 @@ class RuntimeLife:
 
     def _setup(self, config: RunConfig, resume: bool, progress: bool,
                record: bool | None) -> None:
+        """Builds the life, one step after the other (in this order: the random draws of a
+        life are in it)."""
+        self._seed(config)
+        self.progress = progress
+        self._build(config)
+        self._start_books()
+        open_run_folder(self.run_dir, config, self.resume if resume else None)
+        if config.loop.record if record is None else record:
+            self._open_recording(config)
+        self.reference = reference_record(self.run_dir, config)
+
+    def _seed(self, config: RunConfig) -> None:
+        """Every random generator from the life's seed, and torch's thread count."""
         torch.manual_seed(config.seed)
         np.random.seed(config.seed)
         random.seed(config.seed)
@@ -133,29 +150,38 @@ class RuntimeLife:
             torch.set_num_threads(config.loop.torch_threads)
         elif config.loop.learner == "process":
             torch.set_num_threads(1)  # the robot's forward pass; the worker has the other cores
-        self.progress = progress
+
+    def _build(self, config: RunConfig) -> None:
+        """The env with its coordinator, the networks, the buffers, the collection policy and
+        the learner."""
         self.base, self.env, self.envelope = make_env(config)
-        spec = self.env.action_spec
         # the robot acts with `actor` (CPU); the learner trains its own copy on `device`
         self.actor, critic = make_ddpg_actor_critic(
-            self.env.observation_spec, spec, hidden=config.agent.hidden)
+            self.env.observation_spec, self.env.action_spec, hidden=config.agent.hidden)
         self.replay = make_replay(config, self.run_dir / "replay-storage",
                                   envelope=self.envelope)
+        self.policy = self._collection_policy(config)
+        self.learner = DDPGLearner(copy.deepcopy(self.actor), critic, config.agent,
+                                   self.device)
+        self.loss = self.learner.loss  # (the actor, the critic and their targets)
+
+    def _collection_policy(self, config: RunConfig) -> TensorDictSequential:
+        """The actor (blended with the rational experience: ``agent.blend``) and its Gaussian
+        exploration, ``self.noise``."""
+        spec = self.env.action_spec
         half_range = (spec.space.high - spec.space.low) / 2
-        modules = []
-        if config.agent.blend:
-            modules.append(BlendedActor(self.actor, memory=self.replay, envelope=self.envelope,
-                                        k=config.agent.blend_k, action_spec=spec))
-        else:
-            modules.append(self.actor)
+        actor = BlendedActor(self.actor, memory=self.replay, envelope=self.envelope,
+                             k=config.agent.blend_k, action_spec=spec) \
+            if config.agent.blend else self.actor
         self.noise = AdditiveGaussianModule(spec=spec, sigma_init=1.0, sigma_end=1.0,
                                             annealing_num_steps=1,
                                             mean=0.0,
                                             std=(config.agent.noise_sigma * half_range).tolist())
-        self.policy = TensorDictSequential(*modules, self.noise)
-        self.learning = DDPGLearner(copy.deepcopy(self.actor), critic, config.agent,
-                                    self.device)
-        self.loss = self.learning.loss  # (the actor, the critic and their targets)
+        return TensorDictSequential(actor, self.noise)
+
+    def _start_books(self) -> None:
+        """The life's counters and records, the weights the robot acts with, and where its
+        updates run."""
         self.trips = 0
         self.steps = 0
         self.updates = 0
@@ -168,37 +194,20 @@ class RuntimeLife:
         self._train_logger: RerunLogger | None = None
         self._world: str | None = None  # env.world_schedule: the world the env is in
         self.replay_from: Path | None = None  # a resumed worker's buffers (checkpoint's)
-        self.updater = updates_for(self)  # where the updates run (loop.learner)
+        self.update_place = updates_for(self)  # where the updates run (loop.learner)
         self.recording_id = str(uuid.uuid4())  # the life's rerun recording, in every file
-        if resume:
-            self.resume()  # raises before anything is written when the config is not the run's
-        elif latest_checkpoint(self.run_dir) is not None:
-            raise FileExistsError(f"{self.run_dir} already holds a run: resume it "
-                                  f"(resume=True, `cogrun train --resume`) or pick another "
-                                  f"folder")
-        else:
-            set_aside_records(self.run_dir)  # a life that never checkpointed: not mixed in
-        config.save(self.run_dir / "config.yaml")  # (a resumed life may be longer now)
-        if config.loop.record if record is None else record:
-            self.recorder = EpisodeRecorder(self.run_dir / "recordings",
-                                            recording_id=self.recording_id)
-            self.logger = RerunLogger("trips", self.run_dir, recording=self.recorder.rec,
-                                      timeline="trip")
-            self._train_logger = RerunLogger("learner", self.run_dir,
-                                             recording=self.recorder.rec, timeline="update")
-            if self.trips == 0:
-                self.logger.log_hparams(config.to_dict())
-        reference = self.run_dir / "reference.json"
-        if reference.exists():
-            self.reference = json.loads(reference.read_text())
-        else:  # the Rational-Agent alone on the life's first trip: the reference line
-            self.reference = rational_reference(config)
-            reference.write_text(json.dumps(self.reference, indent=1, default=str))
+
+    def _open_recording(self, config: RunConfig) -> None:
+        """The life's rerun recording (``loop.record``, or ``record`` for this process)."""
+        self.recorder, self.logger, self._train_logger = life_recording(self.run_dir,
+                                                                        self.recording_id)
+        if self.trips == 0:
+            self.logger.log_hparams(config.to_dict())
 
     # ------------------------------------------------------------------ learning
     def update(self) -> dict[str, float]:
         """One DDPG update on a dual-buffer batch (cognitive ranks against the newest)."""
-        losses = self.learning.update(self.replay)
+        losses = self.learner.update(self.replay)
         self.sync_acting()
         self.updates += 1
         if self._train_logger is not None and self.updates % 50 == 0:
@@ -222,8 +231,8 @@ class RuntimeLife:
         The updates run where ``loop.learner`` says (:mod:`cogrun.runtime.updates`). Each
         step's wall time is measured against the learning period ``1 / learning_hz``: a step
         slower than it is a control-deadline miss."""
-        if not learn:
-            return self._evaluate_trip(on_step)
+        if not learn:  # (the blended actor, without the exploration noise)
+            return evaluation_trip(self.base, self.env, self.policy[0], self.replay, on_step)
         if on_step is not None:
             raise ValueError("on_step is for evaluation trips (learn=False)")
         self._enter_world(self.trips + 1)
@@ -231,17 +240,17 @@ class RuntimeLife:
         td = self.env.reset()
         log = self._trip_log(start)
         try:
-            with self.updater.running():
+            with self.update_place.running():
                 while True:
                     log.begin_step()
-                    self.updater.before_act()
+                    self.update_place.before_act()
                     with self._params_lock, torch.no_grad():
                         td = self.policy(td)
                     td = self.env.step(td)
                     transition = td.exclude("collector").unsqueeze(0)  # a batch of one
                     self.replay.extend(transition)
                     self.steps += 1
-                    self.updater.stored(transition)
+                    self.update_place.stored(transition)
                     log.end_step(td)
                     if bool(td["next", "done"]):
                         break
@@ -252,7 +261,7 @@ class RuntimeLife:
 
     def _trip_log(self, start: float) -> TripLog:
         progress = (self.trips + 1, self.config.loop.trips) if self.progress else None
-        return TripLog(self.trips + 1, self.base, self.updater.updates_now, start=start,
+        return TripLog(self.trips + 1, self.base, self.update_place.updates_now, start=start,
                        recorder=self.recorder, camera_every=self.config.loop.camera_every,
                        progress=progress)
 
@@ -283,29 +292,6 @@ class RuntimeLife:
         if world != self._world:  # (a resumed life's env enters its trip's world here)
             self.base.set_world(world)
             self._world = world
-
-    def _evaluate_trip(self, on_step: StepHook | None = None) -> dict[str, Any]:
-        start = time.perf_counter()
-        policy = self.policy[0]  # the (blended) actor, without the exploration noise
-        td = self.env.reset()
-        stats = TripStats()
-        try:
-            while True:
-                with torch.no_grad():
-                    td = policy(td)
-                td = self.env.step(td)
-                stats.add(td)
-                if on_step is not None:
-                    on_step(self.base, td)
-                # nothing is stored, but the experience action is ranked against the newest
-                # transition, as in a learning trip
-                self.replay.set_query(td.exclude("collector"))
-                if bool(td["next", "done"]):
-                    break
-                td = step_mdp(td)
-        finally:
-            self.replay.set_query(None)
-        return {**stats.row(self.base, td["next"]), "wall_seconds": time.perf_counter() - start}
 
     # ------------------------------------------------------------------ a whole life
     def iter_trips(self, trips: int | None = None) -> Iterator[dict[str, Any]]:
@@ -354,9 +340,10 @@ class RuntimeLife:
                 "totals": summarize(self.history), "history": self.history}
 
     def close(self) -> None:
-        """Stops the learner process (if any), closes the recording and lets the run folder's
-        lock go."""
-        self.updater.close()
+        """Stops the learner process (if any), closes the recording, lets the run folder's
+        lock go and frees the semaphores of the buffers, which stay readable
+        (:func:`~cogrun.runtime.learner.release_semaphores`: none left to leak)."""
+        self.update_place.close()
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None
@@ -364,119 +351,19 @@ class RuntimeLife:
             self._dir_lock.release()
             self._dir_lock = None
             torch.set_num_threads(self._threads_before)
+        release_semaphores(self.replay)
 
     # ------------------------------------------------------------------ nothing is lost
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "config": self.config.identity(),  # checked on resume
-            # the actor, the critic, their targets and both optimisers
-            **self.learning.state_dict(),
-            "noise": self.noise.state_dict(),
-            "counters": {"trips": self.trips, "steps": self.steps, "updates": self.updates},
-            "history": self.history,
-            "recording_id": self.recording_id,
-            # what the life's numbers depend on beyond the config: a resume under another
-            # thread count is no longer the same life to the last digit
-            "torch_threads": torch.get_num_threads(),
-            # the Rational-Agent's memory of this forest (sensed obstacles, felt hazards)
-            "map": None if getattr(self.base, "runtime_map", None) is None
-            else self.base.runtime_map.state_dict(),
-            "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
-                    "python": random.getstate(),
-                    "env": self.base.random_state() if hasattr(self.base, "random_state")
-                    else {}},
-        }
+        """The whole life but its buffers
+        (:func:`~cogrun.runtime.life_checkpoint.life_state_dict`)."""
+        return life_state_dict(self)
 
     def checkpoint(self) -> Path:
         """Writes the whole life (networks, optimisers, targets, both buffers with their
         samplers, RNG states, counters, config) atomically."""
-        self.updater.collect()
-
-        def extra(folder: Path) -> None:
-            self.replay.dumps(folder / "replay")
-            self.updater.dump(folder)
-
-        return write_checkpoint(self.run_dir, self.state_dict(), extra)
+        return write_life_checkpoint(self)
 
     def resume(self) -> None:
         """Continues from the run folder's checkpoint (refusing another config's)."""
-        # a checkpoint written before a config field existed holds that field's default
-        ckpt = read_checkpoint(self.run_dir, config=self.config.identity(),
-                               normalise=lambda saved: RunConfig.from_dict(saved).identity())
-        state, path = ckpt["state"], ckpt["path"]
-        learner_replay = path / "replay-learner"
-        self.replay_from = learner_replay if learner_replay.exists() else path / "replay"
-        self.learning.load_state_dict(state)
-        self.noise.load_state_dict(state["noise"])
-        self.replay.loads(path / "replay")
-        counters = state["counters"]
-        self.trips, self.steps, self.updates = (counters["trips"], counters["steps"],
-                                                counters["updates"])
-        self.history = list(state["history"])
-        self.recording_id = state.get("recording_id", self.recording_id)
-        threads = state.get("torch_threads")
-        if threads is not None and threads != torch.get_num_threads():
-            warnings.warn(f"{self.run_dir} ran with {threads} torch thread(s), this process "
-                          f"runs {torch.get_num_threads()}: the resumed life is not the "
-                          f"uninterrupted one to the last digit (set loop.torch_threads)",
-                          RuntimeWarning, stacklevel=3)
-        runtime_map = getattr(self.base, "runtime_map", None)
-        if state.get("map") is not None and runtime_map is not None:
-            runtime_map.load_state_dict(state["map"])
-        rng = state["rng"]
-        torch.set_rng_state(rng["torch"])
-        np.random.set_state(rng["numpy"])
-        random.setstate(rng["python"])
-        if hasattr(self.base, "set_random_state"):
-            self.base.set_random_state(rng["env"])
-        self.sync_acting()
-        rewrite_records(self.run_dir, self.history, self.trips)
-        drop_trips_after(self.run_dir / "recordings", self.trips)  # the trips lost, redone
-
-
-#: what a life writes in its folder besides its checkpoints (and the folder's lock)
-RECORD_FILES = ("config.yaml", "metrics.csv", "steps.csv", "summary.json", "reference.json",
-                "meanreward.png", "replay-storage", "recordings")
-
-
-def set_aside_records(run_dir: Path) -> Path | None:
-    """Moves the records of a life that never checkpointed (killed during its first trip, or
-    a fresh clone's stored results, whose checkpoints are not committed) into
-    ``run_dir/replaced-<UTC time>/``, with a warning naming it, so a new life starts on clean
-    files instead of appending to another's; returns that folder (``None``: nothing there).
-
-    Examples:
-        >>> import tempfile, warnings
-        >>> run = Path(tempfile.mkdtemp())
-        >>> _ = (run / "metrics.csv").write_text("trip\\n1\\n")
-        >>> with warnings.catch_warnings(record=True):
-        ...     moved = set_aside_records(run)
-        >>> sorted(p.name for p in moved.iterdir()), (run / "metrics.csv").exists()
-        (['metrics.csv'], False)
-    """
-    run_dir = Path(run_dir)
-    found = [run_dir / name for name in RECORD_FILES if (run_dir / name).exists()]
-    found += sorted(run_dir.glob("episodes*.rrd"))  # (a life recorded before recordings/)
-    if not found:
-        return None
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    aside = run_dir / f"replaced-{stamp}"
-    n = 1
-    while aside.exists():
-        n += 1
-        aside = run_dir / f"replaced-{stamp}-{n}"
-    aside.mkdir()
-    for path in found:
-        path.rename(aside / path.name)
-    warnings.warn(f"{run_dir} held the records of a life with no checkpoint "
-                  f"({', '.join(p.name for p in found)}); they are moved to {aside} and a new "
-                  f"life starts", RuntimeWarning, stacklevel=3)
-    return aside
-
-
-def __getattr__(name: str):
-    if name == "RuntimeLearner":  # its older name
-        warnings.warn("cogrun.runtime.loop.RuntimeLearner is now RuntimeLife", DeprecationWarning,
-                      stacklevel=2)
-        return RuntimeLife
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+        resume_life(self)

@@ -56,6 +56,7 @@ from typing import Any
 import yaml
 
 from cogrun.runtime.config import RunConfig
+from cogrun.runtime.errors import ConfigError, MissingError
 
 __all__ = ["PRESETS", "apply_preset", "preset", "register_preset"]
 
@@ -96,10 +97,10 @@ def register_preset(name: str, overrides: dict[str, Any], *, replace: bool = Fal
     """Adds a named method (config overrides, as in a YAML file); checked against the
     default config now, so a bad preset fails where it is defined."""
     if not isinstance(name, str) or not name:
-        raise ValueError(f"a preset name must be a non-empty string, got {name!r}")
+        raise ConfigError(f"a preset name must be a non-empty string, got {name!r}")
     if name in PRESETS and not replace:
-        raise ValueError(f"preset {name!r} exists; pass replace=True to redefine it")
-    RunConfig().merged(overrides)  # raises ValueError naming the bad key or value
+        raise ConfigError(f"preset {name!r} exists; pass replace=True to redefine it")
+    RunConfig().merged(overrides)  # raises ConfigError naming the bad key or value
     PRESETS[name] = copy.deepcopy(overrides)
 
 
@@ -110,13 +111,16 @@ def preset(name: str | Path) -> dict[str, Any]:
     path = Path(name)
     if path.suffix in (".yaml", ".yml"):
         if not path.exists():
-            raise FileNotFoundError(f"preset file {path} does not exist")
-        data = yaml.safe_load(path.read_text()) or {}
+            raise MissingError(f"preset file {path} does not exist")
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as err:
+            raise ConfigError(f"preset file {path} is not valid YAML: {err}") from None
         if not isinstance(data, dict):
-            raise ValueError(f"preset file {path} must hold a mapping of config sections")
+            raise ConfigError(f"preset file {path} must hold a mapping of config sections")
         return data
-    raise ValueError(f"unknown preset {str(name)!r}; presets: {', '.join(sorted(PRESETS))} "
-                     f"(or a .yaml file of config overrides)")
+    raise ConfigError(f"unknown preset {str(name)!r}; presets: {', '.join(sorted(PRESETS))} "
+                      f"(or a .yaml file of config overrides)")
 
 
 def apply_preset(config: RunConfig, name: str | Path) -> RunConfig:

@@ -63,7 +63,7 @@ from torchrl.record.loggers import Logger
 
 from cogrun.runtime.trip_log import reward_terms
 
-__all__ = ["EpisodeRecorder", "RerunLogger", "drop_trips_after", "trip_file"]
+__all__ = ["EpisodeRecorder", "RerunLogger", "drop_trips_after", "life_recording", "trip_file"]
 
 
 class EpisodeRecorder:
@@ -267,3 +267,14 @@ class RerunLogger(Logger):
 
     def __repr__(self) -> str:
         return f"RerunLogger(exp_name={self.exp_name!r}, path={str(self.path)!r})"
+
+
+def life_recording(run_dir: Path, recording_id: str
+                   ) -> tuple[EpisodeRecorder, RerunLogger, RerunLogger]:
+    """A life's rerun recording in ``run_dir/recordings``: the trips' recorder, and the loggers
+    of the trips' metrics (timeline ``trip``) and of the learner's losses (timeline
+    ``update``), all in the one recording ``recording_id``."""
+    recorder = EpisodeRecorder(run_dir / "recordings", recording_id=recording_id)
+    trips = RerunLogger("trips", run_dir, recording=recorder.rec, timeline="trip")
+    learner = RerunLogger("learner", run_dir, recording=recorder.rec, timeline="update")
+    return recorder, trips, learner

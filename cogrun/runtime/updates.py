@@ -39,7 +39,7 @@ class RuntimeLife(Protocol):
 
     config: RunConfig
     replay: Any  # a DualReplayBuffer (or a plain TorchRL buffer with ``replay.buffers``)
-    learning: DDPGLearner
+    learner: DDPGLearner
     acting_params: TensorDictBase
     replay_from: Path | None
     steps: int
@@ -165,7 +165,7 @@ class ProcessUpdates(Updates):
     def collect(self) -> None:
         if self.worker is not None:  # its networks, paused
             life = self.life
-            life.learning.load_state_dict(self.worker.learning_state())
+            life.learner.load_state_dict(self.worker.learner_state())
             life.updates = self.worker.updates
             life.sync_acting()
 

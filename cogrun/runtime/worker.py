@@ -77,7 +77,7 @@ class LearnerProcess:
     def __init__(self, life, replay_from: Path | None = None) -> None:
         ctx = mp.get_context("spawn")
         self._ctx = ctx
-        vector = life.learning.actor_vector()
+        vector = life.learner.actor_vector()
         self.weights = torch.zeros_like(vector).share_memory_()
         self.weights.copy_(vector)
         self._version = ctx.Value("q", 0)
@@ -88,7 +88,7 @@ class LearnerProcess:
         self._outbox = ctx.Queue()
         init = {"config": life.config.to_dict(),
                 "specs": (life.env.observation_spec.clone(), life.env.action_spec.clone()),
-                "learning": life.learning.state_dict(),
+                "learner": life.learner.state_dict(),
                 "replay_from": None if replay_from is None else str(replay_from),
                 "scratch": str(life.run_dir / "replay-storage-learner"),
                 "device": str(life.device), "steps": life.steps, "updates": life.updates,
@@ -132,12 +132,12 @@ class LearnerProcess:
     def go(self) -> None:
         self._inbox.put(("go", None))
 
-    def learning_state(self) -> dict[str, Any]:
+    def learner_state(self) -> dict[str, Any]:
         """The worker's networks and optimisers (``DDPGLearner.state_dict``), pausing it
         first."""
         self.pause()
-        self._inbox.put(("learning", None))
-        return self._expect("learning")
+        self._inbox.put(("learner_state", None))
+        return self._expect("learner_state")
 
     def dump(self, folder: Path) -> None:
         """The worker's buffers with their sampler state into ``folder`` (pausing it first)."""
@@ -182,7 +182,7 @@ def _serve(init, weights, version, updates, lock, inbox, outbox) -> None:
 
     from cogrun.modules import make_ddpg_actor_critic
     from cogrun.runtime.config import RunConfig
-    from cogrun.runtime.learner import DDPGLearner, make_replay
+    from cogrun.runtime.learner import DDPGLearner, make_replay, release_semaphores
 
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     torch.set_num_threads(init["threads"])
@@ -191,7 +191,7 @@ def _serve(init, weights, version, updates, lock, inbox, outbox) -> None:
     actor, critic = make_ddpg_actor_critic(observation_spec, action_spec,
                                            hidden=config.agent.hidden)
     learner = DDPGLearner(actor, critic, config.agent, init["device"])
-    learner.load_state_dict(init["learning"])
+    learner.load_state_dict(init["learner"])
     replay = make_replay(config, init["scratch"], device=init["device"],  # samplers there too
                          envelope=init["envelope"])
     if init["replay_from"] is not None:
@@ -212,8 +212,8 @@ def _serve(init, weights, version, updates, lock, inbox, outbox) -> None:
             outbox.put(("paused", None))
         elif kind == "go":
             paused = False
-        elif kind == "learning":
-            outbox.put(("learning", learner.state_dict()))
+        elif kind == "learner_state":
+            outbox.put(("learner_state", learner.state_dict()))
         elif kind == "dump":
             replay.dumps(payload)
             outbox.put(("dumped", None))
@@ -230,6 +230,7 @@ def _serve(init, weights, version, updates, lock, inbox, outbox) -> None:
             message = None
         if message is not None:
             if not handle(*message):
+                release_semaphores(replay)  # (stopped: the replica's go with this process)
                 return
             continue
         if can_update:

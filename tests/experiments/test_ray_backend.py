@@ -120,6 +120,7 @@ def test_bad_backend_input_is_a_clear_error(tmp_path, capsys):
         run_lives(life, tmp_path, backend="ray", results="nfs", log=None)
     with pytest.raises(ValueError, match="already initialized"):
         run_lives(life, tmp_path, backend="ray", address="auto", log=None)
-    with pytest.raises(SystemExit, match="for --backend ray"):
-        main(["cartpole", "--quick", "--out", str(tmp_path), "--results", "driver"])
+    assert main(["cartpole", "--quick", "--out", str(tmp_path), "--results", "driver"]) == 2
+    assert capsys.readouterr().err == ("cogrun: error: --address, --results and --gpus-per-life "
+                                       "are for --backend ray\n")
     assert not (tmp_path / "m").exists()  # nothing ran

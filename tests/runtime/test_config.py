@@ -88,10 +88,14 @@ def test_the_blending_band_reaches_the_envelope():
     ({"agent": {"blend_band": 0.0}}, "AgentConfig.blend_band must be > 0"),
     ({"env": {"name": "cartpole"}, "agent": {"blend_band": 0.5}},
      "agent.blend_band is the forest's"),
-    ({"coordinator": {"stall": True, "stall_patience": 0}}, "CoordinatorConfig.stall_patience"),
-    ({"coordinator": {"stall": True, "stall_setback": -0.5}}, "CoordinatorConfig.stall_setback"),
-    ({"coordinator": {"stall_escalate": 0.5}}, "CoordinatorConfig.stall_escalate must be >= 1"),
-    ({"coordinator": {"stall": True, "stall_finish": 0.0}}, "CoordinatorConfig.stall_finish"),
+    ({"coordinator": {"stall": True}, "stall": {"patience": 0}}, "StallConfig.patience"),
+    ({"stall": {"setback": -0.5}}, "StallConfig.setback"),
+    ({"stall": {"escalate": 0.5}}, "StallConfig.escalate must be >= 1"),
+    ({"stall": {"finish": 0.0}}, "StallConfig.finish"),
+    ({"coordinator": {"stall_finish": 0.0}}, "StallConfig.finish"),  # its older name
+    ({"coordinator": {"stall_patience": 3.0}, "stall": {"patience": 4.0}},
+     r"both 'coordinator.stall_patience' and 'stall.patience'"),
+    ({"stall": {"patients": 4.0}}, "unknown config key 'stall.patients'"),
     ({"env": {"name": "cartpole"}, "coordinator": {"stall": True}},
      "coordinator.stall needs a goal"),
 ])
@@ -128,5 +132,27 @@ def test_loop_trips_is_still_read_under_its_older_name_episodes():
     base = RunConfig.from_dict({"loop": {"trips": 7}})
     assert base.merged({"loop": {"episodes": 3}}).loop.trips == 3  # the override wins
     assert "episodes" not in base.to_dict()["loop"]  # written under the new name
-    with pytest.raises(ValueError, match="both 'episodes' and 'trips'"):
+    with pytest.raises(ValueError, match="both 'loop.episodes' and 'loop.trips'"):
         RunConfig.from_dict({"loop": {"episodes": 5, "trips": 5}})
+
+
+def test_stored_configs_with_the_flat_stall_keys_load_as_the_stall_section(tmp_path):
+    """A config written before the stall section (``coordinator.stall_patience``, ...) is the
+    same life as one written with it: the same config, the same identity, and it saves in the
+    new layout."""
+    flat = {"env": {"name": "forest-nav"},
+            "coordinator": {"stall": True, "stall_patience": 3.0, "stall_progress": 0.25,
+                            "stall_resume": 2.0, "stall_setback": None, "stall_escalate": 2.0,
+                            "stall_finish": 1.5}}
+    nested = {"env": {"name": "forest-nav"}, "coordinator": {"stall": True},
+              "stall": {"patience": 3.0, "progress": 0.25, "resume": 2.0, "setback": None,
+                        "escalate": 2.0, "finish": 1.5}}
+    old, new = RunConfig.from_dict(flat), RunConfig.from_dict(nested)
+    assert old == new and old.identity() == new.identity()
+    assert old.stall.patience == 3.0 and old.stall.setback is None
+    path = tmp_path / "config.yaml"
+    old.save(path)
+    assert "stall_patience" not in path.read_text()
+    assert RunConfig.load(path) == new
+    # an override in the older name reaches the section too
+    assert new.merged({"coordinator": {"stall_resume": 0.5}}).stall.resume == 0.5

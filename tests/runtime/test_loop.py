@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
+import re
 
 import numpy as np
 import pytest
@@ -317,7 +319,7 @@ def test_learner_process_learns_checkpoints_and_resumes(tmp_path):
         # the checkpoint holds the worker's networks (moved) and its buffers
         assert not torch.equal(before, _params(learner))
         acting = torch.cat([p.detach().reshape(-1) for p in learner.actor.parameters()])
-        worker = learner.updater.worker.weights
+        worker = learner.update_place.worker.weights
         assert torch.equal(acting, worker[:acting.numel()])  # the robot acts with them
         latest = tmp_path / "run" / (tmp_path / "run" / "LATEST").read_text().strip()
         assert (latest / "replay-learner").is_dir() and (latest / "replay").is_dir()
@@ -342,7 +344,7 @@ def test_a_failure_in_the_learner_process_is_raised_with_its_traceback(tmp_path)
     learner = RuntimeLife(tiny(learner="process", trips=1, record=False),
                           tmp_path / "run")
     try:
-        worker = learner.updater.process()
+        worker = learner.update_place.process()
         worker._inbox.put(("data", {("bogus",): np.zeros((1, 2), dtype=np.float32)}))
         with pytest.raises(RuntimeError, match="learner process failed") as err:
             worker.pause()
@@ -382,7 +384,7 @@ def test_an_evaluation_trip_calls_on_step_once_per_step(tmp_path):
         learner.trip(on_step=lambda env, td: None)
 
 
-def test_a_life_without_a_checkpoint_leaves_its_records_aside_for_a_new_one(tmp_path):
+def test_a_life_without_a_checkpoint_leaves_its_records_aside_for_a_new_one(tmp_path, caplog):
     """A folder with another life's records and no checkpoint (killed in trip 1, or a fresh
     clone's stored results): the new life never appends to them or reuses their reference."""
     run = tmp_path / "run"
@@ -391,8 +393,10 @@ def test_a_life_without_a_checkpoint_leaves_its_records_aside_for_a_new_one(tmp_
     (run / "reference.json").write_text(json.dumps({"return": -821.6, "time_to_goal": 1.0}))
     (run / "recordings").mkdir()
     (run / "recordings" / "trip001.rrd").write_bytes(b"old")
-    with pytest.warns(RuntimeWarning, match="moved to .*replaced-"):
+    with caplog.at_level(logging.WARNING, logger="cogrun"):
         learner = RuntimeLife(tiny(trips=1), run)
+    (note,) = [r for r in caplog.records if "held the records" in r.getMessage()]
+    assert re.search("moved to .*replaced-", note.getMessage()) and note.name.startswith("cogrun")
     learner.run()
     learner.close()
     with (run / "metrics.csv").open() as f:
@@ -404,7 +408,8 @@ def test_a_life_without_a_checkpoint_leaves_its_records_aside_for_a_new_one(tmp_
     assert (aside / "metrics.csv").read_text().count("\n") == 4  # kept whole
 
 
-def test_a_learner_gives_the_thread_count_back_and_a_resume_under_another_warns(tmp_path):
+def test_a_learner_gives_the_thread_count_back_and_a_resume_under_another_warns(tmp_path,
+                                                                                   caplog):
     threads = torch.get_num_threads()
     learner = RuntimeLife(tiny(trips=1, torch_threads=1), tmp_path / "pinned")
     assert torch.get_num_threads() == 1
@@ -419,8 +424,9 @@ def test_a_learner_gives_the_thread_count_back_and_a_resume_under_another_warns(
         first.run()
         first.close()
         torch.set_num_threads(2)
-        with pytest.warns(RuntimeWarning, match="ran with 1 torch thread"):
+        with caplog.at_level(logging.WARNING, logger="cogrun"):
             again = RuntimeLife(tiny(trips=2), tmp_path / "free", resume=True)
+        assert "ran with 1 torch thread(s), this process runs 2" in caplog.text
         again.close()
     finally:
         torch.set_num_threads(threads)

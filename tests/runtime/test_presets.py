@@ -49,11 +49,11 @@ def test_preset_wires_its_method(tmp_path, name):
         (trigger,) = trigger
         assert type(coordinator.trigger) is StallTrigger
         assert type(coordinator.trigger.inner) is trigger
-        c = life.config.coordinator
-        assert coordinator.trigger.patience_steps == round(c.stall_patience * life.base.fast_hz)
+        c = life.config.stall
+        assert coordinator.trigger.patience_steps == round(c.patience * life.base.fast_hz)
         assert (coordinator.trigger.setback, coordinator.trigger.escalate) == (
-            c.stall_setback, c.stall_escalate)
-        assert coordinator.trigger.finish == c.stall_finish == 4.0  # the settled default
+            c.setback, c.escalate)
+        assert coordinator.trigger.finish == c.finish == 4.0  # the settled default
     else:
         assert type(coordinator.trigger) is trigger
     if trigger is EnergyTrigger:
@@ -109,9 +109,11 @@ def test_users_add_methods_by_name_or_yaml_file(tmp_path):
         preset(str(tmp_path / "missing.yaml"))
 
 
-@pytest.mark.parametrize("finish", [2.5, None])
-def test_the_stall_finish_of_the_config_reaches_the_trigger(tmp_path, finish):
-    cfg = apply_preset(tiny(), "cogrun").merged({"coordinator": {"stall_finish": finish}})
+@pytest.mark.parametrize("finish, section", [(2.5, "stall"), (None, "stall"),
+                                             (2.5, "coordinator")])
+def test_the_stall_finish_of_the_config_reaches_the_trigger(tmp_path, finish, section):
+    key = "finish" if section == "stall" else "stall_finish"  # its older name, still read
+    cfg = apply_preset(tiny(), "cogrun").merged({section: {key: finish}})
     life = RuntimeLife(cfg, tmp_path)
     try:
         assert life.env.transform.trigger.finish == finish  # None: off, handed back as any
