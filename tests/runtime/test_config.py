@@ -132,7 +132,7 @@ def test_loop_trips_is_still_read_under_its_older_name_episodes():
     base = RunConfig.from_dict({"loop": {"trips": 7}})
     assert base.merged({"loop": {"episodes": 3}}).loop.trips == 3  # the override wins
     assert "episodes" not in base.to_dict()["loop"]  # written under the new name
-    with pytest.raises(ValueError, match="both 'loop.episodes' and 'loop.trips'"):
+    with pytest.raises(ValueError, match=r"both 'loop\.episodes' and 'loop\.trips'"):
         RunConfig.from_dict({"loop": {"episodes": 5, "trips": 5}})
 
 

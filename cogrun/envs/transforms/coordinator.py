@@ -173,18 +173,6 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
             parent.empty_cache()
         return self
 
-    @property
-    def safety_key(self) -> NestedKey:
-        return self._keys.safety_state
-
-    @property
-    def state_key(self) -> NestedKey:
-        return self._keys.state
-
-    @property
-    def action_key(self) -> NestedKey:
-        return self._keys.action
-
     # ------------------------------------------------------------------ set-up
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The coordinator acts inside env steps only; called on data, it leaves it as is."""
@@ -206,7 +194,7 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
             base.set_supervisor(self.supervise)
         parent = self.parent
         if parent is not None:
-            space = getattr(parent.full_action_spec[self.action_key], "space", None)
+            space = getattr(parent.full_action_spec[self._keys.action], "space", None)
             low, high = getattr(space, "low", None), getattr(space, "high", None)
             if low is not None and high is not None:
                 self._bounds = (low, high)
@@ -244,8 +232,8 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
         control = self._policy_calls().control
         if control is not None:
             return control(state)
-        td = TensorDict({self.state_key: state}, batch_size=state.shape[:-1])
-        return self.rational_policy(td).get(self.action_key)
+        td = TensorDict({self._keys.state: state}, batch_size=state.shape[:-1])
+        return self.rational_policy(td).get(self._keys.action)
 
     def decide(self, safety_state: torch.Tensor, state: torch.Tensor,
                learning_action: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -346,19 +334,19 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
     # ------------------------------------------------------------------ TorchRL hooks
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         self._setup()
-        action = tensordict.get(self.action_key, None)
+        action = tensordict.get(self._keys.action, None)
         if action is None:
-            raise KeyError(f"SafetyCoordinator needs the learning action {self.action_key!r}")
+            raise KeyError(f"SafetyCoordinator needs the learning action {self._keys.action!r}")
         now = self._now
         now.learning_action, now.acc, self._one.held = action, None, None
         if self._supervised:
             return tensordict  # the base env calls supervise() at each fast sub-step
-        for key in (self.safety_key, self.state_key):
+        for key in (self._keys.safety_state, self._keys.state):
             if tensordict.get(key, None) is None:
                 raise KeyError(f"SafetyCoordinator needs {key!r} in the tensordict")
-        applied = self.supervise(tensordict.get(self.safety_key), tensordict.get(self.state_key),
-                                 action)
-        tensordict.set(self.action_key, applied)
+        k = self._keys
+        applied = self.supervise(tensordict.get(k.safety_state), tensordict.get(k.state), action)
+        tensordict.set(self._keys.action, applied)
         return tensordict
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
@@ -393,11 +381,11 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
         if deactivate is not None:
             deactivate(None if reset is None else reset.reshape(-1).bool())
         zero = None if self.parent is None else \
-            self.parent.full_action_spec[self.action_key].zero()
+            self.parent.full_action_spec[self._keys.action].zero()
         write_reset_keys(tensordict_reset, self._keys, self._records_stall, zero)
         return tensordict_reset
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         parent = self.parent
-        action_spec = parent.full_action_spec[self.action_key] if parent is not None else None
+        action_spec = parent.full_action_spec[self._keys.action] if parent is not None else None
         return add_key_specs(observation_spec, self._keys, self._records_stall, action_spec)
