@@ -26,7 +26,7 @@ from torchrl.envs import TransformedEnv
 
 from cogrun.envs import SafetyCoordinator
 from cogrun.envs.cartpole import SafeCartPole, Unknowns
-from cogrun.envs.forest import ForestNav
+from cogrun.envs.forest import ForestNav, Sensing
 
 WARMUP = 20  # untimed steps before each row
 
@@ -125,7 +125,8 @@ def main(argv=None) -> dict[str, float]:
         ("forest quadruped + coordinator", "quadruped", True, {}),
         ("forest vehicle + coordinator, acceleration", "vehicle", True,
          {"action_mode": "acceleration"}),
-        ("forest vehicle + coordinator, depth camera", "vehicle", True, {"perception": "depth"}),
+        ("forest vehicle + coordinator, depth camera", "vehicle", True,
+         {"sensing": Sensing(perception="depth")}),
     ]
     for name, robot, coordinated, kwargs in forest_rows:
         env, base = forest(robot, coordinated, **kwargs)

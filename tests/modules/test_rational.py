@@ -10,7 +10,7 @@ from torchrl.data import Bounded
 
 from cogrun.modules import LQRPolicy, PHYTeacher, RationalPolicyError, dlqr_gain
 from cogrun.safety import safety_envelope
-from tests.test_safety import A_CARTPOLE, B_CARTPOLE, CARTPOLE_BOX
+from tests.safety.test_safety import A_CARTPOLE, B_CARTPOLE, CARTPOLE_BOX
 
 A_DI = np.array([[1.0, 0.1], [0.0, 1.0]])  # double integrator, dt = 0.1
 B_DI = np.array([[0.005], [0.1]])

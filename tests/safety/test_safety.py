@@ -331,7 +331,8 @@ def test_an_inaccurate_optimum_is_kept_quietly_only_with_its_checks(caplog):
     import logging
     import warnings
 
-    from cogrun.envs.cartpole import ENVELOPE_BOX, SafeCartPole
+    from cogrun.envs.cartpole import SafeCartPole
+    from cogrun.envs.cartpole.model import ENVELOPE_BOX
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # any warning fails the construction
