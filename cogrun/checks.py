@@ -1,11 +1,15 @@
-"""Argument checks shared across the package: one mistake, one message.
+"""Argument checks shared across the package: one mistake, one message (an integer's bounds;
+a key set renamed by name).
 
 A leaf module: it imports nothing of the package, so any layer may use it.
 """
 
 from __future__ import annotations
 
-__all__ = ["check_integer"]
+from dataclasses import fields, replace
+from typing import Any
+
+__all__ = ["check_integer", "renamed_keys"]
 
 
 def check_integer(value: object, name: str, low: int = 0, *, optional: bool = False) -> int:
@@ -28,3 +32,43 @@ def check_integer(value: object, name: str, low: int = 0, *, optional: bool = Fa
         kind = "None or an integer" if optional else "an integer"
         raise ValueError(f"{name} must be {kind} >= {low}, got {value!r}")
     return value
+
+
+def renamed_keys(keys: Any, owner: str, **new: Any) -> Any:
+    """A copy of the key set ``keys`` (a dataclass of tensordict keys, by name) with ``new``
+    renamed, as TorchRL's ``set_keys`` does: an unknown name, or two keys the same (``None``,
+    a key that is off, aside), is a ``ValueError`` naming ``owner`` and them.
+
+    Examples:
+        >>> from dataclasses import dataclass
+        >>> @dataclass
+        ... class Keys:
+        ...     state: object = "state"
+        ...     action: object = "action"
+        >>> renamed_keys(Keys(), "Policy", state=["robot", "state"])
+        Keys(state=('robot', 'state'), action='action')
+        >>> renamed_keys(Keys(), "Policy", action="state")
+        Traceback (most recent call last):
+        ...
+        ValueError: Policy's keys must differ, got ['state'] more than once
+    """
+    known = [f.name for f in fields(keys)]
+    for name in new:
+        if name not in known:
+            raise ValueError(f"{owner} has no key {name!r}; its keys: {known}")
+    out = replace(keys, **{n: None if k is None else _key(k) for n, k in new.items()})
+    values = [v for v in (getattr(out, n) for n in known) if v is not None]
+    clash = sorted({str(v) for v in values if values.count(v) > 1})
+    if clash:
+        raise ValueError(f"{owner}'s keys must differ, got {clash} more than once")
+    return out
+
+
+def _key(key: Any) -> str | tuple[str, ...]:
+    """One tensordict key: a string, or a nested key as a flat tuple of strings."""
+    if isinstance(key, str):
+        return key
+    flat: list[str] = []
+    for part in key:
+        flat.extend([part] if isinstance(part, str) else _key(part))
+    return flat[0] if len(flat) == 1 else tuple(flat)

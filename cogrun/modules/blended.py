@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 from contextlib import nullcontext
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import NestedKey, unravel_key
+from tensordict.utils import NestedKey
 from torchrl.data import TensorDictReplayBuffer
 
-from cogrun.checks import check_integer
+from cogrun.checks import check_integer, renamed_keys
 from cogrun.replay.dual import DualReplayBuffer
 from cogrun.safety import SafetyEnvelope
 
@@ -183,15 +183,7 @@ class BlendedActor(TensorDictModuleBase):
             >>> policy.out_keys
             ['action', 'action_actor', 'action_experience', ('blend', 'eta')]
         """
-        known = [f.name for f in fields(self._keys)]
-        for name in keys:
-            if name not in known:
-                raise ValueError(f"BlendedActor has no key {name!r}; its keys: {known}")
-        renamed = replace(self._keys, **{n: unravel_key(k) for n, k in keys.items()})
-        values = [getattr(renamed, n) for n in known]
-        if len(set(values)) != len(values):
-            raise ValueError(f"BlendedActor's keys must differ from each other, got {values}")
-        self._keys = renamed
+        self._keys = renamed_keys(self._keys, "BlendedActor", **keys)
         self._set_in_out_keys()
         return self
 

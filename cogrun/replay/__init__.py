@@ -3,7 +3,8 @@
 experiments → cli): it imports only the safety layer. :class:`CognitiveSampler` is a TorchRL
 ``Sampler`` for any buffer, storage, writer and kind of data TorchRL's own samplers serve (the
 math of the paper in :mod:`.memory`, pure functions; the exact top-K in :mod:`.topk`);
-:class:`DualReplayBuffer` holds B_L and B_R and draws one batch from both; :class:`EnergySplit`
+:class:`DualReplayBuffer` holds B_L and B_R and draws one batch from both (its keys
+:class:`DualKeys`, its storage :class:`BufferStorage`); :class:`EnergySplit`
 routes transitions by the envelope's energy; :class:`CompactStorageCheckpointer` saves a
 storage's filled rows only.
 """
@@ -11,5 +12,8 @@ storage's filled rows only.
 from cogrun.replay.checkpointer import CompactStorageCheckpointer
 from cogrun.replay.dual import DualReplayBuffer, EnergySplit
 from cogrun.replay.sampler import CognitiveSampler
+from cogrun.replay.split import DualKeys
+from cogrun.replay.storages import BufferStorage
 
-__all__ = ["CognitiveSampler", "CompactStorageCheckpointer", "DualReplayBuffer", "EnergySplit"]
+__all__ = ["BufferStorage", "CognitiveSampler", "CompactStorageCheckpointer", "DualKeys",
+           "DualReplayBuffer", "EnergySplit"]

@@ -12,12 +12,12 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
-from torchrl.data.replay_buffers.storages import Storage, TensorStorage
+from torchrl.data.replay_buffers.storages import TensorStorage
 
-from cogrun.checks import check_integer
+from cogrun.checks import check_integer, renamed_keys
 from cogrun.replay.checkpointer import CompactStorageCheckpointer
-from cogrun.replay.split import ROUTING_RULES, EnergySplit, SplitRule, routing_flags
-from cogrun.replay.storages import storage_factory
+from cogrun.replay.split import ROUTING_RULES, DualKeys, EnergySplit, SplitRule, routing_flags
+from cogrun.replay.storages import BufferStorage, storage_factory
 
 __all__ = ["DualReplayBuffer", "EnergySplit"]
 
@@ -43,29 +43,19 @@ class DualReplayBuffer:
         sampler: a zero-argument factory returning a fresh TorchRL ``Sampler`` for each buffer
             (``lambda: CognitiveSampler(...)``, ``RandomSampler``, ``lambda:
             PrioritizedSampler(capacity, 0.6, 0.4)``, ...). Defaults to ``RandomSampler``.
-        storage: ``"memory"`` (``LazyTensorStorage``, default), ``"memmap"``
-            (``LazyMemmapStorage`` under ``scratch_dir``), or a factory ``capacity -> Storage``.
-        scratch_dir: folder of the memory-mapped storages (``learning/`` and ``rational/``).
-        rational_capacity: capacity of B_R, if it differs from ``capacity``.
-        routing_key: the key that routes a transition: boolean (``True`` → B_R), or the share
-            of a learning step's fast sub-steps the Rational-Agent acted in (``("next",
-            "rational_fraction")``), read by ``routing_rule``. Defaults to ``("next",
-            "rational")``. ``None``: one buffer, every transition in B_L (the single-buffer
-            baselines; B_R stays empty).
-        routing_rule: for a share: ``"any"`` (> 0: every step the Rational-Agent touched,
-            which mixes the Learning-Agent's sub-steps into B_R), ``"majority"`` (> 1/2) or
-            ``"all"`` (= 1: B_R holds only what the Rational-Agent did; a partly rational step
-            goes to B_L with its applied action). A boolean key takes ``"any"`` only.
+        storage: where the two buffers keep their items (:class:`BufferStorage`: in memory on
+            a device, or memory-mapped under a scratch folder, or a factory of the caller's;
+            B_R's capacity if it differs), or just its kind (``"memory"``, ``"memmap"``).
+        routing_rule: for a routing key that is a share (:class:`DualKeys`): ``"any"`` (> 0:
+            every step the Rational-Agent touched, which mixes the Learning-Agent's sub-steps
+            into B_R), ``"majority"`` (> 1/2) or ``"all"`` (= 1: B_R holds only what the
+            Rational-Agent did; a partly rational step goes to B_L with its applied action). A
+            boolean key takes ``"any"`` only.
         draw_rational: ``False`` keeps the rational transitions in B_R but never draws them
             (Simplex: the learner learns from its own actions only); ``K_R`` is then 0.
-        applied_action_key: where the applied action is (``SafetyCoordinator`` writes
-            ``("next", "action_applied")``). When the data has it, the stored ``action`` is the
-            applied action and the policy's proposal is kept as ``action_learning`` (docs/DESIGN.md,
-            "What is stored"); ``None`` stores ``action`` as it comes.
         split: a rule ``(batch_size, newest_transition) -> K_R`` replacing the fixed split,
             e.g. :class:`EnergySplit` (Real-DRL). The newest transition is ``None`` before the
             first write.
-        device: device of the in-memory storages.
         keys: the keys stored, after the applied-action swap, of those the data has
             (``None``, the default: every key written). A life's transitions carry some 60
             leaves (events, metrics, reward terms…) that learning never reads; storing only
@@ -110,17 +100,17 @@ class DualReplayBuffer:
         k_rational: int = 64,
         *,
         sampler: Callable[[], Sampler] | None = None,
-        storage: str | Callable[[int], Storage] = "memory",
-        scratch_dir: str | Path | None = None,
-        rational_capacity: int | None = None,
-        routing_key: NestedKey = ("next", "rational"),
+        storage: BufferStorage | str = "memory",
         routing_rule: str = "any",
-        applied_action_key: NestedKey | None = ("next", "action_applied"),
         split: SplitRule | None = None,
         draw_rational: bool = True,
-        device: torch.device | str | None = None,
         keys: Sequence[NestedKey] | None = None,
     ) -> None:
+        storage = BufferStorage(storage) if isinstance(storage, str) else storage
+        if not isinstance(storage, BufferStorage):
+            raise TypeError(f"storage must be a BufferStorage or its kind ('memory', 'memmap'), "
+                            f"got {type(storage).__name__}")
+        rational_capacity = storage.rational_capacity
         if rational_capacity is None:
             rational_capacity = capacity
         for name, value, low in (("capacity", capacity, 1), ("k_learning", k_learning, 0),
@@ -145,15 +135,15 @@ class DualReplayBuffer:
         if routing_rule not in ROUTING_RULES:
             raise ValueError(f"routing_rule must be one of {list(ROUTING_RULES)}, got "
                              f"{routing_rule!r}")
-        self.routing_key, self.routing_rule = routing_key, routing_rule
-        self.applied_action_key = applied_action_key
+        self.routing_rule = routing_rule
+        self._keys = DualKeys()
         self.split = split
         self.keys = None if keys is None else tuple(
             tuple(k) if isinstance(k, list) else k for k in keys)
         if self.keys is not None and not self.keys:
             raise ValueError("keys must name at least one key to store (or be None: all)")
         make_sampler = sampler if sampler is not None else RandomSampler
-        make_storage = storage_factory(storage, scratch_dir, device)
+        make_storage = storage_factory(storage.kind, storage.scratch_dir, storage.device)
         buffers = []
         for name, cap in (("learning", capacity), ("rational", rational_capacity)):
             smp = make_sampler()
@@ -170,6 +160,25 @@ class DualReplayBuffer:
         self._query: TensorDictBase | None = None
         self._lock = threading.RLock()
 
+    # ------------------------------------------------------------------ keys
+    @property
+    def tensor_keys(self) -> DualKeys:
+        """The keys read in each transition, by name (:meth:`set_keys` renames them)."""
+        return self._keys
+
+    def set_keys(self, **keys: NestedKey | None) -> DualReplayBuffer:
+        """Renames the keys it reads (:class:`DualKeys`), as TorchRL's losses do:
+        ``set_keys(routing=("next", "rational_fraction"))``, ``set_keys(routing=None)`` (one
+        buffer). Returns the buffer.
+
+        Examples:
+            >>> rb = DualReplayBuffer(10, 2, 2).set_keys(routing="teacher")
+            >>> rb.tensor_keys.routing, rb.tensor_keys.applied_action
+            ('teacher', ('next', 'action_applied'))
+        """
+        self._keys = renamed_keys(self._keys, "DualReplayBuffer", **keys)
+        return self
+
     # ------------------------------------------------------------------ writing
     def extend(self, data: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         """Routes each transition of ``data`` to B_L or B_R; returns both index tensors.
@@ -182,7 +191,7 @@ class DualReplayBuffer:
             raise TypeError(f"DualReplayBuffer.extend expects a TensorDict, got {type(data)}")
         data = data.reshape(-1)
         n = data.shape[0]
-        flag = routing_flags(data, self.routing_key, self.routing_rule)
+        flag = routing_flags(data, self._keys.routing, self.routing_rule)
         data = self.as_stored(data)
         newest = data[-1] if n else None
         if self.keys is not None:  # (keys the data lacks are not stored; the samplers and
@@ -215,8 +224,8 @@ class DualReplayBuffer:
         """``data`` as the buffers store it: with ``applied_action_key`` present, the applied
         action as ``action`` and the proposal as ``action_learning`` (a shallow copy), else
         ``data`` itself (every key kept: the buffers select theirs)."""
-        applied = None if self.applied_action_key is None else data.get(
-            self.applied_action_key, None)
+        key = self._keys.applied_action
+        applied = None if key is None else data.get(key, None)
         if applied is None:
             return data
         data = data.clone(recurse=False)
@@ -368,7 +377,7 @@ class DualReplayBuffer:
     def _meta(self) -> dict[str, Any]:
         return {
             "config": {"k_learning": self.k_learning, "k_rational": self.k_rational,
-                       "routing_key": self.routing_key,
+                       "routing_key": self._keys.routing,
                        "samplers": [type(self.learning.sampler).__name__,
                                     type(self.rational.sampler).__name__]},
             "latest": None if self._latest is None else self._latest.cpu(),

@@ -1,6 +1,7 @@
 """How a learning step is routed to B_L or B_R, and how a batch is split between them.
 
-:func:`routing_flags` reads each transition's routing key, through :data:`ROUTING_RULES` when
+:class:`DualKeys` names the keys a transition is routed and stored by; :func:`routing_flags`
+reads each transition's routing key, through :data:`ROUTING_RULES` when
 it holds the share of a learning step's fast sub-steps the Rational-Agent acted in; a split
 rule ``(batch_size, newest_transition) -> K_R`` (:data:`SplitRule`) replaces
 :class:`~cogrun.replay.DualReplayBuffer`'s fixed ``K_R``: :class:`EnergySplit` is Real-DRL's.
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
@@ -17,9 +19,25 @@ from tensordict.utils import NestedKey
 
 from cogrun.safety import SafetyEnvelope
 
-__all__ = ["ROUTING_RULES", "EnergySplit", "SplitRule", "routing_flags"]
+__all__ = ["ROUTING_RULES", "DualKeys", "EnergySplit", "SplitRule", "routing_flags"]
 
 SplitRule = Callable[[int, TensorDictBase | None], int]
+
+
+@dataclass
+class DualKeys:
+    """The keys a :class:`DualReplayBuffer` reads in each transition, by name
+    (:meth:`DualReplayBuffer.set_keys` renames them): ``routing``, what routes a transition,
+    boolean (``True`` → B_R) or the share of a learning step's fast sub-steps the
+    Rational-Agent acted in (``("next", "rational_fraction")``, read by ``routing_rule``;
+    ``None``: one buffer, every transition in B_L, the single-buffer baselines); and
+    ``applied_action``, where the applied action is (``SafetyCoordinator`` writes ``("next",
+    "action_applied")``): when the data has it, the stored ``action`` is the applied action and
+    the policy's proposal is kept as ``action_learning`` (docs/DESIGN.md, "What is stored");
+    ``None`` stores ``action`` as it comes."""
+
+    routing: NestedKey | None = ("next", "rational")
+    applied_action: NestedKey | None = ("next", "action_applied")
 
 
 class EnergySplit:

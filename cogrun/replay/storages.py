@@ -1,15 +1,43 @@
-"""The storages :class:`~cogrun.replay.DualReplayBuffer` builds for B_L and B_R."""
+"""The storages :class:`~cogrun.replay.DualReplayBuffer` builds for B_L and B_R, and where they
+are kept (:class:`BufferStorage`)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage
 from torchrl.data.replay_buffers.storages import Storage
 
-__all__ = ["storage_factory"]
+__all__ = ["BufferStorage", "storage_factory"]
+
+
+@dataclass(frozen=True)
+class BufferStorage:
+    """Where a :class:`~cogrun.replay.DualReplayBuffer` keeps B_L and B_R: ``kind``
+    ``"memory"`` (``LazyTensorStorage`` on ``device``), ``"memmap"`` (``LazyMemmapStorage``
+    under ``scratch_dir/learning`` and ``scratch_dir/rational``) or a factory ``capacity ->
+    Storage`` of the caller's; ``rational_capacity``: B_R's capacity, if it differs from
+    B_L's.
+
+    Examples:
+        >>> BufferStorage("disk")
+        Traceback (most recent call last):
+        ...
+        ValueError: storage must be 'memory', 'memmap' or a factory, got 'disk'
+    """
+
+    kind: str | Callable[[int], Storage] = "memory"
+    scratch_dir: str | Path | None = None
+    rational_capacity: int | None = None
+    device: torch.device | str | None = None
+
+    def __post_init__(self) -> None:
+        if not callable(self.kind) and self.kind not in ("memory", "memmap"):
+            raise ValueError(f"storage must be 'memory', 'memmap' or a factory, got "
+                             f"{self.kind!r}")
 
 
 def storage_factory(

@@ -36,7 +36,7 @@ from typing import Any
 import torch
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
-from cogrun.replay import CognitiveSampler, DualReplayBuffer, EnergySplit
+from cogrun.replay import BufferStorage, CognitiveSampler, DualReplayBuffer, EnergySplit
 from cogrun.runtime.config import AgentConfig, RunConfig
 from cogrun.safety import SafetyEnvelope
 
@@ -72,14 +72,14 @@ def make_replay(config: RunConfig, scratch_dir: str | Path | None = None,
         def sampler():
             return CognitiveSampler(num_families=r.num_families,
                                     family_criterion=r.family_criterion, decay=r.decay)
-    kwargs = {} if device is None or r.storage == "memmap" else {"device": device}
+    storage = BufferStorage(r.storage, scratch_dir=scratch_dir,
+                            device=None if r.storage == "memmap" else device)
     routing = None if r.buffers == "single" else (
         ("next", "rational") if r.rational_rule == "any" else ("next", "rational_fraction"))
     return DualReplayBuffer(capacity=r.capacity, k_learning=k_l, k_rational=k_r,
-                            sampler=sampler, storage=r.storage, scratch_dir=scratch_dir,
-                            routing_key=routing, routing_rule=r.rational_rule,
-                            draw_rational=r.learn_rational, split=split, keys=STORED_KEYS,
-                            **kwargs)
+                            sampler=sampler, storage=storage, routing_rule=r.rational_rule,
+                            draw_rational=r.learn_rational, split=split, keys=STORED_KEYS
+                            ).set_keys(routing=routing)
 
 
 def release_semaphores(replay: DualReplayBuffer) -> int:

@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 
-from cogrun.replay import CompactStorageCheckpointer, DualReplayBuffer
+from cogrun.replay import BufferStorage, CompactStorageCheckpointer, DualReplayBuffer
 from tests.replay.helpers import transitions
 
 CAPACITY = 1000
@@ -143,7 +143,7 @@ def test_a_length_longer_than_the_rows_saved_is_refused(tmp_path):
 @pytest.mark.parametrize("storage", ["memory", "memmap"])
 def test_the_dual_buffer_saves_the_filled_rows_of_both_buffers(tmp_path, storage):
     def dual(scratch):
-        return DualReplayBuffer(CAPACITY, 8, 4, storage=storage, scratch_dir=scratch)
+        return DualReplayBuffer(CAPACITY, 8, 4, storage=BufferStorage(storage, scratch_dir=scratch))
 
     rational = torch.arange(30) % 3 == 0
     data = transitions(30, seed=8, rational=rational)

@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data.replay_buffers.samplers import PrioritizedSampler, RandomSampler
 
-from cogrun.replay import CognitiveSampler, DualReplayBuffer, EnergySplit
+from cogrun.replay import BufferStorage, CognitiveSampler, DualReplayBuffer, EnergySplit
 from tests.replay import reference as ref
 from tests.replay.helpers import flat_instance, transitions
 
@@ -37,7 +37,7 @@ def test_routing_by_the_rational_flag():
 
 
 def test_custom_routing_key():
-    rb = DualReplayBuffer(capacity=50, k_learning=2, k_rational=2, routing_key="teacher")
+    rb = DualReplayBuffer(capacity=50, k_learning=2, k_rational=2).set_keys(routing="teacher")
     data = transitions(10, seed=1)
     data["teacher"] = torch.arange(10) < 3
     rb.extend(data)
@@ -147,13 +147,13 @@ def test_energy_split_is_real_drl_teacher_share():
 
 def test_memmap_dumps_loads_next_batch_identical(tmp_path):
     rb = DualReplayBuffer(capacity=64, k_learning=12, k_rational=4, sampler=cognitive,
-                          storage="memmap", scratch_dir=tmp_path / "scratch")
+                          storage=BufferStorage("memmap", scratch_dir=tmp_path / "scratch"))
     for i in range(4):
         rb.extend(routed(30, seed=10 + i)[0])  # wraps both rings
     rb.sample()
     rb.dumps(tmp_path / "saved")
     fresh = DualReplayBuffer(capacity=64, k_learning=12, k_rational=4, sampler=cognitive,
-                             storage="memmap", scratch_dir=tmp_path / "scratch2")
+                             storage=BufferStorage("memmap", scratch_dir=tmp_path / "scratch2"))
     fresh.loads(tmp_path / "saved")
     assert (len(fresh.learning), len(fresh.rational)) == (len(rb.learning), len(rb.rational))
     a, b = rb.sample(), fresh.sample()
@@ -217,8 +217,8 @@ def test_a_partly_rational_step_goes_where_the_rule_says(rule, to_rational):
     # the Rational-Agent acted in 0, 1, 5, 6 and all 10 of a step's fast sub-steps
     data = transitions(5, seed=26)
     data["next", "rational_fraction"] = torch.tensor([[0.0], [0.1], [0.5], [0.6], [1.0]])
-    rb = DualReplayBuffer(capacity=20, k_learning=2, k_rational=2,
-                          routing_key=("next", "rational_fraction"), routing_rule=rule)
+    rb = DualReplayBuffer(capacity=20, k_learning=2, k_rational=2, routing_rule=rule
+                          ).set_keys(routing=("next", "rational_fraction"))
     rb.extend(data)
     wanted = torch.tensor(to_rational)
     assert len(rb.rational) == int(wanted.sum()) and len(rb.learning) == int((~wanted).sum())
@@ -269,7 +269,7 @@ def test_dumps_and_loads_with_one_buffer_never_written(tmp_path):
 
 
 def test_one_buffer_takes_every_transition_and_draws_them_all():
-    rb = DualReplayBuffer(capacity=100, k_learning=8, k_rational=0, routing_key=None)
+    rb = DualReplayBuffer(capacity=100, k_learning=8, k_rational=0).set_keys(routing=None)
     data, _ = routed(40)  # 10 of them rational: into the one buffer all the same
     rb.extend(data)
     assert (len(rb.learning), len(rb.rational)) == (40, 0)

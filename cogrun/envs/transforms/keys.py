@@ -7,15 +7,16 @@ the per-step state."""
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from tensordict.utils import NestedKey, unravel_key
+from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 
+from cogrun.checks import renamed_keys
 from cogrun.envs.scalars import flag, scalar
 
 __all__ = ["REWARD_TERM", "CoordinatorKeys", "Tally", "step_values"]
@@ -63,17 +64,7 @@ class CoordinatorKeys:
     def renamed(self, **keys: NestedKey) -> CoordinatorKeys:
         """A copy with ``keys`` renamed; an unknown name, or two keys the same, is an error
         that names them."""
-        known = [f.name for f in fields(self)]
-        for name in keys:
-            if name not in known:
-                raise ValueError(f"SafetyCoordinator has no key {name!r}; its keys: {known}")
-        out = replace(self, **{name: unravel_key(key) for name, key in keys.items()})
-        values = [getattr(out, name) for name in known]
-        clash = sorted({str(v) for v in values if values.count(v) > 1})
-        if clash:
-            raise ValueError(f"SafetyCoordinator's keys must differ, got {clash} more than "
-                             f"once")
-        return out
+        return renamed_keys(self, "SafetyCoordinator", **keys)
 
 
 _WRITTEN = ("rational", "rational_fraction", "fault", "emergency", "action_learning",
