@@ -34,10 +34,11 @@ def check_integer(value: object, name: str, low: int = 0, *, optional: bool = Fa
     return value
 
 
-def renamed_keys(keys: Any, owner: str, **new: Any) -> Any:
+def renamed_keys(keys: Any, owner: str, *, optional: bool = False, **new: Any) -> Any:
     """A copy of the key set ``keys`` (a dataclass of tensordict keys, by name) with ``new``
-    renamed, as TorchRL's ``set_keys`` does: an unknown name, or two keys the same (``None``,
-    a key that is off, aside), is a ``ValueError`` naming ``owner`` and them.
+    renamed, as TorchRL's ``set_keys`` does: an unknown name, two keys the same, or ``None``
+    (a key that is off) where not ``optional``, is a ``ValueError`` naming ``owner`` and
+    them.
 
     Examples:
         >>> from dataclasses import dataclass
@@ -56,6 +57,8 @@ def renamed_keys(keys: Any, owner: str, **new: Any) -> Any:
     for name in new:
         if name not in known:
             raise ValueError(f"{owner} has no key {name!r}; its keys: {known}")
+        if new[name] is None and not optional:
+            raise ValueError(f"{owner}'s key {name!r} cannot be None")
     out = replace(keys, **{n: None if k is None else _key(k) for n, k in new.items()})
     values = [v for v in (getattr(out, n) for n in known) if v is not None]
     clash = sorted({str(v) for v in values if values.count(v) > 1})

@@ -176,7 +176,7 @@ class DualReplayBuffer:
             >>> rb.tensor_keys.routing, rb.tensor_keys.applied_action
             ('teacher', ('next', 'action_applied'))
         """
-        self._keys = renamed_keys(self._keys, "DualReplayBuffer", **keys)
+        self._keys = renamed_keys(self._keys, "DualReplayBuffer", optional=True, **keys)
         return self
 
     # ------------------------------------------------------------------ writing

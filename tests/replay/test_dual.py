@@ -357,3 +357,16 @@ def test_a_query_is_ranked_as_it_would_be_stored_with_the_applied_action():
     assert batch["index"][0].item() == 17 and batch["similarity"][0].item() == pytest.approx(1.0)
     plain = rb.as_stored(data[:2].exclude(("next", "action_applied")))
     assert torch.equal(plain["action"], data["action"][:2])  # nothing applied: as it comes
+
+
+def test_set_keys_names_what_is_wrong_and_the_applied_action_key_moves():
+    rb = DualReplayBuffer(capacity=20, k_learning=2, k_rational=2)
+    with pytest.raises(ValueError, match="DualReplayBuffer has no key 'route'; its keys"):
+        rb.set_keys(route="r")
+    data = transitions(4, seed=3)
+    data["next", "rational"] = torch.ones(4, 1, dtype=torch.bool)
+    data["next", "applied"] = data["action"] + 1.0  # the applied action, under another key
+    rb.set_keys(applied_action=("next", "applied")).extend(data)
+    stored = rb.rational.storage.get(slice(0, 4))
+    assert torch.equal(stored["action"], data["action"] + 1.0)  # stored: the applied action
+    assert torch.equal(stored["action_learning"], data["action"])  # the proposal kept

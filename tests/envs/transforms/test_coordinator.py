@@ -529,6 +529,8 @@ def test_set_keys_names_what_is_wrong_and_out_keys_follow():
         coordinator.set_keys(emergency="fault")
     with pytest.raises(ValueError, match=r"got \['reward'\] more than once"):
         coordinator.set_keys(rational="reward")
+    with pytest.raises(ValueError, match="key 'rational' cannot be None"):
+        coordinator.set_keys(rational=None)
     assert coordinator.out_keys[0] == "rational"  # a refused rename changes nothing
     coordinator.set_keys(rational=("coordinator", "rational"))
     assert coordinator.out_keys[0] == ("coordinator", "rational")
