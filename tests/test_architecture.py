@@ -190,3 +190,9 @@ def test_each_check_fails_when_such_an_import_is_added(module, added, check):
     assert results[check], f"the {check} check missed it"
     if check == "cycle":
         assert ["cogrun.envs.coordinator", "cogrun.envs.other"] in results["cycle"]
+
+
+def test_no_module_is_over_400_lines():
+    long = {str(p.relative_to(PACKAGE)): n for p in PACKAGE.rglob("*.py")
+            if (n := len(p.read_text().splitlines())) > 400}
+    assert long == {}

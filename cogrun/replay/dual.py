@@ -45,7 +45,7 @@ class DualReplayBuffer:
             PrioritizedSampler(capacity, 0.6, 0.4)``, ...). Defaults to ``RandomSampler``.
         storage: where the two buffers keep their items (:class:`BufferStorage`: in memory on
             a device, or memory-mapped under a scratch folder, or a factory of the caller's;
-            B_R's capacity if it differs), or just its kind (``"memory"``, ``"memmap"``).
+            B_R's capacity if it differs), or just its kind (``"memory"``, ``"memmap"``, a factory).
         routing_rule: for a routing key that is a share (:class:`DualKeys`): ``"any"`` (> 0:
             every step the Rational-Agent touched, which mixes the Learning-Agent's sub-steps
             into B_R), ``"majority"`` (> 1/2) or ``"all"`` (= 1: B_R holds only what the
@@ -100,16 +100,14 @@ class DualReplayBuffer:
         k_rational: int = 64,
         *,
         sampler: Callable[[], Sampler] | None = None,
-        storage: BufferStorage | str = "memory",
+        storage: BufferStorage | str | Callable = "memory",
         routing_rule: str = "any",
         split: SplitRule | None = None,
         draw_rational: bool = True,
         keys: Sequence[NestedKey] | None = None,
     ) -> None:
-        storage = BufferStorage(storage) if isinstance(storage, str) else storage
-        if not isinstance(storage, BufferStorage):
-            raise TypeError(f"storage must be a BufferStorage or its kind ('memory', 'memmap'), "
-                            f"got {type(storage).__name__}")
+        if not isinstance(storage, BufferStorage):  # its kind, or a factory: checked there
+            storage = BufferStorage(storage)
         rational_capacity = storage.rational_capacity
         if rational_capacity is None:
             rational_capacity = capacity
