@@ -195,6 +195,14 @@ def test_the_cli_leaves_mujoco_gl_alone_where_there_is_a_display():
     assert mujoco_gl(DISPLAY=":0", MUJOCO_GL="glfw") == "glfw"
 
 
+def _interruptible() -> None:
+    """Ctrl-C's default in the child: a shell without job control starts its background
+    commands with SIGINT ignored, and a Python started so never raises KeyboardInterrupt."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_stops_a_life_with_one_line_and_exit_130_and_it_resumes(tmp_path, capsys):
     import signal
     import time
@@ -204,7 +212,7 @@ def test_ctrl_c_stops_a_life_with_one_line_and_exit_130_and_it_resumes(tmp_path,
             "--set", "loop.record=false", "--trips", "3", "--no-progress"]
     proc = subprocess.Popen([sys.executable, "-m", "cogrun.cli", "train", *life, "--run-dir",
                              str(run)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=_interruptible)
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and proc.poll() is None:
         latest = run / "LATEST"
@@ -234,7 +242,7 @@ def test_ctrl_c_stops_parallel_lives_with_one_line_and_the_command_goes_on(tmp_p
     command = [sys.executable, "-m", "cogrun.cli", "cartpole", "--quick", "--jobs", "2",
                "--trips", "4", "--out", str(out)]
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_interruptible)
     for line in proc.stdout:  # the first trip done: lives are under way
         if " trip " in line:
             break

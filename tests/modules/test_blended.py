@@ -341,7 +341,7 @@ def test_set_keys_names_what_is_wrong():
     policy = BlendedActor(constant_actor(0.0), memory=filled_buffer(), envelope=ENVELOPE)
     with pytest.raises(ValueError, match="has no key 'etta'; its keys"):
         policy.set_keys(etta="e")
-    with pytest.raises(ValueError, match="must differ from each other"):
+    with pytest.raises(ValueError, match=r"keys must differ, got \['action'\] more than once"):
         policy.set_keys(eta="action")
     policy.set_keys(action="u")  # the actor writes "action": named at the first call
     with pytest.raises(KeyError, match=r"actor wrote no 'u' \(its out_keys: \['action'\]"):

@@ -59,10 +59,10 @@ def test_preset_wires_its_method(tmp_path, name):
     if trigger is EnergyTrigger:
         assert (coordinator.trigger.epsilon, coordinator.trigger.dwell) == (1.0, 10)
     replay = life.replay
-    assert (replay.routing_key is None) == single
+    assert (replay.tensor_keys.routing is None) == single
     assert replay.routing_rule == ("all" if pure else "any")
     if not single:
-        assert replay.routing_key == (("next", "rational_fraction") if pure
+        assert replay.tensor_keys.routing == (("next", "rational_fraction") if pure
                                       else ("next", "rational"))
     assert type(replay.learning.sampler) is sampler and type(replay.rational.sampler) is sampler
     assert replay.draw_rational == drawn
