@@ -121,39 +121,36 @@ def _fields(msgtype: str) -> list:
 
 def to_idl(msg: Any, msgtype: str) -> Any:
     """``msg`` (a ``rosbags`` dataclass) as its ``cyclonedds`` struct."""
-    return idl_type(msgtype)(**{name: _to_idl(getattr(msg, name), node)
+    return idl_type(msgtype)(**{name: _field(getattr(msg, name), node, to_idl, _as_list)
                                 for name, node in _fields(msgtype)})
-
-
-def _to_idl(value: Any, node: tuple) -> Any:
-    kind, spec = node
-    if kind == _NAME:
-        return to_idl(value, spec)
-    if kind == _BASETYPE:
-        return value
-    inner = spec[0]
-    if inner[0] == _NAME:
-        return [to_idl(v, inner[1]) for v in value]
-    return np.asarray(value).tolist() if inner[0] == _BASETYPE and inner[1][0] != "string" \
-        else list(value)
 
 
 def from_idl(wire: Any, msgtype: str) -> Any:
     """A ``cyclonedds`` struct of ``msgtype`` as ``rosbags``' dataclass (numpy arrays for the
     primitive arrays and sequences, as ``rosbags`` gives them)."""
-    return message(msgtype)(**{name: _from_idl(getattr(wire, name), node)
+    return message(msgtype)(**{name: _field(getattr(wire, name), node, from_idl, _as_array)
                                for name, node in _fields(msgtype)})
 
 
-def _from_idl(value: Any, node: tuple) -> Any:
+def _as_list(values: Any, base: str) -> list:
+    return np.asarray(values).tolist()
+
+
+def _as_array(values: Any, base: str) -> np.ndarray:
+    return np.asarray(values, dtype=_NUMPY[base])
+
+
+def _field(value: Any, node: tuple, nested: Any, primitive: Any) -> Any:
+    """One field's value moved by ``nested`` (a message: :func:`to_idl` or :func:`from_idl`)
+    or ``primitive`` (an array or sequence of numbers); scalars and strings as they are."""
     kind, spec = node
     if kind == _NAME:
-        return from_idl(value, spec)
+        return nested(value, spec)
     if kind == _BASETYPE:
         return value
     inner = spec[0]
     if inner[0] == _NAME:
-        return [from_idl(v, inner[1]) for v in value]
+        return [nested(v, inner[1]) for v in value]
     if inner[0] == _BASETYPE and inner[1][0] != "string":
-        return np.asarray(value, dtype=_NUMPY[inner[1][0]])
+        return primitive(value, inner[1][0])
     return list(value)
