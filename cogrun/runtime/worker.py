@@ -102,16 +102,20 @@ class LearnerProcess:
 
     @property
     def updates(self) -> int:
-        """Updates the worker has made in this life."""
+        """Updates the worker has made in this life (the last count once closed)."""
+        if self._updates is None:
+            return self._closed_updates
         return int(self._updates.value)
 
     def send(self, transition: TensorDictBase) -> None:
         """One stored transition (a batch of one, as the acting buffers got it)."""
-        self._inbox.put(("data", _to_numpy(transition)))
+        self._post(("data", _to_numpy(transition)))
 
     def pull(self, params: TensorDictBase) -> bool:
         """Copies the newest published weights into ``params`` (the acting actor's, from
         ``TensorDict.from_module``) when there are new ones; True if it did."""
+        if self._version is None:
+            raise RuntimeError("the learner process is closed: no weights to pull")
         version = self._version.value
         if version == self._seen:
             return False
@@ -126,32 +130,48 @@ class LearnerProcess:
 
     def pause(self) -> None:
         """Returns once every transition sent is stored and no update is in flight."""
-        self._inbox.put(("pause", None))
+        self._post(("pause", None))
         self._expect("paused")
 
     def go(self) -> None:
-        self._inbox.put(("go", None))
+        self._post(("go", None))
 
     def learner_state(self) -> dict[str, Any]:
         """The worker's networks and optimisers (``DDPGLearner.state_dict``), pausing it
         first."""
         self.pause()
-        self._inbox.put(("learner_state", None))
+        self._post(("learner_state", None))
         return self._expect("learner_state")
 
     def dump(self, folder: Path) -> None:
         """The worker's buffers with their sampler state into ``folder`` (pausing it first)."""
         self.pause()
-        self._inbox.put(("dump", str(folder)))
+        self._post(("dump", str(folder)))
         self._expect("dumped")
 
     def close(self) -> None:
+        """Stops the worker and frees the named semaphores of its queues, lock and counters
+        (each unlinked as the last reference goes), so that no exit, even one that skips
+        multiprocessing's finalizers, finds them leaked. The queues' feeder threads end
+        first: a feeder holds its queue's semaphores while it runs."""
+        if self._inbox is None:
+            return
         if self.process.is_alive():
-            self._inbox.put(("stop", None))
+            self._post(("stop", None))
             self.process.join(timeout=30)
         if self.process.is_alive():
             self.process.terminate()
             self.process.join()
+        for box in (self._inbox, self._outbox):
+            box.close()
+            box.join_thread()
+        self._closed_updates = self.updates
+        self._inbox = self._outbox = self._lock = self._version = self._updates = None
+
+    def _post(self, message: tuple[str, Any]) -> None:
+        if self._inbox is None:
+            raise RuntimeError(f"the learner process is closed: cannot {message[0]!r}")
+        self._inbox.put(message)
 
     def _expect(self, kind: str):
         while True:

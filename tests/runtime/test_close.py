@@ -7,7 +7,7 @@ import subprocess
 import sys
 
 LIVES = """
-import logging, os, sys, tempfile
+import logging, os, sys, tempfile, threading
 from cogrun.runtime import RunConfig
 from cogrun.runtime.loop import RuntimeLife
 
@@ -20,9 +20,11 @@ for learner in ("sync", "thread", "process"):
                                         "record": False}})
     life = RuntimeLife(cfg, tempfile.mkdtemp())
     life.run()
+    held = getattr(life.update_place, "worker", None)  # (kept: close() alone must end it)
     life.close()
     batch = life.replay.sample()  # (the buffers stay readable after it)
-    print(learner, life.trips, batch.batch_size[0] == 8, flush=True)
+    feeders = [t for t in threading.enumerate() if "Feeder" in t.name]  # (each holds 2)
+    print(learner, life.trips, batch.batch_size[0] == 8, len(feeders), flush=True)
 sys.stderr.flush()
 os._exit(0)  # (multiprocessing's exit finalizers never run: close() must have freed it all)
 """
@@ -31,10 +33,12 @@ os._exit(0)  # (multiprocessing's exit finalizers never run: close() must have f
 def test_a_closed_life_leaks_no_semaphore_with_any_learner():
     """TorchRL's storages and writers count in multiprocessing semaphores (5 a buffer, 10 for
     the dual buffers; the learner process adds its queues and shared values): close() frees
-    each, where the interpreter's exit used to, and the buffers stay readable."""
+    each, where the interpreter's exit used to, and the buffers stay readable. No queue's
+    feeder thread outlives close(): one still running at the exit holds its queue's two
+    semaphores, and whether it has ended by then is up to the machine's load."""
     out = subprocess.run([sys.executable, "-c", LIVES], capture_output=True, text=True,
                          timeout=600)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["sync", "1", "True", "thread", "1", "True",
-                                  "process", "1", "True"]
+    assert out.stdout.split() == ["sync", "1", "True", "0", "thread", "1", "True", "0",
+                                  "process", "1", "True", "0"]
     assert "leaked semaphore" not in out.stderr, out.stderr
