@@ -73,10 +73,31 @@ class Rangefinder:
                            self._ray_id, self._ray_dist, None, self.rays, self.ray_range)
         dist = self._ray_dist.copy()
         hit = (self._ray_id >= 0) & (dist >= 0) & (dist <= self.ray_range)
+        self._place(dist, hit, pnt[:2] - origin[:2], vec)
+
+    def take(self, ranges: np.ndarray, sensor: np.ndarray, yaw: float) -> None:
+        """A scan measured elsewhere (a robot's): ``ranges`` along this fan's rays (``[rays]``;
+        ``ray_range`` or more: no return) from ``sensor`` (xy, odometry frame) with the robot
+        heading ``yaw``.
+
+        Examples:
+            >>> finder = Rangefinder(rays=4, ray_range=4.0, features=2, sensor_height=0.2)
+            >>> finder.take(np.array([4.0, 1.0, 4.0, 4.0]), np.zeros(2), 0.0)
+            >>> finder.points.round(6).tolist(), finder.feature().tolist()   # ray 1: −π/2
+            ([[0.0, -1.0]], [0.25, 1.0])
+        """
+        a = self.angles + yaw
+        vec = np.zeros((self.rays, 3))
+        vec[:, 0], vec[:, 1] = np.cos(a), np.sin(a)
+        dist = np.asarray(ranges, dtype=np.float64).copy()
+        self._place(dist, dist < self.ray_range, np.asarray(sensor, dtype=np.float64), vec)
+
+    def _place(self, dist: np.ndarray, hit: np.ndarray, sensor: np.ndarray,
+               vec: np.ndarray) -> None:
         dist[~hit] = self.ray_range
         self.ranges, self.hit, self._directions = dist, hit, vec
-        self.points = (pnt[:2] - origin[:2]) + dist[hit, None] * vec[hit, :2]
-        self.sensor = pnt[:2] - origin[:2]
+        self.points = sensor + dist[hit, None] * vec[hit, :2]
+        self.sensor = sensor
 
     def ends(self) -> np.ndarray:
         """Every ray's end in the latest scan, ``[rays, 2]`` (odometry frame; a miss: the
@@ -167,14 +188,20 @@ class ForestPerception:
     def new_forest(self, world: World) -> None:
         """The goal of ``world`` and a runtime map for it: an empty one reaching past home
         and goal for a new forest, the same map for the same forest."""
-        self.goal_odom = world.goal - world.home
+        goal = world.goal - world.home
+        gx, gy = (float(v) for v in goal)
+        self.new_site(goal, repr((world.seed, dataclasses.astuple(world.config),
+                                            round(gx, 6), round(gy, 6))))
+
+    def new_site(self, goal: np.ndarray, label: str) -> None:
+        """The ``goal`` (odometry frame) of a site named ``label`` and a runtime map for it: an
+        empty one reaching past home (the origin) and goal for a new site, the same map for
+        the same ``label`` (also a map restored from a checkpoint)."""
+        self.goal_odom = np.asarray(goal, dtype=np.float64)
         m = self.runtime_map
-        if m is None:
+        if m is None or label == m.label:
             return
         gx, gy = (float(v) for v in self.goal_odom)
-        label = repr((world.seed, dataclasses.astuple(world.config), round(gx, 6), round(gy, 6)))
-        if label == m.label:  # (also a map restored from a checkpoint)
-            return
         m.recenter((min(0.0, gx) - MAP_MARGIN[0], max(0.0, gx) + MAP_MARGIN[0],
                     min(0.0, gy) - MAP_MARGIN[1], max(0.0, gy) + MAP_MARGIN[1]), label)
 
@@ -188,6 +215,16 @@ class ForestPerception:
         map by odometry (a miss: the range's end)."""
         finder = self.rangefinder
         finder.scan(scene.model, scene.data, scene.body, scene.origin)
+        self._map_scan()
+
+    def take_scan(self, ranges: np.ndarray, sensor: np.ndarray, yaw: float) -> None:
+        """A robot's scan (:meth:`Rangefinder.take`), placed in the map as :meth:`scan` places
+        a simulated one."""
+        self.rangefinder.take(ranges, sensor, yaw)
+        self._map_scan()
+
+    def _map_scan(self) -> None:
+        finder = self.rangefinder
         if self.runtime_map is not None:
             self.runtime_map.add_scan(finder.sensor, finder.ends(), finder.hit)
 

@@ -12,7 +12,6 @@ that talks to real hardware keeps the same contract with its own sensing in plac
 from __future__ import annotations
 
 import copy
-import math
 
 import numpy as np
 import torch
@@ -26,7 +25,7 @@ from cogrun.envs.forest.robots import RobotConfig, robot_for
 from cogrun.envs.forest.scene import ForestScene, check_goal, preset_name, resolve_world, trip_world
 from cogrun.envs.forest.sensing import ForestPerception
 from cogrun.envs.forest.settings import Rates, Sensing, WorldDraw
-from cogrun.envs.forest.trip import ForestReward, Trip, trip_specs
+from cogrun.envs.forest.trip import ForestReward, Trip, observation_keys, trip_specs
 from cogrun.envs.forest.world import World, WorldConfig
 from cogrun.envs.random_state import RandomStateMixin
 
@@ -176,18 +175,8 @@ class ForestSim(RandomStateMixin, EnvBase):
         return np.array([self.perception.d_min(s), h, s[10], s[9]])
 
     def _observe(self, s: np.ndarray) -> TensorDict:
-        z = self._feature()
-        yaw = s[5]
-        g = self.perception.goal_odom - s[:2]
-        c, sn = math.cos(yaw), math.sin(yaw)
-        goal_body = np.array([c * g[0] + sn * g[1], -sn * g[0] + c * g[1]])
-        st = torch.as_tensor(s, dtype=torch.float32)
-        return TensorDict({
-            "observation": torch.as_tensor(np.concatenate([s, z, goal_body]), dtype=torch.float32),
-            "state": st,
-            "perception": torch.as_tensor(z, dtype=torch.float32),
-            "safety_state": torch.as_tensor(self._safety_state(s), dtype=torch.float32),
-        }, [])
+        return observation_keys(s, self._feature(), self.perception.goal_odom,
+                                self._safety_state(s))
 
     def _reset(self, tensordict: TensorDictBase | None) -> TensorDictBase:
         self._episode += 1

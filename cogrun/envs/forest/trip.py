@@ -39,15 +39,15 @@ import math
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, TensorSpec, Unbounded
 
 from cogrun.envs.forest.robots import RobotConfig
 from cogrun.envs.forest.scene import ForestScene
 from cogrun.envs.scalars import flag, scalar
 
-__all__ = ["EVENTS", "GOAL_RADIUS", "REWARD_TERMS", "ForestReward", "Trip", "trip_specs",
-           "weights_for"]
+__all__ = ["EVENTS", "GOAL_RADIUS", "REWARD_TERMS", "ForestReward", "Trip", "observation_keys",
+           "trip_specs", "weights_for"]
 
 GOAL_RADIUS = 1.0  # m from the goal that reach it
 EVENTS = ("collision", "loss_of_balance", "dead_zone", "goal_reached")
@@ -82,6 +82,29 @@ torch.Size([3]))
     done_spec = Composite(
         done=flag_spec.clone(), terminated=flag_spec.clone(), truncated=flag_spec.clone())
     return observation_spec, action_spec, reward_spec, done_spec
+
+
+def observation_keys(s: np.ndarray, z: np.ndarray, goal: np.ndarray, safety_state: np.ndarray
+                     ) -> TensorDict:
+    """The observation keys of a step at the state ``s`` with the feature ``z``, the ``goal``
+    (odometry frame; the observation holds it in the body frame) and the ``safety_state``.
+
+    Examples:
+        >>> s = np.zeros(12); s[5] = math.pi / 2                 # facing +y
+        >>> td = observation_keys(s, np.ones(2), np.array([0.0, 3.0]), np.zeros(4))
+        >>> td["observation"][-2:].round(decimals=4).tolist()     # the goal straight ahead
+        [3.0, 0.0]
+    """
+    yaw = s[5]
+    g = goal - s[:2]
+    c, sn = math.cos(yaw), math.sin(yaw)
+    goal_body = np.array([c * g[0] + sn * g[1], -sn * g[0] + c * g[1]])
+    return TensorDict({
+        "observation": torch.as_tensor(np.concatenate([s, z, goal_body]), dtype=torch.float32),
+        "state": torch.as_tensor(s, dtype=torch.float32),
+        "perception": torch.as_tensor(z, dtype=torch.float32),
+        "safety_state": torch.as_tensor(safety_state, dtype=torch.float32),
+    }, [])
 
 
 def weights_for(robot: RobotConfig, action_mode: str,
@@ -237,13 +260,20 @@ class Trip:
             self.dead_zone(zone)
         events["dead_zone"] |= soft
         height = scene.height(s)
+        self.pose(s, height)
+        return height
+
+    def pose(self, s: np.ndarray, height: float) -> None:
+        """The robot at the state ``s``, ``height`` above the ground: a tilt beyond the tip
+        angle or the body down loses balance; else within ``GOAL_RADIUS`` of the goal reaches
+        it (what a robot's own odometry tells, without the simulator's scene)."""
+        events = self.events
         if math.cos(s[3]) * math.cos(s[4]) < self._cos_tip or height < self._fall_height:
             events["loss_of_balance"] = True
         else:
             g = self._goal - s[:2]
             if g[0] * g[0] + g[1] * g[1] < GOAL_RADIUS * GOAL_RADIUS:
                 events["goal_reached"] = True
-        return height
 
     def contact(self, touching: bool) -> None:
         """The body touches a tree or the fence at this fast step (or not): a collision is
