@@ -41,13 +41,24 @@ def loopback_config() -> str:
             "</Discovery></Domain></CycloneDDS>")
 
 
+_DOMAINS: dict[int, tuple[Any, str]] = {}  # a process configures each domain once
+
+
 def participant(domain_id: int = 0, config: str | None = None) -> tuple[Any, Any]:
     """``(domain, participant)`` on ``domain_id``, configured by ``config`` (default:
-    :func:`loopback_config`). Keep the domain alive as long as the participant."""
+    :func:`loopback_config`). Keep the domain alive as long as the participant. Cyclone DDS
+    configures a domain once in a process: a second participant on it shares it, and asking
+    for another configuration of it is refused."""
     from cyclonedds.domain import Domain, DomainParticipant
 
-    domain = Domain(domain_id, config or loopback_config())
-    return domain, DomainParticipant(domain_id)
+    config = config or loopback_config()
+    known = _DOMAINS.get(domain_id)
+    if known is None:
+        known = _DOMAINS[domain_id] = (Domain(domain_id, config), config)
+    elif known[1] != config:
+        raise ValueError(f"DDS domain {domain_id} is already configured otherwise in this "
+                         f"process; one configuration a domain")
+    return known[0], DomainParticipant(domain_id)
 
 
 def qos(profile: tuple[str, int], msgtype: str | None = None) -> Any:

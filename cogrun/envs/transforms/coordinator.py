@@ -353,10 +353,7 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
               ) -> TensorDictBase:
         acc, proposed = self._now.acc, self._now.learning_action
         if acc is None:
-            raise RuntimeError(
-                "SafetyCoordinator saw no safety decision for this step: the base env declares "
-                "sub-steps (set_supervisor) but did not call the supervisor"
-            )
+            acc = self._held_step(proposed)
         values, rational = step_values(self._keys, acc, proposed, self._records_stall)
         weight, reward_key = self.activation_weight, self._keys.reward
         if isinstance(acc.n, int):  # one robot: the term is −1 when it acted, else 0
@@ -369,6 +366,18 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
             next_tensordict.set(key, value)
         self._now.acc = self._now.learning_action = None
         return next_tensordict
+
+    def _held_step(self, proposed: torch.Tensor) -> Tally:
+        """A step with no decision: an env on the wall clock (``wall_clock``) holds the robot
+        with its emergency action, asking nobody, while its data is stale; any other env that
+        sub-steps but never called the supervisor is a bug."""
+        if not getattr(self._base_env(), "wall_clock", False):
+            raise RuntimeError(
+                "SafetyCoordinator saw no safety decision for this step: the base env declares "
+                "sub-steps (set_supervisor) but did not call the supervisor"
+            )
+        stop = self._emergency_action(proposed).detach().cpu().numpy().astype(np.float64)
+        return Tally(1, 1, 0, stop.reshape(-1), False, True)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
                ) -> TensorDictBase:

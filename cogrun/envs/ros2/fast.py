@@ -1,0 +1,281 @@
+"""The fast loop of a robot that runs in wall-clock time (:class:`WallClockLoop`), and what it
+measures of itself (:class:`LoopStats`).
+
+On its own thread, the loop wakes when odometry comes (or, without it, when a fast period has
+passed), takes what came in (odometry, scans, trip commands), and decides: the state of the
+newest odometry, its safety state, the supervisor's action (the coordinator's,
+:class:`~cogrun.envs.contract.FastLoop`) for the learning action the env holds, through the
+action bounds, published as a twist. Its rules:
+
+* **Steps.** The supervisor is called only while a step is open (between the env receiving
+  the step's action and returning its tensordict: the contract). A tick that finds no step
+  open waits for one until its period ends, then is a deadline miss (the robot keeps the last
+  command, as its driver does).
+* **Stale data.** Odometry older than ``timeouts.odom`` or a scan older than
+  ``timeouts.scan`` stops the robot (a zero twist, the env's emergency action) at every tick
+  until fresh data comes, without asking the supervisor: nothing it decided on stale data
+  would be safe. Each silence is counted at its onset, each stopped tick too.
+* **The robot gone.** No odometry for ``timeouts.robot`` during a trip: ``lost`` is set, the
+  loop publishes stops, and the env ends the trip as interrupted.
+* **Between trips** the loop publishes a stop at every tick.
+
+The latency of a command is the time from the arrival of the odometry it acts on (when the loop
+took it) to its publication; a deadline miss is a tick that waited for a step past its
+period, or a command published more than a fast period after the odometry it acts on or after
+the command before it.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from cogrun.envs.forest.control import LowLevelController
+from cogrun.envs.forest.sensing import ForestPerception
+from cogrun.envs.forest.trip import Trip
+from cogrun.envs.ros2.convert import BadMessage, fan_ranges
+from cogrun.envs.ros2.endpoints import RobotEndpoints
+from cogrun.envs.ros2.link import Timeouts
+
+__all__ = ["LoopStats", "WallClockLoop"]
+
+
+class LoopStats:
+    """What one trip's fast loop measured of itself (module docstring); :meth:`report` gives
+    the figures a trip line and ``metrics.csv`` show.
+
+    Examples:
+        >>> stats = LoopStats(fast_hz=200.0)
+        >>> stats.begin(0.0)
+        >>> for k in range(200): stats.command(0.001 * (k % 3), fresh=True, now=k / 200)
+        >>> stats.steps = 20
+        >>> r = stats.report(now=1.0)
+        >>> r["fast_hz"], r["learning_hz"], r["latency_ms_median"], r["deadline_misses"]
+        (200.0, 20.0, 1.0, 0)
+    """
+
+    def __init__(self, fast_hz: float) -> None:
+        self.period = 1.0 / fast_hz
+        self.begin(time.perf_counter())
+
+    def begin(self, now: float) -> None:
+        """A new trip from ``now`` (perf_counter s)."""
+        self.start, self.ticks, self.steps, self.misses, self.stopped = now, 0, 0, 0, 0
+        self.silences = {"odom": 0, "scan": 0}
+        self._silent = {"odom": False, "scan": False}
+        self.latencies: list[float] = []
+        self._last = -math.inf
+        self.dropped_at_start: dict[str, int] = {}
+
+    def command(self, latency: float | None, fresh: bool, now: float) -> None:
+        """A decision published at ``now``, ``latency`` s after its odometry came."""
+        self.ticks += 1
+        if fresh and latency is not None:
+            self.latencies.append(latency)
+            if latency > self.period:
+                self.misses += 1
+        elif now - self._last > 1.5 * self.period and self._last > -math.inf:
+            self.misses += 1
+        self._last = now
+        self._silent = {"odom": False, "scan": False}
+
+    def stop(self, odom: bool, scan: bool) -> None:
+        """A tick stopped for stale ``odom`` and/or ``scan`` data."""
+        self.stopped += 1
+        for name, stale in (("odom", odom), ("scan", scan)):
+            if stale and not self._silent[name]:
+                self.silences[name] += 1
+            self._silent[name] = self._silent[name] or stale
+
+    def miss(self) -> None:
+        """A tick that found no step open within its period."""
+        self.misses += 1
+
+    def report(self, now: float | None = None, dropped: dict[str, int] | None = None
+               ) -> dict[str, Any]:
+        """The trip's figures: achieved fast and learning rates (Hz), latency median and p99
+        (ms), deadline misses, stopped ticks, silences by stream, messages dropped."""
+        now = time.perf_counter() if now is None else now
+        wall = max(now - self.start, 1e-9)
+        lat = np.asarray(self.latencies) * 1e3
+        dropped = dropped or {}
+        return {"fast_hz": self.ticks / wall, "learning_hz": self.steps / wall,
+                "latency_ms_median": float(np.median(lat)) if len(lat) else math.nan,
+                "latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else math.nan,
+                "deadline_misses": self.misses, "stopped_ticks": self.stopped,
+                "odom_silences": self.silences["odom"], "scan_silences": self.silences["scan"],
+                "dropped": sum(dropped.values()) - sum(self.dropped_at_start.values())}
+
+
+class WallClockLoop:
+    """The fast loop over a robot link (module docstring).
+
+    Args:
+        ends: CogRun's DDS endpoints.
+        perception: what the robot knows (its scans go in here, and into its map during trips).
+        controller: the low-level tracking law, whose demanded acceleration against the one
+            achieved is what the runtime map feels (dead zones from odometry).
+        fast_hz: the fast rate.
+        timeouts: the silences the loop acts on.
+        bounds: the action bounds ``(low, high)``.
+        safety_state: ``fn(s) -> [d_min, h, pitch rate, roll rate]``.
+        height: the body's height above the ground the trip's pose check reads (odometry
+            does not know the ground under the robot: its nominal height).
+    """
+
+    def __init__(self, ends: RobotEndpoints, perception: ForestPerception,
+                 controller: LowLevelController, fast_hz: float, timeouts: Timeouts,
+                 bounds: tuple[np.ndarray, np.ndarray],
+                 safety_state: Callable[[np.ndarray], np.ndarray], height: float) -> None:
+        self.ends, self.perception, self.controller = ends, perception, controller
+        self.period, self.timeouts = 1.0 / fast_hz, timeouts
+        self.low, self.high = bounds
+        self.safety_state, self.height = safety_state, float(height)
+        self.supervisor: Callable | None = None
+        self.action = np.zeros(len(self.low))  # the learning action held for the step
+        self.state: np.ndarray | None = None
+        self.state_time = self.scan_time = -math.inf  # perf_counter at arrival
+        self._stamp = None  # the newest odometry's stamp (s)
+        self.trip: Trip | None = None
+        self.running = False  # a trip is on: decide (else: stop)
+        self.lost = self.stop_requested = False
+        self.started: set[int] = set()
+        self.step_ticks = 0
+        self.stats = LoopStats(fast_hz)
+        self.lock = threading.Lock()  # held through a tick's decision
+        self._window = threading.Condition()
+        self._open = False
+        self._halt = False
+        self._thread = threading.Thread(target=self._run, name="cogrun-fast", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ the env's side
+    def open_step(self, action: np.ndarray) -> None:
+        """A step begins with the learning ``action`` held."""
+        with self.lock:
+            self.action = action
+            self.step_ticks = 0
+        with self._window:
+            self._open = True
+            self._window.notify_all()
+
+    def close_step(self) -> None:
+        """The step ends: no decision after this returns until the next step opens."""
+        with self.lock, self._window:
+            self._open = False
+
+    def close(self) -> None:
+        """Ends the thread (a stop published after it)."""
+        self._halt = True
+        with self._window:
+            self._window.notify_all()
+        self._thread.join(timeout=2.0)
+        self.running = False
+
+    # ------------------------------------------------------------------ the thread
+    def _run(self) -> None:
+        last, due = -math.inf, time.perf_counter() + self.period
+        while not self._halt:
+            self.ends.wait_odometry(max(0.0, due - time.perf_counter()))
+            now = time.perf_counter()
+            fresh = self._intake(now)
+            if (not fresh and now < due) or (fresh and now - last < 0.5 * self.period):
+                continue  # (spurious, or odometry faster than the fast rate: kept, not acted on)
+            self._tick(now, fresh, due)
+            last, due = now, now + self.period
+
+    def _intake(self, now: float) -> bool:
+        """Takes what came in; True if there is fresh odometry."""
+        ends = self.ends
+        odoms = ends.take_odometry()
+        fresh = bool(odoms)
+        if fresh:
+            s, stamp = odoms[-1]
+            if self.running and self.state is not None and self._stamp is not None:
+                self._feel(s, stamp - self._stamp)
+            self.state, self.state_time, self._stamp = s, now, stamp
+        finder = self.perception.rangefinder
+        for msg in ends.take_scans():
+            try:
+                ranges = fan_ranges(msg, finder.angles, finder.ray_range)
+            except BadMessage:
+                ends.dropped["scan"] += 1
+                continue
+            if self.state is None:
+                continue
+            self.scan_time = now
+            if self.running:  # (the map changes only during trips: between them it is saved)
+                self.perception.take_scan(ranges, self.state[:2], float(self.state[5]))
+            else:
+                finder.take(ranges, self.state[:2], float(self.state[5]))
+        for command in ends.take_trip():
+            word, _, arg = command.partition(" ")
+            if word == "start" and arg.strip().isdigit():
+                self.started.add(int(arg))
+            elif word == "stop":
+                self.stop_requested = True
+        return fresh
+
+    def _feel(self, s1: np.ndarray, dt: float) -> None:
+        """Proprioception for the map: the acceleration the tracking law asked for at the
+        last command against the one achieved since (finite differences over the stamps)."""
+        runtime_map = self.perception.runtime_map
+        if runtime_map is None or not dt > 1e-4:
+            return
+        s0 = self.state
+        ax, ay = self.controller.demand
+        runtime_map.feel(s1, (ax - (s1[6] - s0[6]) / dt, ay - (s1[7] - s0[7]) / dt))
+
+    def _tick(self, now: float, fresh: bool, due: float) -> None:
+        ends, stats, timeouts = self.ends, self.stats, self.timeouts
+        if not self.running:
+            ends.stop()
+            return
+        age, scan_age = now - self.state_time, now - self.scan_time
+        if age > timeouts.robot:
+            self.lost = True
+        if age > timeouts.odom or scan_age > timeouts.scan or self.lost:
+            ends.stop()
+            self.controller.demand = (0.0, 0.0)
+            stats.stop(age > timeouts.odom, scan_age > timeouts.scan)
+            return
+        with self._window:  # (a decision only inside a step)
+            if not self._open:
+                self._window.wait(timeout=max(0.0, due + self.period - time.perf_counter()))
+        with self.lock:
+            if not self._open:
+                stats.miss()
+                return
+            s = self.state
+            if self.supervisor is not None:
+                a = self.supervisor(self.safety_state(s), s, self.action)
+                a = np.asarray(a, dtype=np.float64).reshape(-1)
+            else:
+                a = self.action
+            a = np.minimum(np.maximum(a, self.low), self.high)
+            if not np.isfinite(a).all():
+                a = np.zeros_like(a)
+            self.controller.wrench(s, a, False)  # (its demand: what the map feels next)
+            ends.publish_twist(a)
+            published = time.perf_counter()
+            stats.command(published - self.state_time, fresh, published)
+            self.step_ticks += 1
+            trip = self.trip
+            if trip is not None:
+                trip.fast_count += 1
+                trip.pose(s, self.height)
+
+    def wait_step(self, until: float) -> None:
+        """Returns at ``until`` (perf_counter s), or earlier when the trip ended (the goal, a
+        loss of balance, an operator stop, the robot gone)."""
+        while True:
+            now = time.perf_counter()
+            if now >= until or self.lost or self.stop_requested or (
+                    self.trip is not None and self.trip.ended):
+                return
+            time.sleep(min(until - now, self.period / 2))
