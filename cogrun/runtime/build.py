@@ -33,7 +33,7 @@ from cogrun.envs import (
     check_robot_env,
 )
 from cogrun.runtime.config import RunConfig
-from cogrun.runtime.errors import ConfigError
+from cogrun.runtime.errors import ConfigError, MissingError
 from cogrun.runtime.trip_log import TripStats
 
 # called after every step of an evaluation or reference trip: (base env, the step's tensordict)
@@ -67,12 +67,31 @@ def _robot_env(config: RunConfig) -> tuple[Any, dict[str, Any]]:
                          draw=WorldDraw(per_episode=e.world_per_episode), max_steps=e.max_steps,
                          safety_bounds=e.safety_bounds or None, seed=config.seed)
         return base, {"band": config.agent.blend_band}
+    if e.name == "ros2":
+        return _ros2_robot(config), {"band": config.agent.blend_band}
     from cogrun.envs.cartpole import SafeCartPole, Unknowns
 
     unknowns = Unknowns(friction_shift=(10.0, 40.0), actuator_noise=1.0, disturbance=5.0) \
         if e.unknown_unknowns else None
     return SafeCartPole(max_steps=e.max_steps, seed=config.seed, reset_mode=e.reset_mode,
                         unknowns=unknowns), {}
+
+
+def _ros2_robot(config: RunConfig):
+    """The ``ros2`` robot env of ``config`` (its ``ros2:`` section: the link)."""
+    import importlib.util
+
+    lacking = [m for m in ("cyclonedds", "rosbags") if importlib.util.find_spec(m) is None]
+    if lacking:
+        raise MissingError(f"env.name 'ros2' needs the ros2 extra ({', '.join(lacking)} "
+                           f"missing): pip install 'cogrun[ros2]'")
+    from cogrun.envs.ros2.robot import Ros2Robot
+
+    e, r = config.env, config.ros2
+    return Ros2Robot(robot=e.robot, goal=None if r.goal is None else tuple(r.goal),
+                     topics=r.topics(), timeouts=r.timeouts(), max_steps=e.max_steps,
+                     safety_bounds=e.safety_bounds or None, start=r.start,
+                     dds_config=r.dds_xml(), seed=config.seed)
 
 
 def make_env(config: RunConfig):

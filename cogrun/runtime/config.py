@@ -29,38 +29,16 @@ from typing import Any
 
 import yaml
 
-from cogrun.runtime.errors import ConfigError, MissingError, check_count
+from cogrun.runtime.config_checks import _choice, _integer, _numbers, _positive
+from cogrun.runtime.errors import ConfigError, MissingError
 from cogrun.runtime.overrides import merge, renamed
+from cogrun.runtime.ros2_config import Ros2Config
 
 __all__ = ["AgentConfig", "CoordinatorConfig", "EnvConfig", "LoopConfig", "ReplayConfig",
            "RunConfig"]
 
-ENVS = ("forest-nav", "cartpole")
-
-
-def _positive(obj, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-            raise ConfigError(f"{type(obj).__name__}.{name} must be > 0, got {value!r}")
-
-
-def _integer(obj, name: str, low: int) -> None:
-    check_count(getattr(obj, name), f"{type(obj).__name__}.{name}", low)
-
-
-def _numbers(obj, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{type(obj).__name__}.{name} must be a number, got {value!r}")
-
-
-def _choice(obj, name: str, choices) -> None:
-    value = getattr(obj, name)
-    if value not in choices:
-        raise ConfigError(f"{type(obj).__name__}.{name} must be one of {list(choices)}, got "
-                          f"{value!r}")
+ENVS = ("forest-nav", "cartpole", "ros2")
+ROBOT_ENVS = ("forest-nav", "ros2")  # a ground robot with a goal (the forest's robots)
 
 
 @dataclass
@@ -98,7 +76,7 @@ class EnvConfig:
                                   f"1], got {item!r}")
         if self.world_schedule and self.name != "forest-nav":
             raise ConfigError("EnvConfig.world_schedule needs env.name 'forest-nav'")
-        if self.name == "forest-nav":
+        if self.name in ROBOT_ENVS:
             from cogrun.envs.forest.robots import ROBOTS
             from cogrun.envs.forest.world import PRESETS
 
@@ -108,8 +86,9 @@ class EnvConfig:
                 if world not in PRESETS:
                     raise ConfigError(f"EnvConfig.world_schedule: unknown world {world!r}; "
                                       f"worlds: {sorted(PRESETS)}")
-            _choice(self, "action_mode", ("twist", "acceleration"))
-            _choice(self, "perception", ("rangefinder", "depth"))
+            robot = self.name == "ros2"  # (a robot takes twists and has a laser scan)
+            _choice(self, "action_mode", ("twist",) if robot else ("twist", "acceleration"))
+            _choice(self, "perception", ("rangefinder",) if robot else ("rangefinder", "depth"))
             if not isinstance(self.safety_bounds, dict):
                 raise ConfigError(f"EnvConfig.safety_bounds must be a mapping {{name: [lower, "
                                   f"upper]}}, got {self.safety_bounds!r}")
@@ -118,8 +97,8 @@ class EnvConfig:
             except (TypeError, ValueError) as err:
                 raise ConfigError(f"EnvConfig.safety_bounds: {err}") from None
         elif self.safety_bounds:
-            raise ConfigError("EnvConfig.safety_bounds needs env.name 'forest-nav' (the "
-                              "cart-pole's sets are Real-DRL's)")
+            raise ConfigError("EnvConfig.safety_bounds needs env.name 'forest-nav' or 'ros2' "
+                              "(the cart-pole's sets are Real-DRL's)")
 
 
 @dataclass
@@ -309,27 +288,29 @@ class RunConfig:
     agent: AgentConfig = field(default_factory=AgentConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
+    ros2: Ros2Config = field(default_factory=Ros2Config)  # env.name "ros2": the robot link
     seed: int = 0
 
     def validate(self) -> RunConfig:
         """Raises :class:`~cogrun.runtime.errors.ConfigError` naming the first bad field;
         returns ``self``."""
-        for part in (self.env, self.coordinator, self.stall, self.agent, self.replay, self.loop):
+        for part in (self.env, self.coordinator, self.stall, self.agent, self.replay, self.loop,
+                     self.ros2):
             part.validate()
         _integer(self, "seed", 0)
         if self.agent.blend and self.replay.buffers != "dual":
             raise ConfigError("agent.blend needs replay.buffers='dual': the experience action "
                               "is drawn from the rational buffer")
-        if self.agent.blend_band != AgentConfig.blend_band and self.env.name != "forest-nav":
+        if self.agent.blend_band != AgentConfig.blend_band and self.env.name not in ROBOT_ENVS:
             raise ConfigError("agent.blend_band is the forest's (η rises within it of the d_min "
                               "bound); the cart-pole's envelope is its own: leave it at "
                               f"{AgentConfig.blend_band}")
-        if self.coordinator.stall and self.env.name != "forest-nav":
+        if self.coordinator.stall and self.env.name not in ROBOT_ENVS:
             raise ConfigError("coordinator.stall needs a goal to make progress towards: "
-                              "env.name 'forest-nav'")
-        if self.coordinator.trigger == "shield" and self.env.name != "forest-nav":
+                              "env.name 'forest-nav' or 'ros2'")
+        if self.coordinator.trigger == "shield" and self.env.name not in ROBOT_ENVS:
             raise ConfigError("coordinator.trigger='shield' needs a model of the env: "
-                              "forest-nav has one (ForestNav.shield_model), cartpole not yet")
+                              "forest-nav and ros2 have one (shield_model), cartpole not yet")
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -393,5 +374,6 @@ class RunConfig:
 
 
 SECTIONS = {"env": EnvConfig, "coordinator": CoordinatorConfig, "stall": StallConfig,
-            "agent": AgentConfig, "replay": ReplayConfig, "loop": LoopConfig}
+            "agent": AgentConfig, "replay": ReplayConfig, "loop": LoopConfig,
+            "ros2": Ros2Config}
 

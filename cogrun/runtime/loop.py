@@ -155,6 +155,12 @@ class RuntimeLife:
         """The env with its coordinator, the networks, the buffers, the collection policy and
         the learner."""
         self.base, self.env, self.envelope = make_env(config)
+        self.bags = None  # a robot's topics, a rosbag2 bag (MCAP) a trip (ros2.bag)
+        if config.env.name == "ros2" and config.ros2.bag:
+            from cogrun.runtime.robot_bags import TripBags
+
+            self.bags = TripBags(self.run_dir, self.base.topics)
+            self.base.set_recorder(self.bags.record)
         # the robot acts with `actor` (CPU); the learner trains its own copy on `device`
         self.actor, critic = make_ddpg_actor_critic(
             self.env.observation_spec, self.env.action_spec, hidden=config.agent.hidden)
@@ -236,8 +242,14 @@ class RuntimeLife:
         if on_step is not None:
             raise ValueError("on_step is for evaluation trips (learn=False)")
         self._enter_world(self.trips + 1)
+        if self.bags is not None:
+            self.bags.start_trip(self.trips + 1)
         start = time.perf_counter()
-        td = self.env.reset()
+        try:
+            td = self.env.reset()
+        except BaseException:
+            self._end_bag()
+            raise
         log = self._trip_log(start)
         try:
             with self.update_place.running():
@@ -257,7 +269,12 @@ class RuntimeLife:
                     td = step_mdp(td)
         finally:
             log.close()
+            self._end_bag()
         return self._end_trip(log, td["next"])
+
+    def _end_bag(self) -> None:
+        if self.bags is not None:
+            self.bags.end_trip()
 
     def _trip_log(self, start: float) -> TripLog:
         progress = (self.trips + 1, self.config.loop.trips) if self.progress else None
@@ -344,6 +361,9 @@ class RuntimeLife:
         lock go and frees the semaphores of the buffers, which stay readable
         (:func:`~cogrun.runtime.learner.release_semaphores`: none left to leak)."""
         self.update_place.close()
+        self._end_bag()
+        if getattr(self.base, "wall_clock", False):  # a robot: stopped, its link closed
+            self.base.close(raise_if_closed=False)
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None

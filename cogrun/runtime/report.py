@@ -31,7 +31,18 @@ def trip_line(row: dict) -> str:
             f"{row['collisions']}  fell {int(row['loss_of_balance'])}  dead zones "
             f"{row.get('dead_zone_encounters', 0)}  goal {int(row['goal_reached'])}  time to "
             f"goal {seconds(row['time_to_goal']):>8}  updates {row['updates']}  "
-            f"{row['wall_seconds']:.0f} s")
+            f"{row['wall_seconds']:.0f} s" + _clock(row))
+
+
+def _clock(row: dict) -> str:
+    """A robot's fast-loop figures, where the row has them."""
+    if "fast_hz" not in row:
+        return ""
+    return (f"  fast {row['fast_hz']:.0f} Hz  learning {row['learning_hz']:.1f} Hz  latency "
+            f"{row['latency_ms_median']:.2f}/{row['latency_ms_p99']:.2f} ms (p50/p99)  misses "
+            f"{row['fast_deadline_misses']}  dropped {row['messages_dropped']}  stops "
+            f"{row['odom_silences']}+{row['scan_silences']}"
+            + ("  operator stop" if row.get("operator_stop") else ""))
 
 
 def report(summary: dict, run_dir: Path) -> str:
@@ -45,7 +56,8 @@ def report(summary: dict, run_dir: Path) -> str:
                      f"  {100 * row['rational_fraction']:7.1f}%  {int(row['goal_reached']):4d}"
                      f"  {seconds(row['time_to_goal']):>12}  {row['return']:8.1f}")
     lines += [f"Rational-Agent alone: time to goal {seconds(ref['time_to_goal'])}, return "
-              f"{ref['return']:.1f}",
+              f"{ref['return']:.1f}" if ref else "Rational-Agent alone: no reference trip "
+              "(a robot's life drives none)",
               f"totals: {t['collisions']} collisions, {t['loss_of_balance']} losses of "
               f"balance, {t['goals']}/{summary['trips']} goals; first {t['first_trips']} trips: "
               f"return {t['first_return']:.1f}, {t['first_goals']} goals, time to goal "

@@ -87,6 +87,8 @@ def reference_record(run_dir: Path, config: RunConfig) -> dict[str, Any]:
     reference = run_dir / "reference.json"
     if reference.exists():
         return json.loads(reference.read_text())
+    if config.env.name == "ros2":  # (a robot's reference would be a trip of its own: none)
+        return {}
     row = rational_reference(config)
     reference.write_text(json.dumps(row, indent=1, default=str))
     return row

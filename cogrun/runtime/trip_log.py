@@ -33,13 +33,19 @@ from typing import Any
 import numpy as np
 from tensordict import TensorDictBase
 
-__all__ = ["STEP_FIELDS", "TRIP_FIELDS", "TripLog", "TripStats", "append_csv",
+__all__ = ["CLOCK_FIELDS", "STEP_FIELDS", "TRIP_FIELDS", "TripLog", "TripStats", "append_csv",
            "reward_terms", "rewrite_records", "summarize", "trip_fields"]
 
 TRIP_FIELDS = ["trip", "world", "steps", "return", "rational_fraction", "stall_fraction",
                "collisions", "loss_of_balance", "dead_zone_encounters", "dead_zones_met",
                "goal_reached", "time_to_goal", "hazards", "mean_eta", "updates",
                "control_hz", "step_ms_p99", "deadline_misses", "updates_per_s", "wall_seconds"]
+# a robot on the wall clock (``wall_clock``): what its fast loop measured (``summary()``)
+CLOCK_FIELDS = ["fast_hz", "learning_hz", "latency_ms_median", "latency_ms_p99",
+                "fast_deadline_misses", "messages_dropped", "odom_silences", "scan_silences",
+                "stopped_ticks", "operator_stop"]
+_CLOCK_SUMMARY = {"fast_deadline_misses": "deadline_misses", "messages_dropped": "dropped",
+                  "operator_stop": "stopped"}
 # x, y: where the robot is (an env with ``position()``, the forest's own frame), else empty
 STEP_FIELDS = ["trip", "step", "reward", "rational_fraction", "stall_fraction", "eta",
                "obstacle_distance", "x", "y"]
@@ -198,7 +204,11 @@ class TripLog:
         wall = time.perf_counter() - self.start
         lat = np.asarray(self.latencies)
         made = updates - self._updates_before
-        return {"trip": self.trip, **self.stats.row(self.base, nxt),
+        clock = {}
+        if getattr(self.base, "wall_clock", False):
+            summary = self.base.summary()
+            clock = {k: summary[_CLOCK_SUMMARY.get(k, k)] for k in CLOCK_FIELDS}
+        return {"trip": self.trip, **self.stats.row(self.base, nxt), **clock,
                 "updates": made,
                 "control_hz": self.stats.steps / float(lat.sum()),
                 "step_ms_p99": 1e3 * float(np.percentile(lat, 99)),
@@ -265,7 +275,8 @@ def summarize(history: list[dict[str, Any]]) -> dict[str, Any]:
 
 def trip_fields(row: dict[str, Any]) -> list[str]:
     """The ``metrics.csv`` columns of ``row``: :data:`TRIP_FIELDS`, then its reward terms."""
-    return TRIP_FIELDS + sorted(k for k in row if k.startswith("mean_") and k != "mean_eta")
+    return (TRIP_FIELDS + [k for k in CLOCK_FIELDS if k in row]
+            + sorted(k for k in row if k.startswith("mean_") and k != "mean_eta"))
 
 
 def append_csv(path: Path, fields: list[str], rows: list[dict[str, Any]]) -> None:

@@ -27,6 +27,7 @@ the command before it.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -43,6 +44,8 @@ from cogrun.envs.ros2.endpoints import RobotEndpoints
 from cogrun.envs.ros2.link import Timeouts
 
 __all__ = ["LoopStats", "WallClockLoop"]
+
+log = logging.getLogger(__name__)
 
 
 class LoopStats:
@@ -144,6 +147,7 @@ class WallClockLoop:
         self.trip: Trip | None = None
         self.running = False  # a trip is on: decide (else: stop)
         self.lost = self.stop_requested = False
+        self.error: BaseException | None = None  # what ended the thread, if anything did
         self.started: set[int] = set()
         self.step_ticks = 0
         self.stats = LoopStats(fast_hz)
@@ -179,6 +183,17 @@ class WallClockLoop:
 
     # ------------------------------------------------------------------ the thread
     def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as err:  # the loop is the robot's safety: never die silently
+            self.error = err
+            self.running = False
+            try:
+                self.ends.stop()
+            finally:
+                log.exception("the fast loop failed; the robot is stopped")
+
+    def _loop(self) -> None:
         last, due = -math.inf, time.perf_counter() + self.period
         while not self._halt:
             self.ends.wait_odometry(max(0.0, due - time.perf_counter()))
@@ -275,7 +290,7 @@ class WallClockLoop:
         loss of balance, an operator stop, the robot gone)."""
         while True:
             now = time.perf_counter()
-            if now >= until or self.lost or self.stop_requested or (
+            if now >= until or self.lost or self.stop_requested or self.error or (
                     self.trip is not None and self.trip.ended):
                 return
             time.sleep(min(until - now, self.period / 2))

@@ -153,6 +153,11 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         fast loop's thread at the fast rate while a step is open."""
         self.supervisor = self.loop.supervisor = fn
 
+    def set_recorder(self, fn: Recorder | None) -> None:
+        """``fn(topic, stamp_ns, message)`` for every message in and out from now on (a
+        :class:`~cogrun.envs.ros2.bag.BagRecorder`'s ``record``), or ``None``."""
+        self.ends.recorder = fn
+
     def _safety_state(self, s: np.ndarray, height: float | None = None) -> np.ndarray:
         h = self.robot.nominal_height if height is None else height
         return np.array([self.perception.d_min(s), h, s[10], s[9]])
@@ -236,6 +241,8 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         now = time.perf_counter()
         period = 1.0 / self.frequency
         self._due = end + period if now - end < period else now + period  # (resync if behind)
+        if loop.error is not None:
+            raise RuntimeError("the fast loop failed (the robot is stopped)") from loop.error
         if loop.lost:
             loop.running = False
             self.ends.stop()
@@ -259,6 +266,11 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         if bool(out.get("done")):
             loop.running = False
         return out
+
+    def position(self) -> np.ndarray:
+        """The robot's ``(x, y)`` in the odometry frame (where the trip's steps went)."""
+        s = self.loop.state
+        return np.zeros(2) if s is None else np.array(s[:2])
 
     def summary(self) -> dict[str, Any]:
         """The current trip (ForestNav's summary as far as odometry knows it) with the fast

@@ -1,0 +1,230 @@
+"""``Ros2Robot`` against a kinematic robot side over DDS on loopback (``fake_robot``): the
+contract and the specs ForestNav has, decisions from the fast thread inside steps only, and
+each fault the issue names: stale odometry, NaN, stamps off, an operator stop, the robot gone.
+Functional checks with loose bounds; the timings are the benchmark's."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("cyclonedds")
+
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from cogrun.envs import ForestNav, SafetyCoordinator
+from cogrun.envs.contract import check_robot_env
+from cogrun.envs.ros2.link import Timeouts, Topics
+from cogrun.envs.ros2.robot import RobotLost, Ros2Robot
+
+from .fake_robot import FakeRobot
+
+_DOMAINS = itertools.count(170)
+
+
+@pytest.fixture
+def link():
+    """A fresh domain with a fake robot side on it; the robot env made by ``make``."""
+    topics = Topics(domain_id=next(_DOMAINS))
+    made = []
+
+    class Link:
+        robot = FakeRobot(topics)
+
+        @staticmethod
+        def make(**kwargs) -> Ros2Robot:
+            kwargs.setdefault("goal", (30.0, 0.0))
+            env = Ros2Robot(robot="vehicle", topics=topics, **kwargs)
+            made.append(env)
+            return env
+
+    yield Link
+    for env in made:
+        env.close(raise_if_closed=False)
+    Link.robot.halt()
+
+
+def _coordinated(base: Ros2Robot) -> TransformedEnv:
+    return TransformedEnv(base, SafetyCoordinator(base.rational_agent(), base.safety_set,
+                                                  activation_weight=base.activation_weight))
+
+
+def _drive(env, steps: int, action=(0.5, 0.0, 0.0)):
+    td = env.reset()
+    out = []
+    for _ in range(steps):
+        td["action"] = torch.tensor(action)
+        td = env.step(td)
+        out.append(td["next"].clone())
+        if bool(td["next", "done"]):
+            break
+        td = td["next"]
+    return out
+
+
+def test_it_keeps_the_contract_and_forestnavs_specs(link):
+    """The same observation, action, reward and done specs as ForestNav in twist mode (so a
+    policy learnt there reads it), the contract checked, and check_env_specs passing."""
+    env = link.make(max_steps=5)
+    check_robot_env(env)
+    sim = ForestNav(robot="vehicle", max_steps=5, seed=0)
+    assert env.observation_spec == sim.observation_spec
+    assert env.action_spec == sim.action_spec
+    assert env.reward_spec == sim.reward_spec and env.done_spec == sim.done_spec
+    check_env_specs(env)
+    check_env_specs(_coordinated(env))
+
+
+def test_a_forestnav_policy_drives_the_robot(link):
+    """An actor made on ForestNav's specs and trained weights loaded as they were saved acts
+    on the robot env's observations, and its commands reach the robot."""
+    from cogrun.modules import make_ddpg_actor_critic
+
+    sim = ForestNav(robot="vehicle", max_steps=5, seed=0)
+    actor, _ = make_ddpg_actor_critic(sim.observation_spec, sim.action_spec, hidden=[32, 32])
+    saved = actor.state_dict()
+    env = link.make(max_steps=6)
+    actor2, _ = make_ddpg_actor_critic(env.observation_spec, env.action_spec, hidden=[32, 32])
+    actor2.load_state_dict(saved)
+    td = env.reset()
+    for _ in range(6):
+        td = env.step(actor2(td))["next"]
+    sent = np.array(link.robot.commands)
+    assert len(sent) > 30 and np.isfinite(sent).all()
+    expect = actor(td.clone())["action"]
+    assert torch.equal(actor2(td.clone())["action"], expect)
+
+
+def test_decisions_come_from_the_fast_thread_inside_steps_at_about_the_fast_rate(link):
+    """With a coordinator, every tick of a step asks it (about substeps a step at the wall
+    clock's rate), the robot drives forward, and the trip line's figures are there."""
+    base = link.make(max_steps=20)
+    env = _coordinated(base)
+    steps = _drive(env, 20)
+    assert len(steps) == 20
+    assert link.robot.s[0] > 0.3  # 0.5 m/s for a second, with the ramp-up
+    summary = base.summary()
+    for key in ("fast_hz", "learning_hz", "latency_ms_median", "latency_ms_p99",
+                "deadline_misses", "dropped", "odom_silences", "scan_silences"):
+        assert key in summary
+    assert 100 < summary["fast_hz"] < 260 and 12 < summary["learning_hz"] < 22
+    assert not any(bool(td["rational"]) for td in steps)  # open forest
+
+
+def test_an_obstacle_near_hands_over_to_the_rational_agent(link):
+    """A trunk scanned 0.4 m ahead puts d_min below the vehicle's 0.55 m: the coordinator
+    hands over and the Rational-Agent's command (not the learner's 1 m/s on) is sent."""
+    ranges = np.full(192, 8.0)
+    ranges[94:98] = 0.4  # straight ahead (ray 96 is the heading)
+    link.robot.ranges = ranges
+    base = link.make(max_steps=5)
+    steps = _drive(_coordinated(base), 5, action=(1.0, 0.0, 0.0))
+    assert all(bool(td["rational"]) for td in steps[1:])
+    assert float(steps[-1]["safety_state"][0]) < 0.55
+    assert max(c[0] for c in link.robot.commands[-20:]) < 1.0
+
+
+def test_silent_odometry_stops_the_robot_and_the_trip_goes_on_when_it_returns(link):
+    """Odometry silent for 0.3 s (timeout 0.02 s): zero twists are sent, the silence is
+    counted once, its steps are held (rational, emergency), and driving resumes after."""
+    base = link.make(max_steps=30)
+    env = _coordinated(base)
+    td = env.reset()
+    flags = []
+    for k in range(30):
+        if k == 8:
+            link.robot.odom_on = False
+            silent_from = len(link.robot.commands)
+        if k == 14:
+            link.robot.odom_on = True
+            silent_to = len(link.robot.commands)
+        td["action"] = torch.tensor([0.5, 0.0, 0.0])
+        td = env.step(td)
+        flags.append((bool(td["next", "rational"]),
+                      bool(td["next", "emergency"])))
+        td = td["next"]
+    during = link.robot.commands[silent_from + 10:silent_to]
+    assert during and all(not c.any() for c in during)
+    assert (True, True) in flags[9:14]
+    assert base.summary()["odom_silences"] == 1 and base.summary()["stopped_ticks"] > 20
+    assert link.robot.commands[-1][0] > 0.0 and not any(flags[-5:][i][1] for i in range(5))
+
+
+def test_nan_and_stamps_far_off_are_dropped_counted_and_never_acted_on(link):
+    base = link.make(max_steps=10)
+    env = _coordinated(base)
+    td = env.reset()
+    for k in range(10):
+        if k == 2:
+            link.robot.nan_odom = 20
+        if k == 5:
+            link.robot.stamp_offset = 10.0
+        if k == 6:
+            link.robot.stamp_offset = 0.0
+        td["action"] = torch.tensor([0.5, 0.0, 0.0])
+        td = env.step(td)
+        assert torch.isfinite(td["next", "observation"]).all()
+        td = td["next"]
+    assert base.ends.dropped["odom"] >= 20 + 10
+    assert base.summary()["dropped"] >= 30
+    assert np.isfinite(np.array(link.robot.commands)).all()
+
+
+def test_an_operator_stop_ends_the_trip(link):
+    base = link.make(max_steps=100)
+    env = _coordinated(base)
+    td = env.reset()
+    for k in range(100):
+        if k == 3:
+            link.robot.say("stop")
+        td["action"] = torch.tensor([0.5, 0.0, 0.0])
+        td = env.step(td)
+        if bool(td["next", "done"]):
+            break
+        td = td["next"]
+    assert k < 10 and bool(td["next", "truncated"]) and not bool(td["next", "terminated"])
+    assert base.summary()["stopped"]
+    time.sleep(0.1)
+    assert not link.robot.commands[-1].any()  # stopped after the trip
+
+
+def test_the_robot_gone_mid_trip_ends_it_with_one_clear_error_and_stops(link):
+    base = link.make(max_steps=100, timeouts=Timeouts(robot=0.3))
+    env = _coordinated(base)
+    td = env.reset()
+    start = time.perf_counter()
+    with pytest.raises(RobotLost, match="stopped answering mid-trip 0: no odometry on /odom"):
+        for k in range(100):
+            if k == 3:
+                link.robot.odom_on = False
+            td["action"] = torch.tensor([0.5, 0.0, 0.0])
+            td = env.step(td)["next"]
+    assert time.perf_counter() - start < 2.0
+
+
+def test_no_robot_side_is_a_clear_error_naming_the_topic_and_domain():
+    env = Ros2Robot(robot="vehicle", goal=(30.0, 0.0), topics=Topics(domain_id=199),
+                    timeouts=Timeouts(start=0.3))
+    try:
+        with pytest.raises(RobotLost, match=r"no 'start 0' on /cogrun/trip within 0\.3 s on DDS "
+                                            r"domain 199"):
+            env.reset()
+    finally:
+        env.close()
+
+
+def test_the_goal_comes_from_the_goal_topic(link):
+    env = link.make(goal=None, max_steps=3)
+    link.robot.publish_goal(5.0, -2.0)
+    for _ in range(20):  # (it may be published before the env's reader matched)
+        link.robot.publish_goal(5.0, -2.0)
+        time.sleep(0.01)
+    td = env.reset()
+    assert np.allclose(env.goal(), [5.0, -2.0])
+    assert math.isclose(float(td["observation"][-2]), 5.0, abs_tol=0.05)
