@@ -11,6 +11,7 @@ paper's experiments (``cogrun ablate``, ``compare``, ``transfer``, ``cartpole``,
     cogrun compare --quick --out /tmp/compare         # a smoke-test size
     cogrun compare --backend ray --address auto       # each life a task on a Ray cluster
     cogrun results                                    # docs/RESULTS.md from results/
+    cogrun robot serve --seed 0 --record trips.jsonl  # a ROS 2 robot stand-in (loopback DDS)
 """
 
 from __future__ import annotations
@@ -99,6 +100,30 @@ def _parser() -> argparse.ArgumentParser:
                          help="ray: the GPUs each life asks for (default 0)")
         exp.add_argument("--seeds", type=int, help=f"seeds per method (default {full['seeds']})")
         exp.add_argument("--trips", type=int, help=f"trips per life (default {full['trips']})")
+    robot = sub.add_parser("robot", help="the robot side of a ROS 2 link").add_subparsers(
+        dest="robot_command", required=True)
+    serve = robot.add_parser("serve", help="a ROS 2 robot played by ForestNav on the wall clock",
+                             description="A stand-in robot on DDS (loopback only unless "
+                                         "--dds-config): odometry at 200 Hz, scans at 20 Hz, "
+                                         "/cmd_vel obeyed, trips on /cogrun/home "
+                                         "(cogrun.envs.ros2.standin).")
+    serve.add_argument("--robot", default="vehicle", help="vehicle or quadruped")
+    serve.add_argument("--world", default="stones", help="world preset (trip n: ForestNav's "
+                                                         "episode n with --seed)")
+    serve.add_argument("--seed", type=int, default=0, help="seed of the worlds")
+    serve.add_argument("--one-forest", action="store_true",
+                       help="the first forest for every trip (env.world_per_episode: false)")
+    serve.add_argument("--domain-id", type=int, default=0, help="DDS domain (default 0)")
+    serve.add_argument("--dds-config", type=Path, help="a Cyclone DDS XML file (default: "
+                                                       "loopback only)")
+    serve.add_argument("--record", type=Path, help="JSON lines, one trip's summary each")
+    serve.add_argument("--duration", type=float, help="seconds to serve (default: until "
+                                                      "SIGINT or SIGTERM)")
+    for flag, text in (("scan-noise", "σ (m) of the scan's noise"), ("latency", "s before "
+                       "each odometry or scan message goes out"), ("drop", "probability of "
+                       "losing each odometry or scan message"), ("drift", "odometry drift: "
+                       "rad/s of heading bias and the scale error")):
+        serve.add_argument(f"--{flag}", type=float, default=0.0, help=text + " (default 0)")
     results = sub.add_parser("results", help="write docs/RESULTS.md from the result files")
     results.add_argument("--results", type=Path, default=Path("results"),
                          help="the experiments' folders (default results/)")
@@ -160,6 +185,32 @@ def _yaml(text: str, where: str):
         raise ConfigError(f"{where}: not valid YAML ({problem}{at})") from None
 
 
+def _serve(args) -> None:
+    """``cogrun robot serve``: the stand-in robot, a mistake in its arguments a
+    :class:`ConfigError`."""
+    from cogrun.envs.ros2.link import Topics
+    from cogrun.envs.ros2.standin import Imperfections, RobotStandIn, serve
+
+    if args.dds_config is not None and not args.dds_config.is_file():
+        raise MissingError(f"--dds-config {args.dds_config} does not exist")
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"--duration must be seconds > 0, got {args.duration}")
+    try:
+        faults = Imperfections(scan_noise=args.scan_noise, latency=args.latency,
+                               drop=args.drop, drift=args.drift)
+        standin = RobotStandIn(args.robot, args.world, args.seed,
+                               topics=Topics(domain_id=args.domain_id), imperfections=faults,
+                               record=args.record, per_episode=not args.one_forest,
+                               config=args.dds_config and args.dds_config.read_text())
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    print(f"robot stand-in: {args.robot} in {args.world} (seed {args.seed}) on DDS domain "
+          f"{args.domain_id}; SIGINT or SIGTERM stops it", flush=True)
+    trips = serve(standin, args.duration)
+    print(f"robot stand-in: {trips} trips served" + (f"; record: {args.record}"
+                                                     if args.record else ""), flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from cogrun.runtime.loop import RuntimeLife
@@ -196,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
                                  backend=args.backend, address=args.address,
                                  results=args.results, gpus=args.gpus_per_life))
             print(f"report: {args.out / 'report.md'}; `cogrun results` writes docs/RESULTS.md")
+        elif args.command == "robot":
+            _serve(args)
         elif args.command == "results":
             from cogrun.experiments.results import write_results
 

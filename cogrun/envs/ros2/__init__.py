@@ -3,7 +3,8 @@
 navigation → **envs** → runtime → experiments → cli). :mod:`.messages` holds the standard ROS 2
 messages as Cyclone DDS types with ROS 2's topic and type names and CDR bytes; :mod:`.dds` the
 domain, confined to the loopback interface unless a user says otherwise; :mod:`.bag` records
-the topics to a rosbag2 bag (MCAP) off the control loop's thread. ``cyclonedds`` and
-``rosbags`` come with the ``ros2`` extra (``pip install 'cogrun[ros2]'``); the package imports
-without them.
+the topics to a rosbag2 bag (MCAP) off the control loop's thread; :mod:`.standin` plays a ROS 2
+robot with ForestNav on the wall clock (``cogrun robot serve``; imperfections: :mod:`.faults`).
+``cyclonedds`` and ``rosbags`` come with the ``ros2`` extra (``pip install 'cogrun[ros2]'``); the
+package imports without them.
 """
