@@ -12,6 +12,7 @@ paper's experiments (``cogrun ablate``, ``compare``, ``transfer``, ``cartpole``,
     cogrun compare --backend ray --address auto       # each life a task on a Ray cluster
     cogrun results                                    # docs/RESULTS.md from results/
     cogrun robot serve --seed 0 --record trips.jsonl  # a ROS 2 robot stand-in (loopback DDS)
+    cogrun train --config configs/robot.yaml          # a life on it (or on a ROS 2 robot)
 """
 
 from __future__ import annotations
@@ -226,9 +227,10 @@ def main(argv: list[str] | None = None) -> int:
             life = RuntimeLife(config, run_dir, resume=args.resume,
                                progress=not args.no_progress)
             ref = life.reference
-            print(f"run folder: {run_dir} (trip {life.trips} of {config.loop.trips}); "
-                  f"the Rational-Agent alone: return {ref['return']:.1f}, goal "
-                  f"{int(ref['goal_reached'])}, time to goal {seconds(ref['time_to_goal'])}",
+            alone = (f"the Rational-Agent alone: return {ref['return']:.1f}, goal "
+                     f"{int(ref['goal_reached'])}, time to goal "
+                     f"{seconds(ref['time_to_goal'])}") if ref else "on a robot: no reference trip"
+            print(f"run folder: {run_dir} (trip {life.trips} of {config.loop.trips}); {alone}",
                   flush=True)
             try:
                 life.run(on_trip=lambda row: print(trip_line(row), flush=True))
@@ -269,6 +271,12 @@ def main(argv: list[str] | None = None) -> int:
         if _interrupt(err):
             print(f"cogrun: interrupted: {_where(args)}", file=sys.stderr)
             return 130
+        from cogrun.envs.ros2.robot import RobotLost
+
+        if isinstance(err, RobotLost):  # the trip under way ends as interrupted
+            print(f"cogrun: the robot side is gone: {err}; {_where(args)} once it is back",
+                  file=sys.stderr)
+            return 3
         if isinstance(err, UserError):  # a mistake in the input; anything else: a bug
             print(f"cogrun: error: {' '.join(str(err).splitlines())}", file=sys.stderr)
             return 2

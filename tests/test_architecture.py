@@ -20,7 +20,7 @@ import pytest
 LAYERS = ("safety", "replay", "modules", "navigation", "envs", "runtime", "experiments", "cli")
 # inside the envs layer: the transforms supervise any env, and no env needs them
 TRANSFORMS = "cogrun.envs.transforms"
-ROBOTS = ("cogrun.envs.forest", "cogrun.envs.cartpole")
+ROBOTS = ("cogrun.envs.forest", "cogrun.envs.cartpole", "cogrun.envs.ros2")
 PACKAGE = Path(__file__).resolve().parents[1] / "cogrun"
 
 

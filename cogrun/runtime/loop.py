@@ -287,6 +287,8 @@ class RuntimeLife:
         the recording; a checkpoint every ``checkpoint_every`` trips."""
         self.trips += 1
         row = log.finish(nxt, self.updates)
+        if "fast_hz" in row:  # a robot's trip: did its learner process die in it
+            row["learner_lost"] = bool(getattr(self.update_place, "lost", False))
         self.history.append(row)
         append_csv(self.run_dir / "metrics.csv", trip_fields(row), [row])
         append_csv(self.run_dir / "steps.csv", STEP_FIELDS, log.step_rows)

@@ -42,7 +42,8 @@ def _clock(row: dict) -> str:
             f"{row['latency_ms_median']:.2f}/{row['latency_ms_p99']:.2f} ms (p50/p99)  misses "
             f"{row['fast_deadline_misses']}  dropped {row['messages_dropped']}  stops "
             f"{row['odom_silences']}+{row['scan_silences']}"
-            + ("  operator stop" if row.get("operator_stop") else ""))
+            + ("  operator stop" if row.get("operator_stop") else "")
+            + ("  learner lost" if row.get("learner_lost") else ""))
 
 
 def report(summary: dict, run_dir: Path) -> str:

@@ -43,7 +43,7 @@ TRIP_FIELDS = ["trip", "world", "steps", "return", "rational_fraction", "stall_f
 # a robot on the wall clock (``wall_clock``): what its fast loop measured (``summary()``)
 CLOCK_FIELDS = ["fast_hz", "learning_hz", "latency_ms_median", "latency_ms_p99",
                 "fast_deadline_misses", "messages_dropped", "odom_silences", "scan_silences",
-                "stopped_ticks", "operator_stop"]
+                "stopped_ticks", "operator_stop", "learner_lost"]
 _CLOCK_SUMMARY = {"fast_deadline_misses": "deadline_misses", "messages_dropped": "dropped",
                   "operator_stop": "stopped"}
 # x, y: where the robot is (an env with ``position()``, the forest's own frame), else empty
@@ -207,7 +207,7 @@ class TripLog:
         clock = {}
         if getattr(self.base, "wall_clock", False):
             summary = self.base.summary()
-            clock = {k: summary[_CLOCK_SUMMARY.get(k, k)] for k in CLOCK_FIELDS}
+            clock = {k: summary[_CLOCK_SUMMARY.get(k, k)] for k in CLOCK_FIELDS[:-1]}
         return {"trip": self.trip, **self.stats.row(self.base, nxt), **clock,
                 "updates": made,
                 "control_hz": self.stats.steps / float(lat.sum()),

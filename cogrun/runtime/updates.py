@@ -130,13 +130,24 @@ class ThreadUpdates(Updates):
 
 class ProcessUpdates(Updates):
     """``loop.learner="process"``: the updates run in a worker process, started at the first
-    trip (a resumed life's from the checkpoint's buffers, ``life.replay_from``)."""
+    trip (a resumed life's from the checkpoint's buffers, ``life.replay_from``).
+
+    A worker that dies mid-trip stops nothing: the robot goes on acting with the last weights
+    it published (the coordinator guarding every step), and ``lost`` says so for the trip's
+    record. At the next trip a new worker starts from the life's learner (the networks of the
+    last checkpoint) and the acting process's buffers, which hold every transition.
+    """
 
     def __init__(self, life: RuntimeLife) -> None:
         super().__init__(life)
         self.worker = None
+        self.lost = False  # the worker died in the trip under way
+        self._lost_before = False
 
     def start(self) -> None:
+        self.lost = False
+        if self.worker is not None and not self.worker.alive:
+            self._restart()
         self.process().go()
 
     def process(self):
@@ -147,30 +158,60 @@ class ProcessUpdates(Updates):
             self.worker = LearnerProcess(self.life, replay_from=self.life.replay_from)
         return self.worker
 
+    def _restart(self) -> None:
+        """A new worker for a dead one: the life's learner and all the acting buffers."""
+        import logging
+        import shutil
+
+        life = self.life
+        self.worker.close()
+        self.worker = None
+        folder = Path(getattr(life, "run_dir", ".")) / "replay-restart"
+        shutil.rmtree(folder, ignore_errors=True)
+        life.replay.dumps(folder)
+        life.replay_from = folder
+        logging.getLogger("cogrun").warning(
+            "a new learner process starts from the last checkpoint's networks and all %d "
+            "transitions stored", len(life.replay))
+
+    def _alive(self) -> bool:
+        if self.worker.alive:
+            return True
+        if not self.lost:
+            import logging
+
+            self.lost = True
+            logging.getLogger("cogrun").warning(
+                "the learner process died (exit code %s): the robot goes on with the last "
+                "weights it published, under the coordinator", self.worker.process.exitcode)
+        return False
+
     def stop(self) -> None:
-        if self.worker is not None:
+        if self.worker is not None and self._alive():
             self.worker.pause()
             self.worker.pull(self.life.acting_params)
             self.life.updates = self.worker.updates
 
     def before_act(self) -> None:
-        self.worker.pull(self.life.acting_params)  # the newest learned weights
+        if self._alive():
+            self.worker.pull(self.life.acting_params)  # the newest learned weights
 
     def stored(self, transition: TensorDictBase) -> None:
-        self.worker.send(transition)
+        if self._alive():
+            self.worker.send(transition)
 
     def updates_now(self) -> int:
         return self.worker.updates if self.worker is not None else self.life.updates
 
     def collect(self) -> None:
-        if self.worker is not None:  # its networks, paused
+        if self.worker is not None and self.worker.alive:  # its networks, paused
             life = self.life
             life.learner.load_state_dict(self.worker.learner_state())
             life.updates = self.worker.updates
             life.sync_acting()
 
     def dump(self, folder: Path) -> None:
-        if self.worker is not None:
+        if self.worker is not None and self.worker.alive:
             self.worker.dump(folder / "replay-learner")
 
     def close(self) -> None:

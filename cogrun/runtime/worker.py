@@ -101,6 +101,11 @@ class LearnerProcess:
         self._expect("ready")
 
     @property
+    def alive(self) -> bool:
+        """Whether the worker process runs."""
+        return self._inbox is not None and self.process.is_alive()
+
+    @property
     def updates(self) -> int:
         """Updates the worker has made in this life (the last count once closed)."""
         if self._updates is None:
