@@ -14,9 +14,12 @@ members, it need not inherit anything):
   from ``step()`` when the learning period has passed. Either way every call of one env step
   falls between the env receiving the step's action and its returning the step's tensordict
   (the coordinator counts that step's decisions in that window), and ``substeps`` is what a
-  step holds when the clock keeps its rate. A wall-clock env says so with ``wall_clock = True``;
-  while its data is stale it may hold the robot with its ``emergency_action`` without asking
-  the supervisor, and a step with no call at all counts as one held that way.
+  step holds when the clock keeps its rate. A wall-clock env says so with ``wall_clock = True``
+  and differs in two ways: time does not stop between steps, so a decision made while the
+  next action is computed (with the last one held) counts in the next step, the coordinator
+  taking each step's decisions under the env's ``decision_lock``; and while its data is stale
+  it may hold the robot with its ``emergency_action`` without asking the supervisor (a step
+  with no call at all counts as one held that way).
 * :class:`SafeEnv`, the safety layer the env offers: ``safety_set`` (S of eqs. 1–2: leaving
   it hands control to the Rational-Agent), :meth:`SafeEnv.blending_envelope` (the P of η,
   eqs. 13–14), :meth:`SafeEnv.rational_agent` (the verified controller, a

@@ -72,6 +72,8 @@ class LoopStats:
         self.silences = {"odom": 0, "scan": 0}
         self._silent = {"odom": False, "scan": False}
         self.latencies: list[float] = []
+        self.cpu = self.cpu_start = 0.0  # the fast thread's CPU time (s): now, at the start
+        self.supervisor_cpu = 0.0  # of it, in the supervisor (the coordinator's decisions)
         self._last = -math.inf
         self.dropped_at_start: dict[str, int] = {}
 
@@ -101,13 +103,18 @@ class LoopStats:
 
     def report(self, now: float | None = None, dropped: dict[str, int] | None = None
                ) -> dict[str, Any]:
-        """The trip's figures: achieved fast and learning rates (Hz), latency median and p99
-        (ms), deadline misses, stopped ticks, silences by stream, messages dropped."""
+        """The trip's figures: achieved fast and learning rates (Hz), the fast thread's CPU
+        share and its part outside the supervisor (the bridge's: intake, checks, publishing),
+        latency median and p99 (ms), deadline misses, stopped ticks, silences by stream,
+        messages dropped."""
         now = time.perf_counter() if now is None else now
         wall = max(now - self.start, 1e-9)
         lat = np.asarray(self.latencies) * 1e3
         dropped = dropped or {}
+        cpu = max(self.cpu - self.cpu_start, 0.0)
         return {"fast_hz": self.ticks / wall, "learning_hz": self.steps / wall,
+                "fast_cpu_share": cpu / wall,
+                "bridge_cpu_share": max(cpu - self.supervisor_cpu, 0.0) / wall,
                 "latency_ms_median": float(np.median(lat)) if len(lat) else math.nan,
                 "latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else math.nan,
                 "deadline_misses": self.misses, "stopped_ticks": self.stopped,
@@ -267,9 +274,13 @@ class WallClockLoop:
                 stats.miss()
                 return
             s = self.state
+            if stats.ticks == 0:
+                stats.cpu_start = time.thread_time()
             if self.supervisor is not None:
+                t0 = time.thread_time()
                 a = self.supervisor(self.safety_state(s), s, self.action)
                 a = np.asarray(a, dtype=np.float64).reshape(-1)
+                stats.supervisor_cpu += time.thread_time() - t0
             else:
                 a = self.action
             a = np.minimum(np.maximum(a, self.low), self.high)
@@ -279,6 +290,7 @@ class WallClockLoop:
             ends.publish_twist(a)
             published = time.perf_counter()
             stats.command(published - self.state_time, fresh, published)
+            stats.cpu = time.thread_time()
             self.step_ticks += 1
             trip = self.trip
             if trip is not None:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import time
 from typing import Any
 
@@ -142,6 +143,10 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         self.loop = WallClockLoop(self.ends, self.perception, self.controller, self.fast_hz,
                                   self.timeouts, (self._low, self._high), self._safety_state,
                                   robot.nominal_height)
+        # the fast thread waits for the GIL up to the switch interval (5 ms by default) while
+        # the acting thread computes: 0.5 ms keeps a decision's wait below a tenth of a period
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, 0.0005))
         self._trip: Trip | None = None
         self._due = 0.0
         self._closed = False
@@ -152,6 +157,12 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         """``fn(safety_state, state, learning_action) -> applied_action``, called from the
         fast loop's thread at the fast rate while a step is open."""
         self.supervisor = self.loop.supervisor = fn
+
+    @property
+    def decision_lock(self):
+        """Held by the fast thread through each decision (the coordinator takes a step's
+        decisions under it)."""
+        return self.loop.lock
 
     def set_recorder(self, fn: Recorder | None) -> None:
         """``fn(topic, stamp_ns, message)`` for every message in and out from now on (a
@@ -225,47 +236,52 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         loop, trip = self.loop, self._trip
         if trip is None:
             raise RuntimeError("no trip: reset the env first")
-        with loop.lock:
-            trip.begin_step()
-            if not loop.running:  # the trip's first step: its clock starts
-                loop.stats.begin(time.perf_counter())
-                loop.stats.dropped_at_start = dict(self.ends.dropped)
-                self._due = time.perf_counter() + 1.0 / self.frequency
-                loop.running = True
+        if not loop.running:  # the trip's first step: its clock starts, the loop decides
+            loop.stats.begin(time.perf_counter())
+            loop.stats.dropped_at_start = dict(self.ends.dropped)
+            self._due = time.perf_counter() + 1.0 / self.frequency
+            loop.running = True
         loop.open_step(a_learn)
         end = self._due
         try:
             loop.wait_step(end)
-        finally:
-            loop.close_step()
+        except BaseException:  # (Ctrl-C): no decision after this, stops published
+            self._end_trip()
+            raise
         now = time.perf_counter()
         period = 1.0 / self.frequency
         self._due = end + period if now - end < period else now + period  # (resync if behind)
         if loop.error is not None:
+            self._end_trip()
             raise RuntimeError("the fast loop failed (the robot is stopped)") from loop.error
         if loop.lost:
-            loop.running = False
-            self.ends.stop()
+            self._end_trip()
             raise RobotLost(f"the robot stopped answering mid-trip {self._episode}: "
                             f"no odometry on {self.topics.odom} for {self.timeouts.robot:g} s")
-        trip.steps += 1
-        loop.stats.steps += 1
-        s = loop.state
-        out = self._observe(s)
-        finder = self.perception.rangefinder
-        trip.clearance = finder.nearest(s)
-        terms, reward = self.reward(s, action.numpy().reshape(-1).astype(np.float64),
-                                    self.robot.nominal_height, trip.clearance,
-                                    self.perception.goal_odom, trip.steps,
-                                    trip.events["loss_of_balance"])
-        out = trip.end_step(out, terms, reward, now - loop.stats.start)
+        with loop.lock:  # (a snapshot: the decisions from here on are the next step's)
+            trip.steps += 1
+            loop.stats.steps += 1
+            s = loop.state
+            out = self._observe(s)
+            trip.clearance = self.perception.rangefinder.nearest(s)
+            terms, reward = self.reward(s, a_learn, self.robot.nominal_height, trip.clearance,
+                                        self.perception.goal_odom, trip.steps,
+                                        trip.events["loss_of_balance"])
+            out = trip.end_step(out, terms, reward, now - loop.stats.start)
+            trip.begin_step()
         if loop.stop_requested:  # an operator stop: the trip is cut short
             trip.summary["stopped"] = True
             out.set("truncated", flag(not bool(out.get("terminated"))))
             out.set("done", flag(True))
         if bool(out.get("done")):
-            loop.running = False
+            self._end_trip()
         return out
+
+    def _end_trip(self) -> None:
+        """No decision after this returns; the fast loop publishes stops."""
+        self.loop.running = False
+        self.loop.close_step()
+        self.ends.stop()
 
     def position(self) -> np.ndarray:
         """The robot's ``(x, y)`` in the odometry frame (where the trip's steps went)."""
@@ -296,4 +312,5 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
             for _ in range(3):
                 self.ends.stop()
             self.ends.close()
+            sys.setswitchinterval(self._switch_interval)
         super().close(raise_if_closed=raise_if_closed)

@@ -181,8 +181,7 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
     _call = forward
 
     def _base_env(self):
-        parent = self.parent
-        return None if parent is None else parent.base_env
+        return None if self.parent is None else self.parent.base_env
 
     def _setup(self) -> None:
         """Looks at the env once: does it sub-step, and what are the action bounds."""
@@ -192,6 +191,7 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
         self._supervised = sub_steps(base)  # the env keeps the fast-loop contract
         if self._supervised:
             base.set_supervisor(self.supervise)
+            self._now.lock = getattr(base, "decision_lock", None)  # (a wall-clock env's)
         parent = self.parent
         if parent is not None:
             space = getattr(parent.full_action_spec[self._keys.action], "space", None)
@@ -338,7 +338,9 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
         if action is None:
             raise KeyError(f"SafetyCoordinator needs the learning action {self._keys.action!r}")
         now = self._now
-        now.learning_action, now.acc, self._one.held = action, None, None
+        now.learning_action, self._one.held = action, None
+        if now.lock is None:  # (a wall-clock env's decisions since the last step are this one's)
+            now.acc = None
         if self._supervised:
             return tensordict  # the base env calls supervise() at each fast sub-step
         for key in (self._keys.safety_state, self._keys.state):
@@ -351,9 +353,8 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase
               ) -> TensorDictBase:
-        acc, proposed = self._now.acc, self._now.learning_action
-        if acc is None:
-            acc = self._held_step(proposed)
+        proposed = self._now.learning_action
+        acc = self._now.take() or self._held_step(proposed)
         values, rational = step_values(self._keys, acc, proposed, self._records_stall)
         weight, reward_key = self.activation_weight, self._keys.reward
         if isinstance(acc.n, int):  # one robot: the term is −1 when it acted, else 0
@@ -364,18 +365,16 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
             values[reward_key] = reward + weight * values[self._keys.reward_term].to(reward.dtype)
         for key, value in values.items():  # (one set each: cheaper than update's checks)
             next_tensordict.set(key, value)
-        self._now.acc = self._now.learning_action = None
+        self._now.learning_action = None
         return next_tensordict
 
     def _held_step(self, proposed: torch.Tensor) -> Tally:
-        """A step with no decision: an env on the wall clock (``wall_clock``) holds the robot
-        with its emergency action, asking nobody, while its data is stale; any other env that
-        sub-steps but never called the supervisor is a bug."""
-        if not getattr(self._base_env(), "wall_clock", False):
-            raise RuntimeError(
-                "SafetyCoordinator saw no safety decision for this step: the base env declares "
-                "sub-steps (set_supervisor) but did not call the supervisor"
-            )
+        """A step with no decision: held by the emergency action on a wall-clock env
+        (:meth:`_StepState.take`); on any other env that sub-steps, a bug."""
+        if self._now.lock is None:
+            raise RuntimeError("SafetyCoordinator saw no safety decision for this step: the "
+                               "base env declares sub-steps (set_supervisor) but did not call "
+                               "the supervisor")
         stop = self._emergency_action(proposed).detach().cpu().numpy().astype(np.float64)
         return Tally(1, 1, 0, stop.reshape(-1), False, True)
 
@@ -386,6 +385,7 @@ them as named, :class:`~cogrun.envs.transforms.keys.CoordinatorKeys` documents t
         if reset is not None and bool(reset.all()):
             reset = None
         self.trigger.reset(None if reset is None else reset.bool())
+        self._now.take()  # (nothing of the last trip counts in the next)
         deactivate = getattr(self.rational_policy, "deactivate", None)
         if deactivate is not None:
             deactivate(None if reset is None else reset.reshape(-1).bool())

@@ -161,6 +161,18 @@ class _StepState:
 
     learning_action: torch.Tensor | None = None
     acc: Tally | None = None
+    lock: Any = None  # a wall-clock env's decision lock (its fast thread adds under it)
+
+    def take(self) -> Tally | None:
+        """The step's :class:`Tally`, handed over whole: a wall-clock env's next decision
+        starts the next one. A step with none, on such an env, was held by its emergency
+        action (the data went stale): one sub-step of it."""
+        if self.lock is None:
+            acc, self.acc = self.acc, None
+            return acc
+        with self.lock:
+            acc, self.acc = self.acc, None
+        return acc
 
 
 def write_reset_keys(td: TensorDictBase, keys: CoordinatorKeys, stall: bool,
