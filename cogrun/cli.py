@@ -123,8 +123,10 @@ def _parser() -> argparse.ArgumentParser:
     for flag, text in (("scan-noise", "σ (m) of the scan's noise"), ("latency", "s before "
                        "each odometry or scan message goes out"), ("drop", "probability of "
                        "losing each odometry or scan message"), ("drift", "odometry drift: "
-                       "rad/s of heading bias and the scale error")):
+                       "its scale error (and rad/s of heading bias, unless --yaw-drift)")):
         serve.add_argument(f"--{flag}", type=float, default=0.0, help=text + " (default 0)")
+    serve.add_argument("--yaw-drift", type=float, help="odometry's heading bias, rad/s "
+                                                       "(default: --drift)")
     results = sub.add_parser("results", help="write docs/RESULTS.md from the result files")
     results.add_argument("--results", type=Path, default=Path("results"),
                          help="the experiments' folders (default results/)")
@@ -198,7 +200,7 @@ def _serve(args) -> None:
         raise ConfigError(f"--duration must be seconds > 0, got {args.duration}")
     try:
         faults = Imperfections(scan_noise=args.scan_noise, latency=args.latency,
-                               drop=args.drop, drift=args.drift)
+                               drop=args.drop, drift=args.drift, yaw_drift=args.yaw_drift)
         standin = RobotStandIn(args.robot, args.world, args.seed,
                                topics=Topics(domain_id=args.domain_id), imperfections=faults,
                                record=args.record, per_episode=not args.one_forest,

@@ -8,15 +8,16 @@ stand-in (:mod:`.standin`) can put on the wire, each off by default (:class:`Imp
   a sleep in it.
 * **Drops** (``drop``, a probability): each odometry and scan message is lost with it
   (:class:`Outbox`).
-* **Odometry drift** (``drift``, d): the published pose is dead reckoning (:class:`DeadReckoning`).
-  At every fast step it integrates the true motion of that step, read in the body frame, with
-  a heading-rate bias of ``d`` rad/s (a gyro's: it turns the heading also while the robot
-  stands) and a scale error of ``d`` (each metre driven reads ``1 + d`` m, as a worn wheel's
-  odometry does). The published frame so slowly rotates and stretches against the truth: after
-  ``t`` s its heading is off by ``d·t`` rad, and a straight run of ``L`` m reads ``(1 + d)·L``.
-  Height, roll and pitch stay true (an IMU sees gravity); the published twist is the true body
-  twist, its linear part scaled by ``1 + d`` and its yaw rate biased by ``d``. Each trip's
-  dead reckoning starts at home, where the odometry frame is.
+* **Odometry drift** (``drift``, d, and ``yaw_drift``, b rad/s, default b = d): the published
+  pose is dead reckoning (:class:`DeadReckoning`). At every fast step it integrates the true
+  motion of that step, read in the body frame, with a scale error of ``d`` (each metre driven
+  reads ``1 + d`` m, as a worn or slipping wheel's odometry does) and a heading-rate bias of
+  ``b`` (a gyro's: it turns the heading also while the robot stands). The published frame so
+  slowly rotates and stretches against the truth: after ``t`` s its heading is off by ``b·t``
+  rad, and a straight run of ``L`` m reads ``(1 + d)·L``. Height, roll and pitch stay true (an
+  IMU sees gravity); the published twist is the true body twist, its linear part scaled by
+  ``1 + d`` and its yaw rate biased by ``b``. Each trip's dead reckoning starts at home, where
+  the odometry frame is.
 
 Examples:
     >>> Imperfections().on, Imperfections(drift=0.01).on
@@ -46,8 +47,8 @@ __all__ = ["DeadReckoning", "Imperfections", "Outbox", "noisy_ranges"]
 class Imperfections:
     """The imperfections of the stand-in's messages (module docstring), all off by default:
     ``scan_noise`` (σ, m), ``latency`` (s), ``drop`` (a probability per odometry or scan
-    message), ``drift`` (rad/s of heading bias and the odometry's scale error), ``seed`` (of
-    the noise and the drops).
+    message), ``drift`` (the odometry's scale error), ``yaw_drift`` (rad/s of heading bias;
+    ``None``: ``drift``), ``seed`` (of the noise and the drops).
 
     Examples:
         >>> Imperfections(drop=1.5)
@@ -60,11 +61,14 @@ class Imperfections:
     latency: float = 0.0
     drop: float = 0.0
     drift: float = 0.0
+    yaw_drift: float | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name == "yaw_drift" and value is None:
+                continue
             if f.name == "seed":
                 if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                     raise ValueError(f"seed must be an integer >= 0, got {value!r}")
@@ -79,7 +83,12 @@ class Imperfections:
     @property
     def on(self) -> bool:
         """Whether any imperfection is on."""
-        return any((self.scan_noise, self.latency, self.drop, self.drift))
+        return any((self.scan_noise, self.latency, self.drop, self.drift, self.yaw_bias))
+
+    @property
+    def yaw_bias(self) -> float:
+        """The heading-rate bias (rad/s): ``yaw_drift``, or ``drift`` where it is not given."""
+        return self.drift if self.yaw_drift is None else self.yaw_drift
 
 
 def noisy_ranges(ranges: np.ndarray, sigma: float, ray_range: float,
@@ -107,11 +116,12 @@ def _wrap(angle: float) -> float:
 class DeadReckoning:
     """The published odometry of a drifting robot (module docstring, "Odometry drift"):
     called with each fast step's true state ``s``, it returns the state to publish, the first
-    one after a :meth:`reset` (home) true; with ``drift`` 0 it is the truth itself. ``dt``: the
-    fast period (s)."""
+    one after a :meth:`reset` (home) true; with ``drift`` and ``yaw_drift`` 0 it is the truth
+    itself. ``dt``: the fast period (s); ``yaw_drift`` (rad/s): ``drift`` by default."""
 
-    def __init__(self, drift: float, dt: float) -> None:
+    def __init__(self, drift: float, dt: float, yaw_drift: float | None = None) -> None:
         self.drift, self.dt = float(drift), float(dt)
+        self.yaw_drift = self.drift if yaw_drift is None else float(yaw_drift)
         self._prev: np.ndarray | None = None
         self._xy, self._yaw = np.zeros(2), 0.0
 
@@ -120,7 +130,7 @@ class DeadReckoning:
         self._prev = None
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
-        if self.drift == 0:
+        if self.drift == 0 and self.yaw_drift == 0:
             return s
         if self._prev is None:
             self._prev = np.array(s, dtype=np.float64)
@@ -132,7 +142,7 @@ class DeadReckoning:
         forward, left = c * dx + sn * dy, -sn * dx + c * dy  # this step's motion, body frame
         c, sn = math.cos(self._yaw), math.sin(self._yaw)
         self._xy += scale * np.array([c * forward - sn * left, sn * forward + c * left])
-        self._yaw = _wrap(self._yaw + _wrap(s[5] - prev[5]) + self.drift * self.dt)
+        self._yaw = _wrap(self._yaw + _wrap(s[5] - prev[5]) + self.yaw_drift * self.dt)
         self._prev = np.array(s, dtype=np.float64)
         out = self._prev.copy()
         out[:2], out[5] = self._xy, self._yaw
@@ -140,7 +150,7 @@ class DeadReckoning:
         c, sn = math.cos(turn), math.sin(turn)
         vx, vy = s[6], s[7]
         out[6:9] = scale * np.array([c * vx - sn * vy, sn * vx + c * vy, s[8]])
-        out[11] = s[11] + self.drift
+        out[11] = s[11] + self.yaw_drift
         return out
 
 

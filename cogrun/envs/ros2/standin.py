@@ -141,7 +141,8 @@ class RobotStandIn:
         self.trips = 0  # trips started
         self._rng = np.random.default_rng(self.imperfections.seed)
         self._outbox = Outbox(self.imperfections.latency, self.imperfections.drop, self._rng)
-        self._odometry = DeadReckoning(self.imperfections.drift, 1.0 / self.env.fast_hz)
+        self._odometry = DeadReckoning(self.imperfections.drift, 1.0 / self.env.fast_hz,
+                                       self.imperfections.yaw_bias)
         self._clock = WallClock(1.0 / self.env.fast_hz)
         self._action = TensorDict({"action": torch.zeros(3)}, [])
         self._command, self._commanded_at, self._driven = np.zeros(3), -math.inf, False

@@ -263,3 +263,22 @@ def test_cogrun_robot_serve_refuses_a_bad_argument_in_one_line(capsys, args, say
     assert all(o in text.format_help() for o in ("--robot", "--world", "--seed", "--domain-id",
                                                  "--record", "--duration", "--scan-noise",
                                                  "--latency", "--drop", "--drift"))
+
+
+def test_the_scale_error_and_the_heading_bias_are_set_apart():
+    """``yaw_drift`` 0 with a scale error: a still robot keeps its heading and a straight run
+    reads (1 + d) L; a heading bias alone turns a still robot by b·t and keeps lengths."""
+    odo, s = DeadReckoning(drift=0.02, dt=0.01, yaw_drift=0.0), np.zeros(12)
+    odo(s)
+    for _ in range(100):
+        s = s.copy()
+        s[0] += 0.01
+        out = odo(s)
+    assert out[0] == pytest.approx(1.02) and out[5] == 0.0
+    odo, s = DeadReckoning(drift=0.0, dt=0.01, yaw_drift=0.003), np.zeros(12)
+    odo(s)
+    for _ in range(200):
+        out = odo(s.copy())
+    assert out[5] == pytest.approx(0.006) and out[0] == 0.0
+    assert Imperfections(drift=0.02).yaw_bias == 0.02
+    assert Imperfections(drift=0.02, yaw_drift=0.001).yaw_bias == 0.001
