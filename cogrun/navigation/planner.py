@@ -148,6 +148,9 @@ class RoutePlanner:
         self.window = float(window)
         self.replans = 0
         self.relaxed = False  # the last plan had to open the cells inside ``hard``
+        # deferred: a replan due while a route is kept is left to another thread
+        # (:func:`~cogrun.navigation.deferred.refresh`), which it asks for in ``wanted``
+        self.deferred = False
         self.reset()
 
     def reset(self) -> None:
@@ -160,6 +163,7 @@ class RoutePlanner:
         self._avoid: list[tuple[float, float, float]] = []  # (x, y, radius)
         self.last_target: np.ndarray | None = None
         self._geodesic: tuple[tuple, np.ndarray] | None = None  # (made at, the field)
+        self.wanted: dict[str, tuple] = {}  # deferred: "route", "field" -> (position, goal)
 
     def avoid(self, point, radius: float | None = None) -> None:
         """Closes the cells within ``radius`` (default: ``keep``) of ``point`` for the rest of
@@ -283,8 +287,11 @@ class RoutePlanner:
         g = (float(goal[0]), float(goal[1]))
         key = (g, m.hazard_version, len(self._avoid))
         made = self._geodesic
-        if made is None or made[0][0] != key or (
-                made[0][1] != m.version and m.ticks - made[0][2] >= self.period_ticks):
+        stale = made is None or made[0][0] != key or (
+            made[0][1] != m.version and m.ticks - made[0][2] >= self.period_ticks)
+        if stale and self.deferred and made is not None and made[1].shape == m.shape:
+            self.wanted["field"] = ((float(position[0]), float(position[1])), g)
+        elif stale:
             field = m.clearance_field(self.slack)
             closed = m.occupied | (field < self.hard)
             geo = geodesic_field(closed, m.cell_of(g), m.cell)
@@ -308,7 +315,11 @@ class RoutePlanner:
         """The pursuit point on the route and the distance left to go along it, replanning
         when due; ``None`` when there is no route."""
         if self._due(position, goal):
-            self.plan(position, goal)
+            if self.deferred and self.route is not None:
+                self.wanted["route"] = ((float(position[0]), float(position[1])),
+                                        (float(goal[0]), float(goal[1])))
+            else:
+                self.plan(position, goal)
         if self.route is None:
             return None
         self._k, off = nearest_ahead(self.route, self._arc, position, self._k, self.window)

@@ -39,6 +39,7 @@ Examples:
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
@@ -315,6 +316,14 @@ class RuntimeMap:
         return float(d.min())
 
     # ------------------------------------------------------------------ for the planner
+    def snapshot(self) -> RuntimeMap:
+        """A copy of the map as it is now, which later senses and feels leave as it is (to
+        plan on in another thread while this one goes on growing)."""
+        out = copy.copy(self)
+        out.occupied, out.seen = self.occupied.copy(), self.seen.copy()
+        out._hazards, out._kinds = self._hazards.copy(), self._kinds.copy()
+        return out
+
     def clearance_field(self, slack: float = 0.0) -> np.ndarray:
         """``[rows, columns]``: the distance (m) from each cell centre to the nearest occupied
         cell centre (scipy's exact Euclidean distance transform; 0 on one) plus ``slack``, or

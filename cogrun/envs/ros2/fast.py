@@ -218,9 +218,10 @@ class WallClockLoop:
         fresh = bool(odoms)
         if fresh:
             s, stamp = odoms[-1]
-            if self.running and self.state is not None and self._stamp is not None:
-                self._feel(s, stamp - self._stamp)
-            self.state, self.state_time, self._stamp = s, now, stamp
+            with self.lock:  # (the map changes under the lock: a planner snapshots it so)
+                if self.running and self.state is not None and self._stamp is not None:
+                    self._feel(s, stamp - self._stamp)
+                self.state, self.state_time, self._stamp = s, now, stamp
         finder = self.perception.rangefinder
         for msg in ends.take_scans():
             try:
@@ -231,10 +232,11 @@ class WallClockLoop:
             if self.state is None:
                 continue
             self.scan_time = now
-            if self.running:  # (the map changes only during trips: between them it is saved)
-                self.perception.take_scan(ranges, self.state[:2], float(self.state[5]))
-            else:
-                finder.take(ranges, self.state[:2], float(self.state[5]))
+            with self.lock:
+                if self.running:  # (the map changes only during trips: between them it is saved)
+                    self.perception.take_scan(ranges, self.state[:2], float(self.state[5]))
+                else:
+                    finder.take(ranges, self.state[:2], float(self.state[5]))
         for command in ends.take_trip():
             word, _, arg = command.partition(" ")
             if word == "start" and arg.strip().isdigit():
@@ -297,12 +299,15 @@ class WallClockLoop:
                 trip.fast_count += 1
                 trip.pose(s, self.height)
 
-    def wait_step(self, until: float) -> None:
+    def wait_step(self, until: float, idle: Callable[[], Any] | None = None) -> None:
         """Returns at ``until`` (perf_counter s), or earlier when the trip ended (the goal, a
-        loss of balance, an operator stop, the robot gone)."""
+        loss of balance, an operator stop, the robot gone); calls ``idle()`` meanwhile (work
+        taken off the fast thread, such as a planner's refresh)."""
         while True:
             now = time.perf_counter()
             if now >= until or self.lost or self.stop_requested or self.error or (
                     self.trip is not None and self.trip.ended):
                 return
+            if idle is not None and idle():
+                continue
             time.sleep(min(until - now, self.period / 2))

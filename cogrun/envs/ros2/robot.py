@@ -52,6 +52,7 @@ from cogrun.envs.ros2.endpoints import Recorder, RobotEndpoints
 from cogrun.envs.ros2.fast import WallClockLoop
 from cogrun.envs.ros2.link import Timeouts, Topics
 from cogrun.envs.scalars import flag
+from cogrun.navigation.deferred import refresh
 
 __all__ = ["RobotLost", "Ros2Robot"]
 
@@ -147,6 +148,7 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         # the acting thread computes: 0.5 ms keeps a decision's wait below a tenth of a period
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval, 0.0005))
+        self._planners: list = []  # the Rational-Agents' planners, deferred (rational_agent)
         self._trip: Trip | None = None
         self._due = 0.0
         self._closed = False
@@ -163,6 +165,25 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         """Held by the fast thread through each decision (the coordinator takes a step's
         decisions under it)."""
         return self.loop.lock
+
+    def rational_agent(self, route: bool = True, **kwargs):
+        """ForestNav's Rational-Agent (:meth:`GroundRobot.rational_agent`), its route planner
+        deferred: a replan falls to the acting thread while it waits out the learning period
+        (:mod:`cogrun.navigation.deferred`), never to the fast loop, which keeps the last
+        route meanwhile."""
+        agent = super().rational_agent(route, **kwargs)
+        planner = getattr(agent, "planner", None)
+        if planner is not None:
+            planner.deferred = True
+            self._planners.append(planner)
+        return agent
+
+    def _refresh(self) -> bool:
+        """The deferred planners' work (a step's idle time); True if any planned."""
+        done = False
+        for planner in self._planners:
+            done = refresh(planner, self.loop.lock) or done
+        return done
 
     def set_recorder(self, fn: Recorder | None) -> None:
         """``fn(topic, stamp_ns, message)`` for every message in and out from now on (a
@@ -237,6 +258,10 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         if trip is None:
             raise RuntimeError("no trip: reset the env first")
         if not loop.running:  # the trip's first step: its clock starts, the loop decides
+            for planner in self._planners:  # (the first route and field: here, not in a tick)
+                if planner.route is None:
+                    planner.plan(loop.state[:2], self.perception.goal_odom)
+                planner.distance_to_go(loop.state[:2], self.perception.goal_odom)
             loop.stats.begin(time.perf_counter())
             loop.stats.dropped_at_start = dict(self.ends.dropped)
             self._due = time.perf_counter() + 1.0 / self.frequency
@@ -244,7 +269,7 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         loop.open_step(a_learn)
         end = self._due
         try:
-            loop.wait_step(end)
+            loop.wait_step(end, self._refresh)
         except BaseException:  # (Ctrl-C): no decision after this, stops published
             self._end_trip()
             raise
