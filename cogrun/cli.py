@@ -191,9 +191,12 @@ def _yaml(text: str, where: str):
 def _serve(args) -> None:
     """``cogrun robot serve``: the stand-in robot, a mistake in its arguments a
     :class:`ConfigError`."""
+    from cogrun.envs.ros2.dds import missing_extra
     from cogrun.envs.ros2.link import Topics
     from cogrun.envs.ros2.standin import Imperfections, RobotStandIn, serve
 
+    if missing_extra():
+        raise MissingError(missing_extra())
     if args.dds_config is not None and not args.dds_config.is_file():
         raise MissingError(f"--dds-config {args.dds_config} does not exist")
     if args.duration is not None and not args.duration > 0:

@@ -79,13 +79,12 @@ def _robot_env(config: RunConfig) -> tuple[Any, dict[str, Any]]:
 
 def _ros2_robot(config: RunConfig):
     """The ``ros2`` robot env of ``config`` (its ``ros2:`` section: the link)."""
-    import importlib.util
-
-    lacking = [m for m in ("cyclonedds", "rosbags") if importlib.util.find_spec(m) is None]
-    if lacking:
-        raise MissingError(f"env.name 'ros2' needs the ros2 extra ({', '.join(lacking)} "
-                           f"missing): pip install 'cogrun[ros2]'")
+    from cogrun.envs.ros2.dds import missing_extra
     from cogrun.envs.ros2.robot import Ros2Robot
+
+    lacking = missing_extra()
+    if lacking:
+        raise MissingError(f"env.name 'ros2': {lacking}")
 
     e, r = config.env, config.ros2
     return Ros2Robot(robot=e.robot, goal=None if r.goal is None else tuple(r.goal),

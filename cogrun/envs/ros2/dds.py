@@ -21,12 +21,24 @@ from typing import Any
 
 from cogrun.envs.ros2.messages import dds_topic, idl_type, type_hash
 
-__all__ = ["DEFAULT", "SENSOR_DATA", "loopback_config", "participant", "qos", "reader",
-           "writer"]
+__all__ = ["DEFAULT", "SENSOR_DATA", "loopback_config", "missing_extra", "participant", "qos",
+           "reader", "writer"]
 
 #: ROS 2's QoS profiles: (reliable, depth)
 DEFAULT = ("reliable", 10)
 SENSOR_DATA = ("best_effort", 5)
+
+
+def missing_extra() -> str | None:
+    """What to install for the bridge, in one line, when the ``ros2`` extra's packages are not
+    there; ``None`` when they are."""
+    import importlib.util
+
+    lacking = [m for m in ("cyclonedds", "rosbags") if importlib.util.find_spec(m) is None]
+    if not lacking:
+        return None
+    return (f"CogRun's ROS 2 bridge needs the ros2 extra ({', '.join(lacking)} missing): "
+            f"pip install 'cogrun[ros2]'")
 
 
 def loopback_config() -> str:
@@ -49,6 +61,9 @@ def participant(domain_id: int = 0, config: str | None = None) -> tuple[Any, Any
     :func:`loopback_config`). Keep the domain alive as long as the participant. Cyclone DDS
     configures a domain once in a process: a second participant on it shares it, and asking
     for another configuration of it is refused."""
+    lacking = missing_extra()
+    if lacking:
+        raise ImportError(lacking)
     from cyclonedds.domain import Domain, DomainParticipant
 
     config = config or loopback_config()
