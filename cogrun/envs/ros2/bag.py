@@ -119,7 +119,7 @@ class _Worker:
                                        daemon=True)
         self.thread.start()
 
-    def put(self, item: tuple[Any, int, bytes]) -> bool:
+    def put(self, item: tuple[Any, int, Any]) -> bool:
         with self.lock:
             if self.closed:
                 raise RuntimeError(f"the bag {str(self.writer.path)!r} is closed")
@@ -137,7 +137,10 @@ class _Worker:
                     self.dropped += 1
                 continue
             try:
-                self.writer.write(*item)
+                connection, stamp, data = item
+                if not isinstance(data, (bytes, bytearray, memoryview)):
+                    data = data.serialize()  # (here, not on the caller's fast thread)
+                self.writer.write(connection, stamp, bytes(data))
                 self.written += 1
             except Exception as err:  # a full disk, say: close() reports it
                 self.error = err
@@ -214,18 +217,17 @@ class BagRecorder:
 
     def record(self, topic: str, stamp_ns: int, data: Any) -> bool:
         """Queue ``data`` (CDR bytes with their encapsulation header, or a ``cyclonedds``
-        struct, serialized here) on ``topic`` at ``stamp_ns`` (ns since the epoch, the bag's
-        log time) without waiting: ``True`` if queued, ``False`` if dropped (a full queue).
-        An unknown topic is a ``ValueError``, a closed recorder a ``RuntimeError``."""
+        struct, serialized by the writer thread: the struct must not change after this) on
+        ``topic`` at ``stamp_ns`` (ns since the epoch, the bag's log time) without waiting:
+        ``True`` if queued, ``False`` if dropped (a full queue). An unknown topic is a
+        ``ValueError``, a closed recorder a ``RuntimeError``."""
         connection = self._connections.get(topic)
         if connection is None:
             raise ValueError(f"topic {topic!r} is not recorded in this bag; its topics: "
                              f"{sorted(self._connections)}")
         if isinstance(stamp_ns, bool) or int(stamp_ns) != stamp_ns or stamp_ns < 0:
             raise ValueError(f"stamp_ns is integer ns >= 0, got {stamp_ns!r}")
-        if not isinstance(data, (bytes, bytearray, memoryview)):
-            data = data.serialize()
-        return self._worker.put((connection, int(stamp_ns), bytes(data)))
+        return self._worker.put((connection, int(stamp_ns), data))
 
     def close(self) -> None:
         """Write all that is queued, end the writer thread and close the bag; a second call
