@@ -2,11 +2,14 @@
 
 One run starts the robot stand-in (``cogrun robot serve``, its own process) on a loopback DDS
 domain and drives it with a CogRun life (``configs/robot.yaml``: the CogRun preset, the paper's
-networks) for one trip of ``--steps`` learning steps in each of two settings:
+networks) for one trip of ``--steps`` learning steps in each of three settings:
 
-* **acting alone**: no update (``updates_per_step: 0``), the baseline of this run;
+* **acting alone**: no update (``updates_per_step: 0``), no recording: the baseline of this
+  run;
 * **learning beside it**: the learner in its own process (``loop.learner: process``) updating
-  on the other core.
+  on the other core;
+* **learning, recorded**: the same with the trip recorded as a life records it (a rosbag2 bag
+  of the topics and the rerun recording).
 
 For each it prints the fast loop's achieved rate against 200 Hz, the latency from an odometry
 message's arrival to the command it causes (median and p99; target p99 ≤ 5 ms), deadline misses
@@ -42,7 +45,11 @@ FIGURES = ("fast_hz", "latency_ms_median", "latency_ms_p99", "fast_deadline_miss
            "fast_cpu_share", "bridge_cpu_share", "learning_hz", "updates_per_s")
 
 
-def _life(args, run_dir: Path, learning: bool) -> dict:
+SETTINGS = {"acting alone": (False, False), "learning beside it": (True, False),
+            "learning, recorded": (True, True)}
+
+
+def _life(args, run_dir: Path, learning: bool, recorded: bool) -> dict:
     from cogrun.runtime import RunConfig
     from cogrun.runtime.loop import RuntimeLife
 
@@ -50,10 +57,10 @@ def _life(args, run_dir: Path, learning: bool) -> dict:
         "env": {"max_steps": args.steps},
         "agent": {"hidden": args.hidden},
         "replay": {"batch_size": args.batch},
-        "loop": {"trips": 1, "record": False, "warmup_steps": args.warmup,
+        "loop": {"trips": 1, "record": recorded, "warmup_steps": args.warmup,
                  "learner": "process" if learning else "sync",
                  "updates_per_step": 1 if learning else 0},
-        "ros2": {"domain_id": args.domain, "bag": False, "start_timeout": 60.0}})
+        "ros2": {"domain_id": args.domain, "bag": recorded, "start_timeout": 60.0}})
     life = RuntimeLife(config, run_dir)
     try:
         return life.trip()
@@ -71,15 +78,16 @@ def main(argv: list[str] | None = None) -> dict:
     rows = {}
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            for name, learning in (("acting alone", False), ("learning beside it", True)):
-                row = _life(args, Path(tmp) / name.replace(" ", "-"), learning)
+            for name, (learning, recorded) in SETTINGS.items():
+                row = _life(args, Path(tmp) / name.replace(" ", "-").replace(",", ""),
+                            learning, recorded)
                 row["fast_deadline_misses"] = 1000 * row["fast_deadline_misses"] / max(
                     row["fast_hz"] * row["wall_seconds"], 1.0)
                 rows[name] = row
     finally:
         standin.terminate()
         standin.wait(timeout=30)
-    base, learn = rows["acting alone"], rows["learning beside it"]
+    base, learn, rec = (rows[name] for name in SETTINGS)
     print(f"ROS 2 bridge, vehicle, {args.steps} learning steps a setting, networks "
           f"{args.hidden}, batch {args.batch}, {os.cpu_count()} cores")
     print(f"{'':22s}" + "".join(f"{k:>22s}" for k in FIGURES))
@@ -90,7 +98,10 @@ def main(argv: list[str] | None = None) -> dict:
           f"{learn['fast_hz'] / base['fast_hz']:.3f}, latency p99 "
           f"{learn['latency_ms_p99'] / base['latency_ms_p99']:.2f}x "
           f"(misses per 1,000 fast steps: {base['fast_deadline_misses']:.1f} alone, "
-          f"{learn['fast_deadline_misses']:.1f} learning)")
+          f"{learn['fast_deadline_misses']:.1f} learning, "
+          f"{rec['fast_deadline_misses']:.1f} recorded; recorded / alone: fast rate "
+          f"{rec['fast_hz'] / base['fast_hz']:.3f}, p99 "
+          f"{rec['latency_ms_p99'] / base['latency_ms_p99']:.2f}x)")
     return rows
 
 

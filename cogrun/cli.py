@@ -13,6 +13,7 @@ paper's experiments (``cogrun ablate``, ``compare``, ``transfer``, ``cartpole``,
     cogrun results                                    # docs/RESULTS.md from results/
     cogrun robot serve --seed 0 --record trips.jsonl  # a ROS 2 robot stand-in (loopback DDS)
     cogrun train --config configs/robot.yaml          # a life on it (or on a ROS 2 robot)
+    cogrun train --config configs/robot.yaml --from runs/NAME  # ... going on from a simulated one
 """
 
 from __future__ import annotations
@@ -67,6 +68,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="run folder (default: runs/<env>-<robot>-<seed>-<time>)")
     train.add_argument("--resume", action="store_true",
                        help="continue the life in --run-dir from its checkpoint")
+    train.add_argument("--from", dest="start_from", type=Path, metavar="RUN_DIR",
+                       help="a new life that goes on from what the life in RUN_DIR learnt "
+                            "(its networks and buffers: a simulated life on a robot)")
     train.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                        help="override one config field (YAML value), repeatable")
     train.add_argument("--no-progress", action="store_true",
@@ -230,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{config.env.name}-{config.env.robot}-{config.seed}-"
                 f"{time.strftime('%Y%m%d-%H%M%S')}")
             life = RuntimeLife(config, run_dir, resume=args.resume,
-                               progress=not args.no_progress)
+                               progress=not args.no_progress, start_from=args.start_from)
             ref = life.reference
             alone = (f"the Rational-Agent alone: return {ref['return']:.1f}, goal "
                      f"{int(ref['goal_reached'])}, time to goal "

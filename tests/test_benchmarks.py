@@ -5,6 +5,8 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+import pytest
+
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
@@ -62,3 +64,12 @@ def test_navigation_benchmark_runs(capsys):
                                           "--robot", "vehicle", "--mode", "twist"])
     assert rows["map update + navigator call"]["n"] > 0 and rows["replan"]["n"] >= 1
     assert "x memoryless" in capsys.readouterr().out
+
+
+def test_ros2_benchmark_runs(capsys):
+    pytest.importorskip("cyclonedds")
+    rows = load("bench_ros2").main(["--steps", "20", "--hidden", "16", "--batch", "8",
+                                    "--warmup", "4"])
+    assert set(rows) == {"acting alone", "learning beside it", "learning, recorded"}
+    assert all(row["fast_hz"] > 0 and row["steps"] == 20 for row in rows.values())
+    assert "fast rate against 200 Hz" in capsys.readouterr().out

@@ -20,8 +20,10 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import step_mdp
+from torchrl.modules import AdditiveGaussianModule
 
 from cogrun.envs import (
     EnergyTrigger,
@@ -32,6 +34,7 @@ from cogrun.envs import (
     Trigger,
     check_robot_env,
 )
+from cogrun.modules import BlendedActor
 from cogrun.runtime.config import RunConfig
 from cogrun.runtime.errors import ConfigError, MissingError
 from cogrun.runtime.trip_log import TripStats
@@ -39,7 +42,8 @@ from cogrun.runtime.trip_log import TripStats
 # called after every step of an evaluation or reference trip: (base env, the step's tensordict)
 StepHook = Callable[[Any, TensorDictBase], None]
 
-__all__ = ["StepHook", "make_env", "rational_reference", "resolve_device", "world_for_trip"]
+__all__ = ["StepHook", "collection_policy", "make_env", "rational_reference", "resolve_device",
+           "world_for_trip"]
 
 
 def resolve_device(name: str) -> torch.device:
@@ -121,6 +125,20 @@ def make_env(config: RunConfig):
     coordinator = SafetyCoordinator(rational, safety_set, trigger=trigger,
                                     activation_weight=base.activation_weight)
     return base, TransformedEnv(base, coordinator), envelope
+
+
+def collection_policy(config: RunConfig, actor, replay, envelope, action_spec
+                      ) -> TensorDictSequential:
+    """The policy a life acts with: ``actor`` (blended with the rational experience in
+    ``replay`` when ``agent.blend``, :class:`~cogrun.modules.BlendedActor`), then its Gaussian
+    exploration (the sequence's second module)."""
+    half_range = (action_spec.space.high - action_spec.space.low) / 2
+    acting = BlendedActor(actor, memory=replay, envelope=envelope, k=config.agent.blend_k,
+                          action_spec=action_spec) if config.agent.blend else actor
+    noise = AdditiveGaussianModule(spec=action_spec, sigma_init=1.0, sigma_end=1.0,
+                                   annealing_num_steps=1, mean=0.0,
+                                   std=(config.agent.noise_sigma * half_range).tolist())
+    return TensorDictSequential(acting, noise)
 
 
 def world_for_trip(config: RunConfig, trip: int) -> str:

@@ -25,7 +25,7 @@ from cogrun.runtime.config import RunConfig
 from cogrun.runtime.recording import drop_trips_after
 from cogrun.runtime.trip_log import rewrite_records
 
-__all__ = ["life_state_dict", "resume_life", "write_life_checkpoint"]
+__all__ = ["carry_over", "life_state_dict", "resume_life", "write_life_checkpoint"]
 
 log = logging.getLogger(__name__)
 
@@ -99,3 +99,43 @@ def resume_life(life) -> None:
     life.sync_acting()
     rewrite_records(life.run_dir, life.history, life.trips)
     drop_trips_after(life.run_dir / "recordings", life.trips)  # the trips lost, redone
+
+
+#: what two lives must share for one to go on from the other's learner and experience
+_CARRIED = ("agent", "replay")
+
+
+def carry_over(life, other: Path, resume: bool = False) -> dict[str, Any]:
+    """Starts ``life`` (a new one) from what the life in ``other`` learnt: its networks,
+    targets and optimisers, its exploration noise and both buffers with their samplers, as its
+    last checkpoint holds them: a life in simulation goes on on a robot (``cogrun train
+    --from``). Its trips, counters and map stay its own (the robot's site is another). The two
+    must share the agent and replay settings (the networks' shapes and the buffers' layout) and
+    the observation and action specs; returns the other's counters (a resumed life goes on
+    from its own checkpoint: ``resume`` is refused)."""
+    from cogrun.runtime.errors import ConfigError
+
+    if resume:
+        raise ConfigError("a resumed life goes on from its own checkpoint, not from another's")
+    ckpt = read_checkpoint(other)
+    state, path = ckpt["state"], ckpt["path"]
+    theirs = RunConfig.from_dict(state["config"]).to_dict()
+    ours = life.config.to_dict()
+    differ = [f"{part}.{key}" for part in _CARRIED for key in ours[part]
+              if key != "device" and ours[part][key] != theirs[part][key]]
+    if differ:
+        raise ConfigError(f"--from {other}: that life's {', '.join(differ)} differ from this "
+                          f"one's; a life goes on from another with the same agent and replay")
+    try:
+        life.learner.load_state_dict(state)
+    except RuntimeError as err:  # (the specs differ: another observation or action)
+        raise ConfigError(f"--from {other}: its networks do not fit this env's observation and "
+                          f"action ({' '.join(str(err).splitlines()[:2])})") from None
+    life.noise.load_state_dict(state["noise"])
+    life.replay.loads(path / "replay")
+    life.replay_from = path / "replay"
+    life.sync_acting()
+    counters = dict(state["counters"])
+    log.warning("this life goes on from %s: its networks after %d updates, its %d "
+                "transitions", other, counters["updates"], len(life.replay))
+    return counters

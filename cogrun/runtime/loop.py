@@ -63,13 +63,12 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import step_mdp
-from torchrl.modules import AdditiveGaussianModule
 
-from cogrun.modules import BlendedActor, make_ddpg_actor_critic
+from cogrun.modules import make_ddpg_actor_critic
 from cogrun.runtime.build import (
     StepHook,
+    collection_policy,
     make_env,
     rational_reference,
     resolve_device,
@@ -78,7 +77,12 @@ from cogrun.runtime.build import (
 from cogrun.runtime.config import RunConfig
 from cogrun.runtime.evaluation import evaluation_trip
 from cogrun.runtime.learner import DDPGLearner, make_replay, release_semaphores
-from cogrun.runtime.life_checkpoint import life_state_dict, resume_life, write_life_checkpoint
+from cogrun.runtime.life_checkpoint import (
+    carry_over,
+    life_state_dict,
+    resume_life,
+    write_life_checkpoint,
+)
 from cogrun.runtime.lock import LOCK_FILE, RunDirLock
 from cogrun.runtime.recording import EpisodeRecorder, RerunLogger, life_recording
 from cogrun.runtime.run_folder import open_run_folder, reference_record, set_aside_records
@@ -108,10 +112,13 @@ class RuntimeLife:
         progress: a progress bar per trip (on stderr) with live return, rational fraction,
             collisions, η and updates/s.
         record: override ``loop.record`` for this process (``cogrun eval`` records nothing).
+        start_from: a new life goes on from what the life in that folder learnt (its
+            networks, optimisers and buffers: :func:`~cogrun.runtime.life_checkpoint.carry_over`).
     """
 
     def __init__(self, config: RunConfig, run_dir: str | Path, *, resume: bool = False,
-                 progress: bool = False, record: bool | None = None) -> None:
+                 progress: bool = False, record: bool | None = None,
+                 start_from: str | Path | None = None) -> None:
         self.config = config.validate()
         self.run_dir = Path(run_dir)
         self.device = resolve_device(config.agent.device)  # (one it lacks: before any folder)
@@ -119,8 +126,9 @@ class RuntimeLife:
         self._dir_lock: RunDirLock | None = RunDirLock(self.run_dir)  # or RunDirBusyError
         self._threads_before = torch.get_num_threads()  # given back by close()
         try:
-            self._setup(config, resume, progress, record)
+            self._setup(config, resume, progress, record, start_from)
         except BaseException:
+            self._close_robot()
             torch.set_num_threads(self._threads_before)
             self._dir_lock.release()
             self._dir_lock = None
@@ -129,13 +137,15 @@ class RuntimeLife:
             raise
 
     def _setup(self, config: RunConfig, resume: bool, progress: bool,
-               record: bool | None) -> None:
+               record: bool | None, start_from: str | Path | None) -> None:
         """Builds the life, one step after the other (in this order: the random draws of a
         life are in it)."""
         self._seed(config)
         self.progress = progress
         self._build(config)
         self._start_books()
+        if start_from is not None:
+            carry_over(self, Path(start_from), resume)
         open_run_folder(self.run_dir, config, self.resume if resume else None)
         if config.loop.record if record is None else record:
             self._open_recording(config)
@@ -166,24 +176,12 @@ class RuntimeLife:
             self.env.observation_spec, self.env.action_spec, hidden=config.agent.hidden)
         self.replay = make_replay(config, self.run_dir / "replay-storage",
                                   envelope=self.envelope)
-        self.policy = self._collection_policy(config)
+        self.policy = collection_policy(config, self.actor, self.replay, self.envelope,
+                                        self.env.action_spec)
+        self.noise = self.policy[1]  # (its Gaussian exploration)
         self.learner = DDPGLearner(copy.deepcopy(self.actor), critic, config.agent,
                                    self.device)
         self.loss = self.learner.loss  # (the actor, the critic and their targets)
-
-    def _collection_policy(self, config: RunConfig) -> TensorDictSequential:
-        """The actor (blended with the rational experience: ``agent.blend``) and its Gaussian
-        exploration, ``self.noise``."""
-        spec = self.env.action_spec
-        half_range = (spec.space.high - spec.space.low) / 2
-        actor = BlendedActor(self.actor, memory=self.replay, envelope=self.envelope,
-                             k=config.agent.blend_k, action_spec=spec) \
-            if config.agent.blend else self.actor
-        self.noise = AdditiveGaussianModule(spec=spec, sigma_init=1.0, sigma_end=1.0,
-                                            annealing_num_steps=1,
-                                            mean=0.0,
-                                            std=(config.agent.noise_sigma * half_range).tolist())
-        return TensorDictSequential(actor, self.noise)
 
     def _start_books(self) -> None:
         """The life's counters and records, the weights the robot acts with, and where its
@@ -364,8 +362,7 @@ class RuntimeLife:
         (:func:`~cogrun.runtime.learner.release_semaphores`: none left to leak)."""
         self.update_place.close()
         self._end_bag()
-        if getattr(self.base, "wall_clock", False):  # a robot: stopped, its link closed
-            self.base.close(raise_if_closed=False)
+        self._close_robot()
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None
@@ -374,6 +371,12 @@ class RuntimeLife:
             self._dir_lock = None
             torch.set_num_threads(self._threads_before)
         release_semaphores(self.replay)
+
+    def _close_robot(self) -> None:
+        """A robot's env (``wall_clock``) is stopped and its link closed."""
+        base = getattr(self, "base", None)
+        if getattr(base, "wall_clock", False):
+            base.close(raise_if_closed=False)
 
     # ------------------------------------------------------------------ nothing is lost
     def state_dict(self) -> dict[str, Any]:

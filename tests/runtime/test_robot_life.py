@@ -176,3 +176,44 @@ def test_ctrl_c_publishes_a_stop_before_the_process_exits(tmp_path):
         _stop(standin)
     assert train.returncode == 130, err[-3000:]
     assert not seen[-1].any()
+
+
+def test_a_simulated_life_goes_on_on_the_robot(tmp_path):
+    """``--from``: a life on the robot starts from a ForestNav life's networks, optimisers and
+    buffers (its own trips, counters and map), and drives; another agent is refused by name."""
+    import torch
+
+    from cogrun.runtime import RunConfig
+    from cogrun.runtime.errors import ConfigError
+    from cogrun.runtime.loop import RuntimeLife
+
+    sys.path.insert(0, str(ROOT / "tests" / "envs" / "ros2"))
+    from fake_robot import FakeRobot
+
+    common = {"agent": {"hidden": [16]}, "replay": {"batch_size": 8, "capacity": 200},
+              "loop": {"trips": 1, "warmup_steps": 4, "learner": "sync", "record": False}}
+    sim = RuntimeLife(RunConfig.from_dict({**common, "env": {"max_steps": 20}}),
+                      tmp_path / "sim")
+    sim.run()
+    sim.close()
+    domain = _DOMAIN + 10
+    robot = FakeRobot(Topics(domain_id=domain))
+    try:
+        cfg = RunConfig.from_dict({**common, "env": {"name": "ros2", "max_steps": 10},
+                                   "ros2": {"domain_id": domain, "goal": [3.0, 0.0],
+                                            "bag": False}})
+        with pytest.raises(ConfigError, match=r"agent\.hidden differ"):
+            RuntimeLife(cfg.merged({"agent": {"hidden": [8]}}), tmp_path / "bad",
+                        start_from=tmp_path / "sim")
+        life = RuntimeLife(cfg, tmp_path / "robot", start_from=tmp_path / "sim")
+        try:
+            assert len(life.replay) == len(sim.replay) == 20 and life.trips == 0
+            for mine, theirs in zip(life.actor.parameters(), sim.actor.parameters(),
+                                    strict=True):
+                assert torch.equal(mine, theirs)
+            row = life.trip()
+            assert row["steps"] == 10 and len(life.replay) == 30 and life.trips == 1
+        finally:
+            life.close()
+    finally:
+        robot.halt()

@@ -141,11 +141,6 @@ class RobotEndpoints:
         """The trip commands since the last call (``"start <n>"``, ``"stop"``)."""
         return [msg.data.strip() for msg in self._take(self._trip, "trip")]
 
-    def robots(self) -> int:
-        """How many writers of odometry this side is matched with (0: the robot side is
-        gone or not there yet)."""
-        return len(self._odom.get_matched_publications())
-
     # ------------------------------------------------------------------ out
     def publish_twist(self, action: np.ndarray) -> None:
         """A twist-mode action on ``cmd_vel``."""

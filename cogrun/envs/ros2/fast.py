@@ -7,10 +7,11 @@ newest odometry, its safety state, the supervisor's action (the coordinator's,
 :class:`~cogrun.envs.contract.FastLoop`) for the learning action the env holds, through the
 action bounds, published as a twist. Its rules:
 
-* **Steps.** The supervisor is called only while a step is open (between the env receiving
-  the step's action and returning its tensordict: the contract). A tick that finds no step
-  open waits for one until its period ends, then is a deadline miss (the robot keeps the last
-  command, as its driver does).
+* **Steps.** The supervisor is called from a trip's first step to its end, with the learning
+  action the env holds: a decision made between two steps (the next action being computed)
+  counts in the next one (the contract, :mod:`cogrun.envs.contract`). A tick that finds the
+  trip's decisions not yet begun waits for them until its period ends, then is a deadline miss
+  (the robot keeps the last command, as its driver does).
 * **Stale data.** Odometry older than ``timeouts.odom`` or a scan older than
   ``timeouts.scan`` stops the robot (a zero twist, the env's emergency action) at every tick
   until fresh data comes, without asking the supervisor: nothing it decided on stale data
@@ -156,7 +157,6 @@ class WallClockLoop:
         self.lost = self.stop_requested = False
         self.error: BaseException | None = None  # what ended the thread, if anything did
         self.started: set[int] = set()
-        self.step_ticks = 0
         self.stats = LoopStats(fast_hz)
         self.lock = threading.Lock()  # held through a tick's decision
         self._window = threading.Condition()
@@ -167,16 +167,16 @@ class WallClockLoop:
 
     # ------------------------------------------------------------------ the env's side
     def open_step(self, action: np.ndarray) -> None:
-        """A step begins with the learning ``action`` held."""
+        """A step begins with the learning ``action`` held (the trip's decisions begin with
+        its first step)."""
         with self.lock:
             self.action = action
-            self.step_ticks = 0
         with self._window:
             self._open = True
             self._window.notify_all()
 
     def close_step(self) -> None:
-        """The step ends: no decision after this returns until the next step opens."""
+        """The trip's decisions end: none after this returns until a step opens again."""
         with self.lock, self._window:
             self._open = False
 
@@ -293,7 +293,6 @@ class WallClockLoop:
             published = time.perf_counter()
             stats.command(published - self.state_time, fresh, published)
             stats.cpu = time.thread_time()
-            self.step_ticks += 1
             trip = self.trip
             if trip is not None:
                 trip.fast_count += 1

@@ -70,8 +70,9 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
     Args:
         robot: ``"vehicle"``, ``"quadruped"`` or a :class:`RobotConfig` (its limits, safety
             set, reward weights and the Rational-Agent's parameters).
-        goal: the goal ``(x, y)`` in the odometry frame; ``None``: the newest pose on the
-            goal topic (``geometry_msgs/PoseStamped``), waited for at the first reset.
+        goal: the goal ``(x, y)`` in the odometry frame; a pose on the goal topic
+            (``geometry_msgs/PoseStamped``) replaces it from the next trip on; ``None``: the
+            first trip waits for one.
         topics: topics, frames and DDS domain (:class:`~cogrun.envs.ros2.link.Topics`).
         timeouts: the silences acted on (:class:`~cogrun.envs.ros2.link.Timeouts`).
         rates: the fast and learning rates, and the scan rate expected (``physics_hz`` is
@@ -157,7 +158,8 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
     # ------------------------------------------------------------------ the contract
     def set_supervisor(self, fn) -> None:
         """``fn(safety_state, state, learning_action) -> applied_action``, called from the
-        fast loop's thread at the fast rate while a step is open."""
+        fast loop's thread at the fast rate while a trip runs, with the learning action the
+        env holds (a decision between two steps counts in the next: the contract)."""
         self.supervisor = self.loop.supervisor = fn
 
     @property
@@ -224,7 +226,7 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         begun = time.perf_counter()
         self._wait(f"odometry on {topics.odom} and a scan on {topics.scan}",
                    lambda: loop.state_time > begun and loop.scan_time > begun, timeouts.start)
-        if self._goal is None:
+        if not self._take_goal():  # (the newest on the topic, else the one kept)
             self._wait(f"goal on {topics.goal}", self._take_goal, timeouts.start)
         goal = self._goal
         self.perception.new_site(goal, repr(("ros2", topics.odom_frame, round(float(goal[0]), 6),
