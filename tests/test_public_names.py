@@ -59,8 +59,13 @@ def test_every_name_the_docs_give_imports_from_where_they_say(doc):
 
 
 def test_the_readme_table_names_importable_objects_not_files():
-    table = [line for line in (ROOT / "README.md").read_text().splitlines()
-             if line.startswith("|") and "cogrun" in line]
+    lines = (ROOT / "README.md").read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("| paper |"))
+    table = []
+    for line in lines[start + 2:]:  # (the pieces' table: its rows, to its first other line)
+        if not line.startswith("|"):
+            break
+        table.append(line)
     assert len(table) >= 8
     for row in table:
         assert ".py" not in row, row

@@ -40,7 +40,7 @@ def _standin(domain: int, record: Path) -> subprocess.Popen:
 
 def _train(domain: int, run: Path, *extra: str) -> subprocess.Popen:
     """``cogrun train`` of a short life (``--resume`` in ``extra``: that life, resumed)."""
-    life = ["--resume"] if "--resume" in extra else [
+    life = [*extra] if "--resume" in extra else [
         "--config", "configs/robot.yaml", "--trips", "2", "--set", f"ros2.domain_id={domain}",
         "--set", "env.max_steps=160", "--set", "agent.hidden=[64,64]",
         "--set", "loop.warmup_steps=32", "--set", "replay.batch_size=32",
@@ -122,8 +122,9 @@ def test_a_life_on_the_stand_in_over_loopback(tmp_path):
 
 def test_the_robot_gone_ends_the_trip_in_one_line_and_resume_goes_on(tmp_path):
     """The stand-in killed in trip 2: exit 3, one line naming the silence and the resume;
-    trip 1's checkpoint stands. A new stand-in, ``--resume``: trip 2 again, then done. The
-    learner process killed in the resumed trip: the robot goes on, the trip records it."""
+    trip 1's checkpoint stands. A new stand-in, ``--resume`` for one more trip: trip 2 again,
+    its learner process killed (the robot goes on, the trip records it), then trip 3 with a
+    new learner that goes on learning."""
     domain = _DOMAIN + 20
     run = tmp_path / "run"
     standin = _standin(domain, tmp_path / "truth1.jsonl")
@@ -143,7 +144,7 @@ def test_the_robot_gone_ends_the_trip_in_one_line_and_resume_goes_on(tmp_path):
     assert len(_rows(run / "metrics.csv")) == 1
     standin = _standin(domain, tmp_path / "truth2.jsonl")
     try:
-        train = _train(domain, run, "--resume")
+        train = _train(domain, run, "--resume", "--trips", "3")
         _wait_moving(_commands(domain), [])  # (the learner is up: the trip is under way)
         learner = _learner(train.pid)
         assert learner is not None, "no learner process"
@@ -154,8 +155,9 @@ def test_the_robot_gone_ends_the_trip_in_one_line_and_resume_goes_on(tmp_path):
         _stop(standin)
     assert train.returncode == 0, err[-3000:]
     rows = _rows(run / "metrics.csv")
-    assert [r["trip"] for r in rows] == ["1", "2"] and rows[1]["learner_lost"] == "True"
-    assert "learner lost" in out
+    assert [r["trip"] for r in rows] == ["1", "2", "3"] and rows[1]["learner_lost"] == "True"
+    assert rows[2]["learner_lost"] == "False" and int(rows[2]["updates"]) > 0
+    assert "learner lost" in out and "a new learner process starts" in out
 
 
 def test_ctrl_c_publishes_a_stop_before_the_process_exits(tmp_path):

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import logging
 import math
-import sys
 import time
 from typing import Any
 
@@ -145,10 +144,6 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         self.loop = WallClockLoop(self.ends, self.perception, self.controller, self.fast_hz,
                                   self.timeouts, (self._low, self._high), self._safety_state,
                                   robot.nominal_height)
-        # the fast thread waits for the GIL up to the switch interval (5 ms by default) while
-        # the acting thread computes: 0.5 ms keeps a decision's wait below a tenth of a period
-        self._switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(min(self._switch_interval, 0.0005))
         self._planners: list = []  # the Rational-Agents' planners, deferred (rational_agent)
         self._trip: Trip | None = None
         self._due = 0.0
@@ -339,5 +334,4 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
             for _ in range(3):
                 self.ends.stop()
             self.ends.close()
-            sys.setswitchinterval(self._switch_interval)
         super().close(raise_if_closed=raise_if_closed)
