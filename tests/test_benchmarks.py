@@ -68,8 +68,10 @@ def test_navigation_benchmark_runs(capsys):
 
 def test_ros2_benchmark_runs(capsys):
     pytest.importorskip("cyclonedds")
+    from tests.domains import fresh_domain
+
     rows = load("bench_ros2").main(["--steps", "20", "--hidden", "16", "--batch", "8",
-                                    "--warmup", "4"])
+                                    "--warmup", "4", "--domain", str(fresh_domain())])
     assert set(rows) == {"acting alone", "learning beside it", "learning, recorded"}
     assert all(row["fast_hz"] > 0 and row["steps"] == 20 for row in rows.values())
     assert "fast rate against 200 Hz" in capsys.readouterr().out

@@ -119,3 +119,15 @@ def test_the_stall_finish_of_the_config_reaches_the_trigger(tmp_path, finish, se
         assert life.env.transform.trigger.finish == finish  # None: off, handed back as any
     finally:
         life.close()
+
+
+def test_the_robot_config_is_the_cogrun_preset_as_evaluated():
+    """``configs/robot.yaml`` spells the CogRun preset out: applying the preset over it
+    changes nothing."""
+    from pathlib import Path
+
+    from cogrun.runtime import RunConfig, apply_preset
+
+    robot = RunConfig.load(Path(__file__).resolve().parents[2] / "configs" / "robot.yaml")
+    assert robot.env.name == "ros2" and robot.loop.learner == "process"
+    assert apply_preset(robot, "cogrun") == robot

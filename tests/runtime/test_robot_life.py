@@ -1,7 +1,8 @@
 """A life on a ROS 2 robot, as a user runs it: the stand-in (``cogrun robot serve``) and
 ``cogrun train --config configs/robot.yaml`` as two processes over DDS on loopback, and the
 faults the robot side can throw at it: the robot side gone mid-trip (then ``--resume``), the
-learner process killed, Ctrl-C. Short trips (8 s); the rates are the benchmark's."""
+learner process killed, Ctrl-C. Short trips (8 s), the robot side given 3 s of silence before
+it counts as gone (a loaded CI machine starves the stand-in); the rates are the benchmark's."""
 
 from __future__ import annotations
 
@@ -22,9 +23,9 @@ pytest.importorskip("cyclonedds")
 from cogrun.envs.ros2 import dds
 from cogrun.envs.ros2.convert import action_of
 from cogrun.envs.ros2.link import MESSAGES, Topics
+from tests.domains import fresh_domain
 
 ROOT = Path(__file__).resolve().parents[2]
-_DOMAIN = 60 + os.getpid() % 20  # (one domain a test below: +0, +20, +40)
 
 
 def _interruptible() -> None:
@@ -44,7 +45,7 @@ def _train(domain: int, run: Path, *extra: str) -> subprocess.Popen:
         "--config", "configs/robot.yaml", "--trips", "2", "--set", f"ros2.domain_id={domain}",
         "--set", "env.max_steps=160", "--set", "agent.hidden=[64,64]",
         "--set", "loop.warmup_steps=32", "--set", "replay.batch_size=32",
-        "--set", "ros2.start_timeout=40", *extra]
+        "--set", "ros2.start_timeout=40", "--set", "ros2.robot_timeout=3", *extra]
     return subprocess.Popen(
         [sys.executable, "-m", "cogrun.cli", "train", *life, "--run-dir", str(run),
          "--no-progress"],
@@ -97,7 +98,7 @@ def _stop(proc: subprocess.Popen) -> str:
 def test_a_life_on_the_stand_in_over_loopback(tmp_path):
     """Two trips of a vehicle: both agents act, no collision (the stand-in's own record), the
     fast loop's figures in metrics.csv, each trip in a rerun recording and a rosbag2 bag."""
-    domain = _DOMAIN
+    domain = fresh_domain()
     standin = _standin(domain, tmp_path / "truth.jsonl")
     try:
         train = _train(domain, tmp_path / "run")
@@ -125,7 +126,7 @@ def test_the_robot_gone_ends_the_trip_in_one_line_and_resume_goes_on(tmp_path):
     trip 1's checkpoint stands. A new stand-in, ``--resume`` for one more trip: trip 2 again,
     its learner process killed (the robot goes on, the trip records it), then trip 3 with a
     new learner that goes on learning."""
-    domain = _DOMAIN + 20
+    domain = fresh_domain()
     run = tmp_path / "run"
     standin = _standin(domain, tmp_path / "truth1.jsonl")
     try:
@@ -162,7 +163,7 @@ def test_the_robot_gone_ends_the_trip_in_one_line_and_resume_goes_on(tmp_path):
 
 def test_ctrl_c_publishes_a_stop_before_the_process_exits(tmp_path):
     """SIGINT mid-trip: exit 130, and the last twist the robot side gets is zero."""
-    domain = _DOMAIN + 40
+    domain = fresh_domain()
     cmd = _commands(domain)
     standin = _standin(domain, tmp_path / "truth.jsonl")
     seen: list[np.ndarray] = []
@@ -198,7 +199,7 @@ def test_a_simulated_life_goes_on_on_the_robot(tmp_path):
                       tmp_path / "sim")
     sim.run()
     sim.close()
-    domain = _DOMAIN + 10
+    domain = fresh_domain()
     robot = FakeRobot(Topics(domain_id=domain))
     try:
         cfg = RunConfig.from_dict({**common, "env": {"name": "ros2", "max_steps": 10},

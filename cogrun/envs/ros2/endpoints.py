@@ -5,8 +5,8 @@ participant, a reader or a writer for each topic, and what came in, checked.
 writes twists and home requests; the robot side (the stand-in, or a ROS 2 robot) has the
 opposite ends. Each ``take_*`` returns only the valid messages that came since the last call:
 an invalid sample (a writer going away), a message with a NaN or inf, or one stamped far from
-its stream (``stamp_tolerance`` s from the newest of its topic, and for a scan from the
-newest odometry) is dropped and counted in ``dropped`` (by topic), never returned. Every
+its stream (``stamp_tolerance`` s from the stamp its topic should carry now, and for a scan
+from the odometry's) is dropped and counted in ``dropped`` (by topic), never returned. Every
 message that goes in or out can be handed to a recorder (``record(topic, stamp_ns, msg)``,
 :class:`~cogrun.envs.ros2.bag.BagRecorder`).
 
@@ -40,6 +40,7 @@ from cogrun.envs.ros2.link import MESSAGES, Topics
 __all__ = ["RobotEndpoints"]
 
 Recorder = Callable[[str, int, Any], Any]
+_REANCHOR = 20  # stamps off in a row after which a stream's clock is taken as it is
 
 
 class RobotEndpoints:
@@ -72,7 +73,8 @@ class RobotEndpoints:
         self._waitset = WaitSet(dp)
         self._waitset.attach(self._odom_ready)
         self.dropped: collections.Counter[str] = collections.Counter()
-        self._newest = {"odom": -np.inf, "scan": -np.inf}
+        self._newest: dict[str, tuple[float, float]] = {}  # stream: (stamp, when, monotonic)
+        self._misses: collections.Counter[str] = collections.Counter()
 
     # ------------------------------------------------------------------ in
     def wait_odometry(self, timeout: float) -> bool:
@@ -80,14 +82,28 @@ class RobotEndpoints:
         return self._waitset.wait(max(0, int(timeout * 1e9))) > 0
 
     def _fresh(self, topic: str, stamp: float) -> bool:
-        """The stamp against its stream's newest (and a scan's against the odometry's)."""
-        newest = self._newest[topic]
-        ok = newest == -np.inf or abs(stamp - newest) <= self.stamp_tolerance
-        if ok and topic == "scan" and self._newest["odom"] != -np.inf:
-            ok = abs(stamp - self._newest["odom"]) <= self.stamp_tolerance
-        if ok:
-            self._newest[topic] = max(newest, stamp)
-        return ok
+        """A stamp against the one its stream should carry now: the newest accepted stamp
+        plus the time this side's clock has run since (so a sender that paused, and resumes
+        on its own clock, is on time); for a scan, against the odometry's too. Far from it
+        (``stamp_tolerance``) is dropped; after ``_REANCHOR`` drops in a row the stream's
+        clock is taken as it now is (a sender whose clock was stepped)."""
+        now = time.monotonic()
+        expected = self._expected(topic, now)
+        ok = expected is None or abs(stamp - expected) <= self.stamp_tolerance
+        if ok and topic == "scan":
+            odom = self._expected("odom", now)
+            ok = odom is None or abs(stamp - odom) <= self.stamp_tolerance
+        if not ok:
+            self._misses[topic] += 1
+            if self._misses[topic] < _REANCHOR:
+                return False
+        self._misses[topic] = 0
+        self._newest[topic] = (stamp, now)
+        return True
+
+    def _expected(self, topic: str, now: float) -> float | None:
+        newest = self._newest.get(topic)
+        return None if newest is None else newest[0] + (now - newest[1])
 
     def _take(self, reader: Any, field: str) -> list[Any]:
         out = []

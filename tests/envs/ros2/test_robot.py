@@ -5,7 +5,6 @@ Functional checks with loose bounds; the timings are the benchmark's."""
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 
@@ -22,16 +21,15 @@ from cogrun.envs import ForestNav, SafetyCoordinator
 from cogrun.envs.contract import check_robot_env
 from cogrun.envs.ros2.link import Timeouts, Topics
 from cogrun.envs.ros2.robot import RobotLost, Ros2Robot
+from tests.domains import fresh_domain
 
 from .fake_robot import FakeRobot
-
-_DOMAINS = itertools.count(170)
 
 
 @pytest.fixture
 def link():
     """A fresh domain with a fake robot side on it; the robot env made by ``make``."""
-    topics = Topics(domain_id=next(_DOMAINS))
+    topics = Topics(domain_id=fresh_domain())
     made = []
 
     class Link:
@@ -209,11 +207,11 @@ def test_the_robot_gone_mid_trip_ends_it_with_one_clear_error_and_stops(link):
 
 
 def test_no_robot_side_is_a_clear_error_naming_the_topic_and_domain():
-    env = Ros2Robot(robot="vehicle", goal=(30.0, 0.0), topics=Topics(domain_id=199),
+    env = Ros2Robot(robot="vehicle", goal=(30.0, 0.0), topics=Topics(domain_id=fresh_domain()),
                     timeouts=Timeouts(start=0.3))
     try:
         with pytest.raises(RobotLost, match=r"no 'start 0' on /cogrun/trip within 0\.3 s on DDS "
-                                            r"domain 199"):
+                                            r"domain \d+"):
             env.reset()
     finally:
         env.close()
@@ -228,3 +226,25 @@ def test_the_goal_comes_from_the_goal_topic(link):
     td = env.reset()
     assert np.allclose(env.goal(), [5.0, -2.0])
     assert math.isclose(float(td["observation"][-2]), 5.0, abs_tol=0.05)
+
+
+def test_a_sender_that_pauses_is_on_time_after_and_a_stepped_clock_is_taken_on(link):
+    """Odometry silent for 0.8 s (a robot side busy resetting), then on its own clock again:
+    nothing dropped, the trip goes on. Then the sender's clock steps 10 s ahead for good:
+    20 stamps off in a row are dropped, then its clock is taken as it is and driving goes on."""
+    base = link.make(max_steps=60)
+    env = _coordinated(base)
+    td = env.reset()
+    for k in range(60):
+        if k == 5:
+            link.robot.odom_on = False
+        if k == 21:
+            link.robot.odom_on = True
+        if k == 35:
+            link.robot.stamp_offset = 10.0
+        td["action"] = torch.tensor([0.5, 0.0, 0.0])
+        td = env.step(td)["next"]
+        if k == 34:
+            assert base.ends.dropped["odom"] == 0 and base.summary()["odom_silences"] == 1
+    assert base.ends.dropped["odom"] == 19
+    assert link.robot.commands[-1][0] > 0.0  # (driving again)

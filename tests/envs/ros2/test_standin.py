@@ -5,10 +5,8 @@ and once as the ``cogrun`` command in a process of its own, stopped by SIGTERM."
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -24,8 +22,8 @@ from cogrun.envs.ros2 import convert, dds
 from cogrun.envs.ros2.faults import DeadReckoning, Imperfections
 from cogrun.envs.ros2.link import MESSAGES, Topics
 from cogrun.envs.ros2.standin import RobotStandIn
+from tests.domains import fresh_domain
 
-_DOMAINS = itertools.count(210 + os.getpid() % 4)  # (never the default domain; one a test)
 SUMMARY_KEYS = {"trip", "collisions", "dead_zones_met", "goal_reached", "time", "world_seed",
                 "wall_time"}
 
@@ -51,7 +49,7 @@ class CogRunSide:
 @pytest.fixture
 def link():
     """``(topics, participant, side)`` on a fresh loopback domain."""
-    topics = Topics(domain_id=next(_DOMAINS))
+    topics = Topics(domain_id=fresh_domain())
     domain, dp = dds.participant(topics.domain_id)
     yield topics, dp, CogRunSide(topics, dp)
     del dp, domain
