@@ -37,6 +37,7 @@ class FakeRobot:
         self.homes: list[int] = []
         self.odom_on = self.scan_on = True
         self.nan_odom = 0  # the next n odometry messages carry a NaN
+        self.far_odom = 0  # the next n odometry messages are stamped 10 s ahead
         self.stamp_offset = 0.0
         self._halt = False
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -64,7 +65,9 @@ class FakeRobot:
             self.s[5] += wz / 200
             now = time.time() + self.stamp_offset
             if self.odom_on:
-                msg = odometry(self.s, now, "odom", "base_link")
+                far = 10.0 if self.far_odom > 0 else 0.0
+                self.far_odom = max(self.far_odom - 1, 0)
+                msg = odometry(self.s, now + far, "odom", "base_link")
                 if self.nan_odom > 0:
                     msg.twist.twist.linear.x = math.nan
                     self.nan_odom -= 1

@@ -155,22 +155,21 @@ def test_silent_odometry_stops_the_robot_and_the_trip_goes_on_when_it_returns(li
 
 
 def test_nan_and_stamps_far_off_are_dropped_counted_and_never_acted_on(link):
-    base = link.make(max_steps=10)
+    base = link.make(max_steps=12)
     env = _coordinated(base)
     td = env.reset()
-    for k in range(10):
+    for k in range(12):
         if k == 2:
             link.robot.nan_odom = 20
-        if k == 5:
-            link.robot.stamp_offset = 10.0
-        if k == 6:
-            link.robot.stamp_offset = 0.0
+        if k == 7:
+            while link.robot.nan_odom:  # (every NaN one sent first)
+                time.sleep(0.01)
+            link.robot.far_odom = 8
         td["action"] = torch.tensor([0.5, 0.0, 0.0])
         td = env.step(td)
         assert torch.isfinite(td["next", "observation"]).all()
         td = td["next"]
-    assert base.ends.dropped["odom"] >= 20 + 10
-    assert base.summary()["dropped"] >= 30
+    assert base.ends.dropped["odom"] == 20 + 8 and base.summary()["dropped"] == 28
     assert np.isfinite(np.array(link.robot.commands)).all()
 
 
