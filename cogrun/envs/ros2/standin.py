@@ -31,9 +31,8 @@ odometry drift) are off by default. DDS: the participant is :func:`.dds.particip
 loopback interface unless ``config`` (a Cyclone DDS XML) says otherwise.
 
 Examples:
-    >>> standin = RobotStandIn("vehicle", "stones", seed=0,
-    ...                        topics=Topics(domain_id=101))          # doctest: +SKIP
-    >>> serve(standin, duration=2.0)      # SIGINT or SIGTERM end it sooner   # doctest: +SKIP
+    >>> standin = RobotStandIn("vehicle", "stones", seed=0, topics=Topics(domain_id=203))
+    >>> serve(standin, duration=0.5)      # trips served (none asked for); SIGINT ends it sooner
     0
 """
 

@@ -231,10 +231,10 @@ def test_a_sender_that_pauses_is_on_time_after_and_a_stepped_clock_is_taken_on(l
     """Odometry silent for 0.8 s (a robot side busy resetting), then on its own clock again:
     nothing dropped, the trip goes on. Then the sender's clock steps 10 s ahead for good:
     20 stamps off in a row are dropped, then its clock is taken as it is and driving goes on."""
-    base = link.make(max_steps=60)
+    base = link.make(max_steps=90)
     env = _coordinated(base)
     td = env.reset()
-    for k in range(60):
+    for k in range(90):  # (the scans' clock is taken on after 20 scans: a second)
         if k == 5:
             link.robot.odom_on = False
         if k == 21:
