@@ -1,7 +1,7 @@
 """A DDS domain of its own for each test that talks over DDS: each pytest-xdist worker draws
-from its own block of domain ids (1–199: never the default domain 0, nor the doctests' 201
-202 and 203), so no two tests running at once ever share a domain, and a test's robot side never
-answers another test's robot.
+from its own block of domain ids (1–199: never the default domain 0, nor the doctests'
+201, 202 and 203), so no two tests running at once ever share a domain, and a test's robot side
+never answers another test's robot.
 
 Examples:
     >>> a, b = fresh_domain(), fresh_domain()
