@@ -9,9 +9,7 @@ action bounds, published as a twist. Its rules:
 
 * **Steps.** The supervisor is called from a trip's first step to its end, with the learning
   action the env holds: a decision made between two steps (the next action being computed)
-  counts in the next one (the contract, :mod:`cogrun.envs.contract`). A tick that finds the
-  trip's decisions not yet begun waits for them until its period ends, then is a deadline miss
-  (the robot keeps the last command, as its driver does).
+  counts in the next one (the contract, :mod:`cogrun.envs.contract`).
 * **Stale data.** Odometry older than ``timeouts.odom`` or a scan older than
   ``timeouts.scan`` stops the robot (a zero twist, the env's emergency action) at every tick
   until fresh data comes, without asking the supervisor: nothing it decided on stale data
@@ -21,9 +19,8 @@ action bounds, published as a twist. Its rules:
 * **Between trips** the loop publishes a stop at every tick.
 
 The latency of a command is the time from the arrival of the odometry it acts on (when the loop
-took it) to its publication; a deadline miss is a tick that waited for a step past its
-period, or a command published more than a fast period after the odometry it acts on or after
-the command before it.
+took it) to its publication; a deadline miss is a command published more than a fast period
+after the odometry it acts on or after the command before it.
 """
 
 from __future__ import annotations
@@ -98,10 +95,6 @@ class LoopStats:
                 self.silences[name] += 1
             self._silent[name] = self._silent[name] or stale
 
-    def miss(self) -> None:
-        """A tick that found no step open within its period."""
-        self.misses += 1
-
     def report(self, now: float | None = None, dropped: dict[str, int] | None = None
                ) -> dict[str, Any]:
         """The trip's figures: achieved fast and learning rates (Hz), the fast thread's CPU
@@ -159,8 +152,6 @@ class WallClockLoop:
         self.started: set[int] = set()
         self.stats = LoopStats(fast_hz)
         self.lock = threading.Lock()  # held through a tick's decision
-        self._window = threading.Condition()
-        self._open = False
         self._halt = False
         self._thread = threading.Thread(target=self._run, name="cogrun-fast", daemon=True)
         self._thread.start()
@@ -171,20 +162,15 @@ class WallClockLoop:
         its first step)."""
         with self.lock:
             self.action = action
-        with self._window:
-            self._open = True
-            self._window.notify_all()
 
     def close_step(self) -> None:
-        """The trip's decisions end: none after this returns until a step opens again."""
-        with self.lock, self._window:
-            self._open = False
+        """The trip's decisions end: none after this returns until the next trip's first step."""
+        with self.lock:
+            self.running = False
 
     def close(self) -> None:
         """Ends the thread (a stop published after it)."""
         self._halt = True
-        with self._window:
-            self._window.notify_all()
         self._thread.join(timeout=2.0)
         self.running = False
 
@@ -208,7 +194,7 @@ class WallClockLoop:
             fresh = self._intake(now)
             if (not fresh and now < due) or (fresh and now - last < 0.5 * self.period):
                 continue  # (spurious, or odometry faster than the fast rate: kept, not acted on)
-            self._tick(now, fresh, due)
+            self._tick(now, fresh)
             last, due = now, now + self.period
 
     def _intake(self, now: float) -> bool:
@@ -255,7 +241,7 @@ class WallClockLoop:
         ax, ay = self.controller.demand
         runtime_map.feel(s1, (ax - (s1[6] - s0[6]) / dt, ay - (s1[7] - s0[7]) / dt))
 
-    def _tick(self, now: float, fresh: bool, due: float) -> None:
+    def _tick(self, now: float, fresh: bool) -> None:
         ends, stats, timeouts = self.ends, self.stats, self.timeouts
         if not self.running:
             ends.stop()
@@ -268,12 +254,8 @@ class WallClockLoop:
             self.controller.demand = (0.0, 0.0)
             stats.stop(age > timeouts.odom, scan_age > timeouts.scan)
             return
-        with self._window:  # (a decision only inside a step)
-            if not self._open:
-                self._window.wait(timeout=max(0.0, due + self.period - time.perf_counter()))
         with self.lock:
-            if not self._open:
-                stats.miss()
+            if not self.running:  # (the trip ended meanwhile: no decision after close_step)
                 return
             s = self.state
             if stats.ticks == 0:

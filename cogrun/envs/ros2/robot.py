@@ -254,6 +254,7 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
         loop, trip = self.loop, self._trip
         if trip is None:
             raise RuntimeError("no trip: reset the env first")
+        loop.open_step(a_learn)  # (before the first step's decisions begin)
         if not loop.running:  # the trip's first step: its clock starts, the loop decides
             for planner in self._planners:  # (the first route and field: here, not in a tick)
                 if planner.route is None:
@@ -263,7 +264,6 @@ class Ros2Robot(GroundRobot, RandomStateMixin, EnvBase):
             loop.stats.dropped_at_start = dict(self.ends.dropped)
             self._due = time.perf_counter() + 1.0 / self.frequency
             loop.running = True
-        loop.open_step(a_learn)
         end = self._due
         try:
             loop.wait_step(end, self._refresh)

@@ -53,10 +53,14 @@ def _coordinated(base: Ros2Robot) -> TransformedEnv:
                                                   activation_weight=base.activation_weight))
 
 
-def _drive(env, steps: int, action=(0.5, 0.0, 0.0)):
+def _drive(env, steps: int, action=(0.5, 0.0, 0.0), at=None):
+    """A trip of up to ``steps`` steps of ``action``: each step's ``next`` tensordict, the trip
+    cut short at done; ``at[k]()`` runs before step ``k``."""
     td = env.reset()
     out = []
-    for _ in range(steps):
+    for k in range(steps):
+        if at and k in at:
+            at[k]()
         td["action"] = torch.tensor(action)
         td = env.step(td)
         out.append(td["next"].clone())
@@ -131,23 +135,15 @@ def test_an_obstacle_near_hands_over_to_the_rational_agent(link):
 def test_silent_odometry_stops_the_robot_and_the_trip_goes_on_when_it_returns(link):
     """Odometry silent for 0.3 s (timeout 0.02 s): zero twists are sent, the silence is
     counted once, its steps are held (rational, emergency), and driving resumes after."""
-    base = link.make(max_steps=30)
-    env = _coordinated(base)
-    td = env.reset()
-    flags = []
-    for k in range(30):
-        if k == 8:
-            link.robot.odom_on = False
-            silent_from = len(link.robot.commands)
-        if k == 14:
-            link.robot.odom_on = True
-            silent_to = len(link.robot.commands)
-        td["action"] = torch.tensor([0.5, 0.0, 0.0])
-        td = env.step(td)
-        flags.append((bool(td["next", "rational"]),
-                      bool(td["next", "emergency"])))
-        td = td["next"]
-    during = link.robot.commands[silent_from + 10:silent_to]
+    base, robot, sent = link.make(max_steps=30), link.robot, {}
+
+    def odometry(on: bool) -> None:
+        robot.odom_on, sent[on] = on, len(robot.commands)
+
+    steps = _drive(_coordinated(base), 30, at={8: lambda: odometry(False),
+                                               14: lambda: odometry(True)})
+    flags = [(bool(td["rational"]), bool(td["emergency"])) for td in steps]
+    during = robot.commands[sent[False] + 10:sent[True]]
     assert during and all(not c.any() for c in during)
     assert (True, True) in flags[9:14]
     assert base.summary()["odom_silences"] == 1 and base.summary()["stopped_ticks"] > 20
@@ -155,37 +151,25 @@ def test_silent_odometry_stops_the_robot_and_the_trip_goes_on_when_it_returns(li
 
 
 def test_nan_and_stamps_far_off_are_dropped_counted_and_never_acted_on(link):
-    base = link.make(max_steps=12)
-    env = _coordinated(base)
-    td = env.reset()
-    for k in range(12):
-        if k == 2:
-            link.robot.nan_odom = 20
-        if k == 7:
-            while link.robot.nan_odom:  # (every NaN one sent first)
-                time.sleep(0.01)
-            link.robot.far_odom = 8
-        td["action"] = torch.tensor([0.5, 0.0, 0.0])
-        td = env.step(td)
-        assert torch.isfinite(td["next", "observation"]).all()
-        td = td["next"]
+    base, robot = link.make(max_steps=12), link.robot
+
+    def far() -> None:
+        while robot.nan_odom:  # (every NaN one sent first)
+            time.sleep(0.01)
+        robot.far_odom = 8
+
+    steps = _drive(_coordinated(base), 12, at={2: lambda: setattr(robot, "nan_odom", 20),
+                                               7: far})
+    assert len(steps) == 12 and all(torch.isfinite(td["observation"]).all() for td in steps)
     assert base.ends.dropped["odom"] == 20 + 8 and base.summary()["dropped"] == 28
     assert np.isfinite(np.array(link.robot.commands)).all()
 
 
 def test_an_operator_stop_ends_the_trip(link):
     base = link.make(max_steps=100)
-    env = _coordinated(base)
-    td = env.reset()
-    for k in range(100):
-        if k == 3:
-            link.robot.say("stop")
-        td["action"] = torch.tensor([0.5, 0.0, 0.0])
-        td = env.step(td)
-        if bool(td["next", "done"]):
-            break
-        td = td["next"]
-    assert k < 10 and bool(td["next", "truncated"]) and not bool(td["next", "terminated"])
+    steps = _drive(_coordinated(base), 100, at={3: lambda: link.robot.say("stop")})
+    last = steps[-1]
+    assert len(steps) <= 10 and bool(last["truncated"]) and not bool(last["terminated"])
     assert base.summary()["stopped"]
     time.sleep(0.1)
     assert not link.robot.commands[-1].any()  # stopped after the trip
@@ -193,15 +177,9 @@ def test_an_operator_stop_ends_the_trip(link):
 
 def test_the_robot_gone_mid_trip_ends_it_with_one_clear_error_and_stops(link):
     base = link.make(max_steps=100, timeouts=Timeouts(robot=0.3))
-    env = _coordinated(base)
-    td = env.reset()
     start = time.perf_counter()
     with pytest.raises(RobotLost, match="stopped answering mid-trip 0: no odometry on /odom"):
-        for k in range(100):
-            if k == 3:
-                link.robot.odom_on = False
-            td["action"] = torch.tensor([0.5, 0.0, 0.0])
-            td = env.step(td)["next"]
+        _drive(_coordinated(base), 100, at={3: lambda: setattr(link.robot, "odom_on", False)})
     assert time.perf_counter() - start < 2.0
 
 
@@ -231,19 +209,15 @@ def test_a_sender_that_pauses_is_on_time_after_and_a_stepped_clock_is_taken_on(l
     """Odometry silent for 0.8 s (a robot side busy resetting), then on its own clock again:
     nothing dropped, the trip goes on. Then the sender's clock steps 10 s ahead for good:
     20 stamps off in a row are dropped, then its clock is taken as it is and driving goes on."""
-    base = link.make(max_steps=90)
-    env = _coordinated(base)
-    td = env.reset()
-    for k in range(90):  # (the scans' clock is taken on after 20 scans: a second)
-        if k == 5:
-            link.robot.odom_on = False
-        if k == 21:
-            link.robot.odom_on = True
-        if k == 35:
-            link.robot.stamp_offset = 10.0
-        td["action"] = torch.tensor([0.5, 0.0, 0.0])
-        td = env.step(td)["next"]
-        if k == 34:
-            assert base.ends.dropped["odom"] == 0 and base.summary()["odom_silences"] == 1
+    base, robot = link.make(max_steps=90), link.robot
+
+    def step_the_clock() -> None:
+        assert base.ends.dropped["odom"] == 0 and base.summary()["odom_silences"] == 1
+        robot.stamp_offset = 10.0
+
+    steps = _drive(_coordinated(base), 90,  # (the scans' clock is taken on after a second)
+                   at={5: lambda: setattr(robot, "odom_on", False),
+                       21: lambda: setattr(robot, "odom_on", True), 35: step_the_clock})
+    assert len(steps) == 90
     assert base.ends.dropped["odom"] == 19
     assert link.robot.commands[-1][0] > 0.0  # (driving again)
